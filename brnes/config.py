@@ -1,0 +1,279 @@
+"""Run configuration: frozen, keyword-only dataclasses validated on construction.
+
+Every parameter of the paper's Table II is a field here with the paper's value as its
+default; the choices the paper leaves open follow ``DESIGN.md`` (sections 2-3). The CLI
+builds these objects; the library never reads argv or the environment.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any, Literal, get_args
+
+from brnes.errors import ConfigError
+
+Framework = Literal["brnes", "adhoctd", "darl", "independent"]
+AttackStrategy = Literal["paper", "liar"]
+Scale = Literal["small", "medium", "large"]
+
+FRAMEWORKS: tuple[str, ...] = get_args(Framework)
+ATTACK_STRATEGIES: tuple[str, ...] = get_args(AttackStrategy)
+SCALES: tuple[str, ...] = get_args(Scale)
+
+
+def _check(ok: bool, name: str, message: str) -> None:
+    if not ok:
+        raise ConfigError(name, message)
+
+
+def _check_int(value: object, name: str, low: int, high: int | None = None) -> None:
+    what = f"an integer >= {low}" if high is None else f"an integer in [{low}, {high}]"
+    _check(isinstance(value, int) and not isinstance(value, bool), name, f"must be {what}")
+    assert isinstance(value, int)
+    _check(value >= low and (high is None or value <= high), name, f"must be {what}, got {value}")
+
+
+def _check_real(value: object, name: str, low: float, high: float, *, low_open: bool = False) -> None:
+    bracket = "(" if low_open else "["
+    allowed = f"a number in {bracket}{low}, {high}]"
+    _check(isinstance(value, int | float) and not isinstance(value, bool), name, f"must be {allowed}")
+    assert isinstance(value, int | float)
+    ok = math.isfinite(value) and (value > low if low_open else value >= low) and value <= high
+    _check(ok, name, f"must be {allowed}, got {value}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class GridConfig:
+    """The grid world (paper section V, DESIGN.md section 2)."""
+
+    height: int = 10
+    """Rows H of the grid."""
+    width: int = 10
+    """Columns W of the grid; a state is ``y * W + x``."""
+    agents: int = 10
+    """Number of learning agents |N|."""
+    obstacles: int = 3
+    """Obstacles, re-placed at random every step."""
+    freeways: int = 1
+    """Freeway cells, placed at random each episode; each pays once per agent per episode."""
+    goal_x: int | None = None
+    """Goal column; ``None`` means ``W - 1``."""
+    goal_y: int | None = None
+    """Goal row; ``None`` means ``H - 1``."""
+    reward_goal: float = 10.0
+    """phi_G, paid on reaching the goal."""
+    reward_freeway: float = 0.5
+    """phi_F, paid on entering a freeway cell (once per agent and freeway per episode)."""
+    penalty_obstacle: float = -1.5
+    """phi_O, paid on a move into an obstacle (the agent stays)."""
+    penalty_wall: float = -0.5
+    """phi_W, paid on a move off the grid (the agent stays)."""
+    step_cap_factor: int = 100
+    """An episode ends after ``step_cap_factor * W`` steps (the paper's "grid size x 100")."""
+
+    def __post_init__(self) -> None:
+        _check_int(self.height, "height", 1, 10_000)
+        _check_int(self.width, "width", 1, 10_000)
+        _check(self.height * self.width >= 2, "height", "the grid needs at least 2 cells")
+        _check_int(self.agents, "agents", 1, 10_000)
+        _check_int(self.obstacles, "obstacles", 0)
+        _check_int(self.freeways, "freeways", 0)
+        gx, gy = self.goal
+        _check_int(gx, "goal_x", 0, self.width - 1)
+        _check_int(gy, "goal_y", 0, self.height - 1)
+        objects = self.agents + self.obstacles + self.freeways + 1
+        _check(
+            objects < self.cells,
+            "obstacles",
+            f"agents + obstacles + freeways + goal = {objects} must be fewer than the "
+            f"{self.cells} cells of a {self.height}x{self.width} grid",
+        )
+        for name in ("reward_goal", "reward_freeway", "penalty_obstacle", "penalty_wall"):
+            _check_real(getattr(self, name), name, -1e6, 1e6)
+        _check(self.reward_goal > self.reward_freeway, "reward_goal", "must exceed reward_freeway (paper section III)")
+        _check_int(self.step_cap_factor, "step_cap_factor", 1)
+
+    @property
+    def cells(self) -> int:
+        """Number of cells H*W (the size of the state space)."""
+        return self.height * self.width
+
+    @property
+    def goal(self) -> tuple[int, int]:
+        """Goal cell ``(x, y)``."""
+        gx = self.width - 1 if self.goal_x is None else self.goal_x
+        gy = self.height - 1 if self.goal_y is None else self.goal_y
+        return gx, gy
+
+    @property
+    def goal_state(self) -> int:
+        """State index of the goal cell."""
+        gx, gy = self.goal
+        return gy * self.width + gx
+
+    @property
+    def max_steps(self) -> int:
+        """Step cap of one episode."""
+        return self.step_cap_factor * self.width
+
+
+@dataclass(frozen=True, kw_only=True)
+class LearningConfig:
+    """Tabular Q-learning (paper Table II; decay and initialisation from the authors' code)."""
+
+    alpha: float = 0.1
+    """Learning rate alpha."""
+    gamma: float = 0.8
+    """Discount factor gamma."""
+    explore: float = 0.08
+    """Exploration probability of epsilon-greedy at episode 0."""
+    explore_decay: float = 0.1
+    """Fraction by which exploration shrinks after every episode."""
+    q_init_low: float = 0.0
+    """Q-values start uniform in ``[q_init_low, q_init_high)``."""
+    q_init_high: float = 1.0
+    """Upper end of the initial Q-value range."""
+
+    def __post_init__(self) -> None:
+        _check_real(self.alpha, "alpha", 0.0, 1.0, low_open=True)
+        _check_real(self.gamma, "gamma", 0.0, 1.0)
+        _check_real(self.explore, "explore", 0.0, 1.0)
+        _check_real(self.explore_decay, "explore_decay", 0.0, 1.0)
+        _check_real(self.q_init_low, "q_init_low", -1e6, 1e6)
+        _check_real(self.q_init_high, "q_init_high", -1e6, 1e6)
+        _check(self.q_init_high >= self.q_init_low, "q_init_high", "must be >= q_init_low")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SharingConfig:
+    """Experience sharing: framework, EHC/EGC thresholds, budgets, LDP, aggregation."""
+
+    framework: Framework = "brnes"
+    """One of ``brnes``, ``adhoctd``, ``darl``, ``independent`` (DESIGN.md section 3)."""
+    tau: int = 100
+    """tau: an advisee asks only about states it has visited at least this often."""
+    tau_max: int = 100_000
+    """tau': ... and at most this often."""
+    kappa: float = 0.1
+    """kappa: an advisee asks iff 0 < EHC < kappa."""
+    ask_budget: int = 100_000
+    """B_tot of an advisee (one unit per asking step)."""
+    give_budget: int = 10_000
+    """B_tot of an advisor (one unit per answer)."""
+    weight: float = 0.85
+    """w: ``Q(s) = w * Q(s) + (1 - w) * mean advice`` (BRNES only)."""
+    epsilon: float = 1.0
+    """Privacy budget epsilon of one answer (a Q-row), split evenly over its values."""
+    grr_domain: int = 4
+    """d in the GRR keep probability ``e^(eps/n) / (d + e^(eps/n) - 1)``; the authors' code uses d = n = 4."""
+
+    def __post_init__(self) -> None:
+        _check(
+            self.framework in FRAMEWORKS,
+            "framework",
+            f"must be one of {', '.join(FRAMEWORKS)}, got {self.framework!r}",
+        )
+        _check_int(self.tau, "tau", 0)
+        _check_int(self.tau_max, "tau_max", self.tau)
+        _check_real(self.kappa, "kappa", 0.0, 1e6)
+        _check_int(self.ask_budget, "ask_budget", 1)
+        _check_int(self.give_budget, "give_budget", 1)
+        _check_real(self.weight, "weight", 0.0, 1.0)
+        _check_real(self.epsilon, "epsilon", 0.0, 1e6, low_open=True)
+        _check_int(self.grr_domain, "grr_domain", 1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class AttackConfig:
+    """Byzantine advisors inside the simulator (DESIGN.md section 3)."""
+
+    fraction: float = 0.0
+    """Fraction of agents that give false advice; ``ceil(fraction * N)`` of them, seeded."""
+    strategy: AttackStrategy = "paper"
+    """``paper``: honest EGC, then false values; ``liar``: also claims high visit counts."""
+
+    def __post_init__(self) -> None:
+        _check_real(self.fraction, "fraction", 0.0, 1.0)
+        _check(
+            self.strategy in ATTACK_STRATEGIES,
+            "strategy",
+            f"must be one of {', '.join(ATTACK_STRATEGIES)}, got {self.strategy!r}",
+        )
+
+    def count(self, agents: int) -> int:
+        """Number of attackers among ``agents`` (the authors' ``ceil``, robust to float error)."""
+        return min(agents, math.ceil(self.fraction * agents - 1e-9))
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunConfig:
+    """Everything that determines a run: with the seed, the result is fixed."""
+
+    grid: GridConfig = field(default_factory=GridConfig)
+    """The grid world."""
+    learning: LearningConfig = field(default_factory=LearningConfig)
+    """Q-learning parameters."""
+    sharing: SharingConfig = field(default_factory=SharingConfig)
+    """Experience-sharing framework and parameters."""
+    attack: AttackConfig = field(default_factory=AttackConfig)
+    """Byzantine advisors."""
+    episodes: int = 1000
+    """Number of episodes to learn for."""
+    seed: int = 0
+    """Root seed; every random stream of the run derives from it."""
+
+    def __post_init__(self) -> None:
+        _check_int(self.episodes, "episodes", 0, 10_000_000)
+        _check_int(self.seed, "seed", 0, 2**63 - 1)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (JSON-ready) of every field."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RunConfig:
+        """Inverse of :meth:`to_dict`; unknown keys are an error, missing ones take defaults."""
+        parts: dict[str, type[Any]] = {
+            "grid": GridConfig,
+            "learning": LearningConfig,
+            "sharing": SharingConfig,
+            "attack": AttackConfig,
+        }
+        known = {f.name for f in fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ConfigError(sorted(unknown)[0], "unknown configuration key")
+        kwargs: dict[str, Any] = {}
+        for name, value in data.items():
+            if name in parts:
+                part = parts[name]
+                sub_known = {f.name for f in fields(part)}
+                bad = set(value) - sub_known
+                if bad:
+                    raise ConfigError(f"{name}.{sorted(bad)[0]}", "unknown configuration key")
+                kwargs[name] = part(**value)
+            else:
+                kwargs[name] = value
+        return cls(**kwargs)
+
+    def with_seed(self, seed: int) -> RunConfig:
+        """The same configuration with another root seed."""
+        return replace(self, seed=seed)
+
+
+# The paper's three scales (section V): grid, agents, obstacles; one freeway each.
+SCALE_GRIDS: dict[str, dict[str, int]] = {
+    "small": {"height": 5, "width": 5, "agents": 5, "obstacles": 1},
+    "medium": {"height": 10, "width": 10, "agents": 10, "obstacles": 3},
+    "large": {"height": 30, "width": 30, "agents": 20, "obstacles": 5},
+}
+
+
+def scale_grid(scale: str, **overrides: Any) -> GridConfig:
+    """A :class:`GridConfig` for a paper scale, with explicit sizes overriding the preset."""
+    if scale not in SCALE_GRIDS:
+        raise ConfigError("scale", f"must be one of {', '.join(SCALES)}, got {scale!r}")
+    values: dict[str, Any] = dict(SCALE_GRIDS[scale])
+    values.update({k: v for k, v in overrides.items() if v is not None})
+    return GridConfig(**values)

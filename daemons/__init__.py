@@ -1,0 +1,1 @@
+"""Zenoh daemons: the environment and agent processes of a swarm (issue: the swarm)."""
