@@ -36,7 +36,10 @@ def _check_int(value: object, name: str, low: int, high: int | None = None) -> N
 
 def _check_real(value: object, name: str, low: float, high: float, *, low_open: bool = False) -> None:
     bracket = "(" if low_open else "["
-    allowed = f"a number in {bracket}{low}, {high}]"
+    if math.isinf(high):
+        allowed = f"a number {'>' if low_open else '>='} {low:g}"
+    else:
+        allowed = f"a number in {bracket}{low:g}, {high:g}]"
     _check(isinstance(value, int | float) and not isinstance(value, bool), name, f"must be {allowed}")
     assert isinstance(value, int | float)
     ok = math.isfinite(value) and (value > low if low_open else value >= low) and value <= high
@@ -176,11 +179,11 @@ class SharingConfig:
         )
         _check_int(self.tau, "tau", 0)
         _check_int(self.tau_max, "tau_max", self.tau)
-        _check_real(self.kappa, "kappa", 0.0, 1e6)
+        _check_real(self.kappa, "kappa", 0.0, math.inf)
         _check_int(self.ask_budget, "ask_budget", 1)
         _check_int(self.give_budget, "give_budget", 1)
         _check_real(self.weight, "weight", 0.0, 1.0)
-        _check_real(self.epsilon, "epsilon", 0.0, 1e6, low_open=True)
+        _check_real(self.epsilon, "epsilon", 0.0, math.inf, low_open=True)
         _check_int(self.grr_domain, "grr_domain", 1)
 
 

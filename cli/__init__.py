@@ -1,0 +1,1 @@
+"""The ``brnes`` command line (Typer)."""

@@ -1,0 +1,76 @@
+"""Terminal output of the CLI: Rich on a terminal, plain lines otherwise."""
+
+from __future__ import annotations
+
+import sys
+from collections import deque
+from types import TracebackType
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from brnes.metrics import EpisodeMetrics
+
+console = Console(stderr=True)
+"""Progress and messages go to stderr, so stdout stays clean for piping."""
+out = Console()
+
+
+def error(message: str) -> None:
+    """One red line on stderr."""
+    console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+
+
+class EpisodeProgress:
+    """Live progress over episodes with the recent SG and reward of honest agents."""
+
+    def __init__(self, total: int, title: str, window: int = 20) -> None:
+        self.total = total
+        self.title = title
+        self._sg: deque[float] = deque(maxlen=window)
+        self._reward: deque[float] = deque(maxlen=window)
+        self._done = 0
+        self._live = console.is_terminal
+        self._every = max(1, total // 10)
+        self._progress = Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("SG [cyan]{task.fields[sg]:>7.1f}"),
+            TextColumn("reward [green]{task.fields[reward]:>6.2f}"),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            console=console,
+            disable=not self._live,
+        )
+        self._task = self._progress.add_task(title, total=total, sg=float("nan"), reward=float("nan"))
+
+    def __enter__(self) -> EpisodeProgress:
+        self._progress.__enter__()
+        return self
+
+    def __exit__(self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None) -> None:
+        self._progress.__exit__(et, ev, tb)
+
+    def update(self, m: EpisodeMetrics) -> None:
+        """Fold in one finished episode."""
+        self._sg.append(m.honest_mean(m.steps.astype(float)))
+        self._reward.append(m.honest_mean(m.reward))
+        self._done += 1
+        sg = sum(self._sg) / len(self._sg)
+        reward = sum(self._reward) / len(self._reward)
+        if self._live:
+            self._progress.update(self._task, advance=1, sg=sg, reward=reward)
+        elif self._done % self._every == 0 or self._done == self.total:
+            print(f"{self.title}: episode {self._done}/{self.total}  SG {sg:.1f}  reward {reward:.2f}", file=sys.stderr, flush=True)
+
+
+def summary_table(title: str, rows: list[tuple[str, str]]) -> Table:
+    """A two-column table of figures."""
+    table = Table(title=title, show_header=False, title_justify="left")
+    table.add_column("figure", style="bold")
+    table.add_column("value", justify="right")
+    for k, v in rows:
+        table.add_row(k, v)
+    return table

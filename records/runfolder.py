@@ -1,0 +1,216 @@
+"""The run folder: everything needed to rebuild any table or figure of a run later.
+
+Layout::
+
+    config.json     resolved config, seed, command line, package versions, start time
+    episodes.csv    one row per episode and agent (brnes.metrics.EPISODE_COLUMNS), appended
+                    and flushed as each episode ends
+    qtables.npz     final Q-tables (N, S, 4), visit counts, budgets, roles
+    heatmaps.npz    final visit counts per agent as (N, H, W) grids
+    summary.json    status ("running", "complete", "interrupted" or "failed"), TG, steps
+
+A folder is complete only when ``summary.json`` says ``"status": "complete"``: it is
+written last, and every file is written to a temporary name and renamed into place, so a
+crash never leaves a truncated file under a final name.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import json
+import os
+import platform
+import tempfile
+from collections.abc import Iterable
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from brnes.config import RunConfig
+from brnes.errors import BrnesError
+from brnes.metrics import EPISODE_COLUMNS, EpisodeMetrics, RunTotals
+
+STATUS_RUNNING = "running"
+STATUS_COMPLETE = "complete"
+STATUS_INTERRUPTED = "interrupted"
+STATUS_FAILED = "failed"
+
+
+class RunFolderError(BrnesError):
+    """The run folder cannot be created, written or read."""
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_json(path: Path, obj: Any) -> None:
+    """Write ``obj`` as indented JSON, atomically."""
+    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
+
+
+def atomic_savez(path: Path, **arrays: np.ndarray) -> None:
+    """``numpy.savez_compressed`` to ``path``, atomically."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".npz", dir=path.parent)
+    os.close(fd)
+    try:
+        np.savez_compressed(tmp, **arrays)  # type: ignore[arg-type]
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of Python and of the packages a result depends on."""
+    out = {"python": platform.python_version(), "platform": platform.platform()}
+    for name in ("brnes", "numpy", "numba", "eclipse-zenoh", "msgpack", "typer", "rich"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+
+
+class RunFolder:
+    """Writes one run's folder; open it with :meth:`create`, close it with :meth:`finish`."""
+
+    def __init__(self, path: Path, csv_file: TextIO) -> None:
+        self.path = path
+        self._csv_file = csv_file
+        self._writer = csv.DictWriter(csv_file, fieldnames=list(EPISODE_COLUMNS))
+
+    @classmethod
+    def create(cls, path: Path, config: RunConfig, command: list[str], extra: dict[str, Any] | None = None) -> RunFolder:
+        """Create the folder (it must not hold a run already) and write ``config.json``.
+
+        Fails at once, before any learning, when the folder cannot be written.
+        """
+        path = Path(path)
+        if (path / "config.json").exists():
+            raise RunFolderError(f"--out: {path} already holds a run; choose another folder")
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+            probe = path / ".write-probe"
+            probe.write_bytes(b"0" * 4096)
+            probe.unlink()
+        except OSError as e:
+            raise RunFolderError(f"--out: cannot write to {path}: {e.strerror or e}") from e
+        meta: dict[str, Any] = {
+            "config": config.to_dict(),
+            "seed": config.seed,
+            "command": command,
+            "versions": package_versions(),
+            "started": _now(),
+        }
+        if extra:
+            meta.update(extra)
+        atomic_write_json(path / "config.json", meta)
+        atomic_write_json(path / "summary.json", {"status": STATUS_RUNNING, "started": meta["started"]})
+        f = (path / "episodes.csv").open("w", newline="")
+        folder = cls(path, f)
+        folder._writer.writeheader()
+        f.flush()
+        return folder
+
+    def append(self, metrics: Iterable[EpisodeMetrics]) -> None:
+        """Append episodes to ``episodes.csv`` and flush, so a crash keeps them."""
+        for m in metrics:
+            self._writer.writerows(m.rows())
+        self._csv_file.flush()
+
+    def finish(
+        self,
+        *,
+        status: str,
+        totals: RunTotals,
+        q: np.ndarray,
+        visits: np.ndarray,
+        ask_budget: np.ndarray,
+        give_budget: np.ndarray,
+        roles: list[str],
+        grid_shape: tuple[int, int],
+        extra: dict[str, Any] | None = None,
+    ) -> None:
+        """Write the final tables, heatmaps and the summary (last, so it marks completion)."""
+        self._csv_file.close()
+        h, w = grid_shape
+        atomic_savez(
+            self.path / "qtables.npz",
+            q=q,
+            visits=visits,
+            ask_budget=ask_budget,
+            give_budget=give_budget,
+            roles=np.array(roles),
+        )
+        atomic_savez(self.path / "heatmaps.npz", visits=visits.reshape(visits.shape[0], h, w), roles=np.array(roles))
+        summary: dict[str, Any] = {
+            "status": status,
+            "finished": _now(),
+            "episodes": totals.episodes,
+            "tg_seconds": totals.wall_s,
+            "env_steps": totals.env_steps,
+            "agent_steps": totals.agent_steps,
+            "roles": roles,
+        }
+        if extra:
+            summary.update(extra)
+        atomic_write_json(self.path / "summary.json", summary)
+
+
+@dataclass
+class RunRecord:
+    """A run folder read back."""
+
+    path: Path
+    meta: dict[str, Any]
+    summary: dict[str, Any]
+    episodes: list[dict[str, str]]
+
+    @property
+    def config(self) -> RunConfig:
+        """The run's resolved config."""
+        return RunConfig.from_dict(self.meta["config"])
+
+    @property
+    def complete(self) -> bool:
+        """Whether the run finished normally."""
+        return self.summary.get("status") == STATUS_COMPLETE
+
+    def qtables(self) -> dict[str, np.ndarray]:
+        """Contents of ``qtables.npz``."""
+        with np.load(self.path / "qtables.npz") as z:
+            return {k: z[k] for k in z.files}
+
+
+def read_run(path: Path) -> RunRecord:
+    """Read a run folder; clear errors for anything missing or malformed."""
+    path = Path(path)
+    try:
+        meta = json.loads((path / "config.json").read_text())
+        summary = json.loads((path / "summary.json").read_text())
+        with (path / "episodes.csv").open(newline="") as f:
+            rows = list(csv.DictReader(f))
+    except FileNotFoundError as e:
+        raise RunFolderError(f"{path}: not a run folder ({Path(e.filename).name} missing)") from e
+    except json.JSONDecodeError as e:
+        raise RunFolderError(f"{path}: malformed JSON ({e})") from e
+    return RunRecord(path=path, meta=meta, summary=summary, episodes=rows)
