@@ -174,7 +174,7 @@ def run_steps(
                     merge_advice(q[i, positions[i]], sums[i], counts[i], sp)
                     m_int[i, M_RECEIVED] += counts[i]
                     m_int[i, M_ADOPTED] += 1
-                give_budget[i] -= given[i]
+                give_budget[i] = max(0, give_budget[i] - given[i])
                 m_int[i, M_GIVEN] += given[i]
 
         # 3. act
@@ -233,47 +233,75 @@ class Simulator:
         self.env = GridWorld(g, *env_generators(config.seed))
         self.episode = 0
         self.totals = RunTotals()
+        self._explore = 0.0
+        self._m_int = np.zeros((n, M_INT_COLUMNS), dtype=np.int64)
+        self._m_float = np.zeros((n, 2))
+        self._t0 = 0.0
 
-    def run_episode(self) -> EpisodeMetrics:
-        """Learn for one episode and return its metrics."""
-        t0 = time.perf_counter()
+    def begin_episode(self) -> None:
+        """Reset the grid for the next episode and zero its metrics."""
+        n = self.config.grid.agents
+        self.env.reset()
+        self._explore = qlearning.exploration(self.config.learning, self.episode)
+        self._m_int = np.zeros((n, M_INT_COLUMNS), dtype=np.int64)
+        self._m_float = np.zeros((n, 2))
+        self._t0 = time.perf_counter()
+
+    @property
+    def episode_over(self) -> bool:
+        """Every agent done, or the step cap reached."""
+        return self.env.episode_over
+
+    def advance(self, max_steps: int) -> int:
+        """Run up to ``max_steps`` steps of the current episode; return how many ran."""
         cfg = self.config
-        n = cfg.grid.agents
         env, st, gs = self.env, self.state, self.env.state
-        env.reset()
-        explore = qlearning.exploration(cfg.learning, self.episode)
-        m_int = np.zeros((n, M_INT_COLUMNS), dtype=np.int64)
-        m_float = np.zeros((n, 2))
-        cap = cfg.grid.max_steps
-        while env.steps < cap and not gs.done.all():
+        total = 0
+        while total < max_steps and not env.episode_over:
             agent_u, agent_row = self._streams.block()
             obstacle_u, obstacle_row = env.obstacle_stream.block()
-            room = min(agent_u.shape[1] - agent_row, obstacle_u.shape[0] - obstacle_row, cap - env.steps)
+            room = min(
+                agent_u.shape[1] - agent_row, obstacle_u.shape[0] - obstacle_row, cfg.grid.max_steps - env.steps, max_steps - total
+            )
             ran = run_steps(
                 st.q, st.visits, st.ask_budget, st.give_budget, self.byzantine, self.liar,
                 gs.positions, gs.done, env.next_cell, env.off_grid, gs.obstacle_mask,
                 gs.freeway_cells, gs.freeway_used, env.params, cfg.grid.obstacles,
                 agent_u, agent_row, obstacle_u, obstacle_row, room,
-                explore, cfg.learning.alpha, cfg.learning.gamma, self.params, self.layout.slot_width,
-                m_int, m_float,
+                self._explore, cfg.learning.alpha, cfg.learning.gamma, self.params, self.layout.slot_width,
+                self._m_int, self._m_float,
             )  # fmt: skip
             self._streams.advance(ran)
             env.obstacle_stream.advance(ran)
             env.steps += ran
+            total += ran
+            if ran < room:  # everyone reached the goal
+                break
+        return total
+
+    def end_episode(self) -> EpisodeMetrics:
+        """Close the current episode and return its metrics."""
         m = EpisodeMetrics.empty(self.episode, self.roles)
-        m.steps[:] = m_int[:, M_STEPS]
-        m.dq_changed[:] = m_int[:, M_DQ_CHANGED]
-        m.advice_asked[:] = m_int[:, M_ASKED]
-        m.advice_given[:] = m_int[:, M_GIVEN]
-        m.advice_received[:] = m_int[:, M_RECEIVED]
-        m.advice_adopted[:] = m_int[:, M_ADOPTED]
-        m.reward[:] = m_float[:, M_REWARD]
-        m.dq_sum[:] = m_float[:, M_DQ_SUM]
-        m.episode_steps = env.steps
-        m.wall_s = time.perf_counter() - t0
+        mi, mf = self._m_int, self._m_float
+        m.steps[:] = mi[:, M_STEPS]
+        m.dq_changed[:] = mi[:, M_DQ_CHANGED]
+        m.advice_asked[:] = mi[:, M_ASKED]
+        m.advice_given[:] = mi[:, M_GIVEN]
+        m.advice_received[:] = mi[:, M_RECEIVED]
+        m.advice_adopted[:] = mi[:, M_ADOPTED]
+        m.reward[:] = mf[:, M_REWARD]
+        m.dq_sum[:] = mf[:, M_DQ_SUM]
+        m.episode_steps = self.env.steps
+        m.wall_s = time.perf_counter() - self._t0
         self.episode += 1
         self.totals.add(m)
         return m
+
+    def run_episode(self) -> EpisodeMetrics:
+        """Learn for one episode and return its metrics."""
+        self.begin_episode()
+        self.advance(self.config.grid.max_steps)
+        return self.end_episode()
 
     def episodes(self, count: int) -> Iterator[EpisodeMetrics]:
         """Run ``count`` more episodes, yielding each one's metrics as it ends."""

@@ -64,7 +64,10 @@ def sim(
 def main(argv: list[str] | None = None) -> None:
     """Console entry point: errors become one red line on stderr and a non-zero exit, never a traceback."""
     try:
-        app(args=argv, prog_name="brnes", standalone_mode=False)
+        # Outside standalone mode Typer returns the code of a ``typer.Exit`` instead of exiting.
+        code = app(args=argv, prog_name="brnes", standalone_mode=False)
+        if isinstance(code, int) and code:
+            sys.exit(code)
     except (OptionError, BrnesError) as e:
         display.error(str(e))
         sys.exit(1)

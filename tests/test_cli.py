@@ -1,0 +1,146 @@
+"""``brnes sim`` as users run it: a real process, real files."""
+
+from __future__ import annotations
+
+import csv
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from brnes.config import RunConfig
+from brnes.metrics import EPISODE_COLUMNS
+from brnes.records.runfolder import read_run
+from brnes.simulator import Simulator
+
+BRNES = [sys.executable, "-m", "brnes.cli.app"]
+
+
+def brnes(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*BRNES, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout)
+
+
+def test_sim_writes_a_complete_run_folder(tmp_path):
+    r = brnes("sim", "--scale", "small", "--framework", "brnes", "--attackers", "0.4", "--episodes", "30", "--seed", "7", "--out", "run", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    run = read_run(tmp_path / "run")
+    assert run.complete
+    assert run.meta["seed"] == 7 and run.meta["command"][-2:] == ["--out", "run"]
+    assert {"numpy", "numba", "python", "brnes"} <= set(run.meta["versions"])
+    cfg = run.config
+    assert (cfg.grid.height, cfg.grid.agents, cfg.attack.fraction, cfg.episodes) == (5, 5, 0.4, 30)
+    assert list(run.episodes[0]) == list(EPISODE_COLUMNS)
+    assert len(run.episodes) == 30 * 5
+    q = run.qtables()
+    assert q["q"].shape == (5, 25, 4) and q["roles"].tolist().count("byzantine-paper") == 2
+    with np.load(tmp_path / "run" / "heatmaps.npz") as h:
+        assert h["visits"].shape == (5, 5, 5) and h["visits"].sum() == q["visits"].sum() > 0
+    assert run.summary["episodes"] == 30 and run.summary["env_steps"] > 0 and run.summary["tg_seconds"] > 0
+    assert "TG (s)" in r.stdout
+
+
+def test_a_run_folder_is_enough_to_reproduce_the_run(tmp_path):
+    r = brnes("sim", "--scale", "small", "--framework", "darl", "--attackers", "0.2", "--episodes", "25", "--seed", "11", "--out", "run", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    run = read_run(tmp_path / "run")
+    sim = Simulator(RunConfig.from_dict(run.meta["config"]))
+    again = [row for m in sim.run() for row in m.rows()]
+    assert [(int(r["steps"]), float(r["reward"]), int(r["advice_given"])) for r in run.episodes] == [
+        (r["steps"], r["reward"], r["advice_given"]) for r in again
+    ]
+    assert np.array_equal(run.qtables()["q"], sim.state.q)
+
+
+def test_seed_is_drawn_and_printed_when_absent(tmp_path):
+    r = brnes("sim", "--episodes", "3", "--out", "run", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    seed = read_run(tmp_path / "run").meta["seed"]
+    assert f"--seed {seed}" in r.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "option"),
+    [
+        (["--episodes", "-5"], "--episodes"),
+        (["--attackers", "1.5"], "--attackers"),
+        (["--attackers", "-0.1"], "--attackers"),
+        (["--obstacles", "30"], "--obstacles"),
+        (["--height", "2", "--width", "2"], "--obstacles"),
+        (["--framework", "nope"], "--framework"),
+        (["--weight", "1.2"], "--weight"),
+        (["--epsilon", "0"], "--epsilon"),
+        (["--epsilon", "-1"], "--epsilon"),
+        (["--attack", "nope"], "--attack"),
+        (["--scale", "huge"], "--scale"),
+        (["--episodes", "many"], "--episodes"),
+    ],
+)
+def test_bad_input_is_one_clear_line_and_no_folder(tmp_path, args, option):
+    r = brnes("sim", *args, "--out", "run", cwd=tmp_path)
+    assert r.returncode != 0
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, r.stderr
+    assert option in lines[0] and "Traceback" not in r.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_allowed_values_are_named(tmp_path):
+    assert "brnes, adhoctd, darl, independent" in brnes("sim", "--framework", "x", cwd=tmp_path).stderr
+    assert "[0, 1]" in brnes("sim", "--attackers", "2", cwd=tmp_path).stderr
+    assert "> 0" in brnes("sim", "--epsilon", "0", cwd=tmp_path).stderr
+
+
+def test_an_existing_run_is_never_overwritten(tmp_path):
+    assert brnes("sim", "--episodes", "2", "--seed", "1", "--out", "run", cwd=tmp_path).returncode == 0
+    before = (tmp_path / "run" / "episodes.csv").read_bytes()
+    r = brnes("sim", "--episodes", "2", "--seed", "2", "--out", "run", cwd=tmp_path)
+    assert r.returncode == 1 and "already holds a run" in r.stderr
+    assert (tmp_path / "run" / "episodes.csv").read_bytes() == before
+
+
+def test_unwritable_out_fails_at_start(tmp_path):
+    (tmp_path / "a-file").write_text("not a folder")
+    r = brnes("sim", "--episodes", "2", "--out", str(tmp_path / "a-file" / "run"), cwd=tmp_path)
+    assert r.returncode == 1 and "cannot write" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_ctrl_c_keeps_what_was_learned(tmp_path):
+    proc = subprocess.Popen(
+        [*BRNES, "sim", "--scale", "large", "--episodes", "100000", "--seed", "3", "--out", "run"],
+        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    csv_path = tmp_path / "run" / "episodes.csv"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and (not csv_path.exists() or csv_path.read_text().count("\n") < 3 * 20):
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    run = read_run(tmp_path / "run")
+    assert run.summary["status"] == "interrupted" and not run.complete
+    episodes = {int(r["episode"]) for r in run.episodes}
+    assert len(episodes) == run.summary["episodes"] >= 2
+    with (tmp_path / "run" / "episodes.csv").open() as f:
+        assert all(len(row) == len(EPISODE_COLUMNS) for row in csv.reader(f))
+    assert run.qtables()["q"].shape == (20, 900, 4)
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["status"] == "interrupted"
+
+
+def test_version_and_help(tmp_path):
+    assert brnes("--version", cwd=tmp_path).stdout.startswith("brnes ")
+    help_text = brnes("sim", "--help", cwd=tmp_path).stdout
+    for option in ("--scale", "--height", "--width", "--agents", "--obstacles", "--framework", "--attackers", "--attack",
+                   "--epsilon", "--weight", "--episodes", "--seed", "--out"):  # fmt: skip
+        assert option in help_text
+
+
+def test_the_core_imports_no_network_terminal_or_cli_code():
+    code = "import sys, brnes, brnes.simulator, brnes.pettingzoo_env; print(sorted(m for m in ('zenoh', 'typer', 'rich', 'msgpack') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "[]"
