@@ -260,9 +260,7 @@ class Simulator:
         while total < max_steps and not env.episode_over:
             agent_u, agent_row = self._streams.block()
             obstacle_u, obstacle_row = env.obstacle_stream.block()
-            room = min(
-                agent_u.shape[1] - agent_row, obstacle_u.shape[0] - obstacle_row, cfg.grid.max_steps - env.steps, max_steps - total
-            )
+            room = min(agent_u.shape[1] - agent_row, obstacle_u.shape[0] - obstacle_row, cfg.grid.max_steps - env.steps, max_steps - total)
             ran = run_steps(
                 st.q, st.visits, st.ask_budget, st.give_budget, self.byzantine, self.liar,
                 gs.positions, gs.done, env.next_cell, env.off_grid, gs.obstacle_mask,

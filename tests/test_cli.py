@@ -26,7 +26,22 @@ def brnes(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedPr
 
 
 def test_sim_writes_a_complete_run_folder(tmp_path):
-    r = brnes("sim", "--scale", "small", "--framework", "brnes", "--attackers", "0.4", "--episodes", "30", "--seed", "7", "--out", "run", cwd=tmp_path)
+    r = brnes(
+        "sim",
+        "--scale",
+        "small",
+        "--framework",
+        "brnes",
+        "--attackers",
+        "0.4",
+        "--episodes",
+        "30",
+        "--seed",
+        "7",
+        "--out",
+        "run",
+        cwd=tmp_path,
+    )
     assert r.returncode == 0, r.stderr
     run = read_run(tmp_path / "run")
     assert run.complete
@@ -45,7 +60,22 @@ def test_sim_writes_a_complete_run_folder(tmp_path):
 
 
 def test_a_run_folder_is_enough_to_reproduce_the_run(tmp_path):
-    r = brnes("sim", "--scale", "small", "--framework", "darl", "--attackers", "0.2", "--episodes", "25", "--seed", "11", "--out", "run", cwd=tmp_path)
+    r = brnes(
+        "sim",
+        "--scale",
+        "small",
+        "--framework",
+        "darl",
+        "--attackers",
+        "0.2",
+        "--episodes",
+        "25",
+        "--seed",
+        "11",
+        "--out",
+        "run",
+        cwd=tmp_path,
+    )
     assert r.returncode == 0, r.stderr
     run = read_run(tmp_path / "run")
     sim = Simulator(RunConfig.from_dict(run.meta["config"]))
@@ -141,6 +171,9 @@ def test_version_and_help(tmp_path):
 
 
 def test_the_core_imports_no_network_terminal_or_cli_code():
-    code = "import sys, brnes, brnes.simulator, brnes.pettingzoo_env; print(sorted(m for m in ('zenoh', 'typer', 'rich', 'msgpack') if m in sys.modules))"
+    code = (
+        "import sys, brnes, brnes.simulator, brnes.pettingzoo_env;"
+        "print(sorted(m for m in ('zenoh', 'typer', 'rich', 'msgpack') if m in sys.modules))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[]"

@@ -9,7 +9,15 @@ from brnes.errors import ConfigError
 def test_defaults_are_the_papers_table_ii():
     lc, sc, g = LearningConfig(), SharingConfig(), GridConfig()
     assert (lc.alpha, lc.explore, lc.gamma) == (0.1, 0.08, 0.8)
-    assert (sc.ask_budget, sc.give_budget, sc.weight, sc.tau, sc.tau_max, sc.kappa, sc.epsilon) == (100_000, 10_000, 0.85, 100, 100_000, 0.1, 1.0)
+    assert (sc.ask_budget, sc.give_budget, sc.weight, sc.tau, sc.tau_max, sc.kappa, sc.epsilon) == (
+        100_000,
+        10_000,
+        0.85,
+        100,
+        100_000,
+        0.1,
+        1.0,
+    )
     assert (g.reward_goal, g.reward_freeway, g.penalty_obstacle, g.penalty_wall) == (10.0, 0.5, -1.5, -0.5)
 
 
@@ -59,7 +67,14 @@ def test_objects_must_be_fewer_than_cells():
 
 
 def test_attacker_count_is_the_authors_ceil_without_float_error():
-    assert [AttackConfig(fraction=f).count(n) for f, n in [(0.2, 5), (0.4, 5), (0.3, 10), (0.4, 10), (0.3, 20), (0.4, 20)]] == [1, 2, 3, 4, 6, 8]
+    assert [AttackConfig(fraction=f).count(n) for f, n in [(0.2, 5), (0.4, 5), (0.3, 10), (0.4, 10), (0.3, 20), (0.4, 20)]] == [
+        1,
+        2,
+        3,
+        4,
+        6,
+        8,
+    ]
     assert AttackConfig(fraction=0.0).count(10) == 0
     assert AttackConfig(fraction=1.0).count(7) == 7
 

@@ -2,10 +2,10 @@ import pytest
 
 pytest.importorskip("pettingzoo")
 
-from pettingzoo.test import parallel_api_test, parallel_seed_test  # noqa: E402
+from pettingzoo.test import parallel_api_test, parallel_seed_test
 
-from brnes.config import scale_grid  # noqa: E402
-from brnes.pettingzoo_env import BrnesGridEnv  # noqa: E402
+from brnes.config import scale_grid
+from brnes.pettingzoo_env import BrnesGridEnv
 
 
 @pytest.mark.parametrize("scale", ["small", "medium"])
