@@ -1,0 +1,220 @@
+"""One agent's learning state and its side of every step, for a process that holds one agent.
+
+The simulator steps every agent at once in a compiled loop; a swarm agent daemon holds a
+single :class:`Learner` and drives it from network messages. Both call the same kernels
+(:mod:`brnes.sharing`, :mod:`brnes.qlearning`) and read the same per-agent uniform stream,
+and the Learner keeps the synchronous semantics of ``docs/semantics.md`` on its own:
+
+* it answers every request of a step from its tables as they stood when the step began
+  (the one row it may change by merging advice is kept as it was for answering);
+* it settles its giving budget only when the next step begins;
+* it learns from step ``t`` when the environment reports that step's outcome.
+
+A step, as a daemon drives it: :meth:`observe` (returns whether to ask), :meth:`answer`
+for each request received, :meth:`merge` of the answers received, :meth:`act`, then
+:meth:`learn` with the outcome.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from brnes import qlearning
+from brnes.config import RunConfig
+from brnes.draws import ACTION_UNIFORM, EXPLORE_COIN, DrawLayout
+from brnes.seeding import UniformStream, agent_generators
+from brnes.sharing import SharingParams, advise, in_zone, merge_advice, wants_advice
+from brnes.simulator import choose_byzantine, make_mechanism
+
+
+@dataclass
+class LearnerMetrics:
+    """One agent's figures for the current episode (the columns of ``episodes.csv``)."""
+
+    steps: int = 0
+    reward: float = 0.0
+    dq_sum: float = 0.0
+    dq_changed: int = 0
+    advice_asked: int = 0
+    advice_given: int = 0
+    advice_received: int = 0
+    advice_adopted: int = 0
+    extra: dict[str, float] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain dict (for the wire and for checkpoints)."""
+        return {
+            "steps": self.steps,
+            "reward": self.reward,
+            "dq_sum": self.dq_sum,
+            "dq_changed": self.dq_changed,
+            "advice_asked": self.advice_asked,
+            "advice_given": self.advice_given,
+            "advice_received": self.advice_received,
+            "advice_adopted": self.advice_adopted,
+        }
+
+
+class Learner:
+    """Agent ``agent`` of a run: Q-table, visit counts, budgets, its stream, its step."""
+
+    def __init__(self, config: RunConfig, agent: int, *, byzantine: bool | None = None, liar: bool | None = None) -> None:
+        g = config.grid
+        if not 0 <= agent < g.agents:
+            raise ValueError(f"agent id {agent} is outside 0..{g.agents - 1}")
+        self.config = config
+        self.agent = agent
+        byz = choose_byzantine(config)
+        self.byzantine = bool(byz[agent]) if byzantine is None else byzantine
+        self.liar = (self.byzantine and config.attack.strategy == "liar") if liar is None else liar
+        self.role = ("byzantine-" + config.attack.strategy) if self.byzantine else "honest"
+        mechanism = make_mechanism(config)
+        self.params = SharingParams.of(config, getattr(mechanism, "keep_probability", 1.0))
+        self.layout = DrawLayout(agents=g.agents, n=qlearning.N_ACTIONS)
+        init_rng, step_rng = agent_generators(config.seed, agent)
+        self.q = qlearning.initial_q(config.learning, g.cells, init_rng)
+        self.visits = np.zeros(g.cells, dtype=np.int64)
+        self.ask_budget = int(config.sharing.ask_budget)
+        self.give_budget = int(config.sharing.give_budget)
+        self.stream = UniformStream(step_rng, self.layout.width)
+        self.episode = -1
+        self.step = -1
+        self.cell = 0
+        self.done = False
+        self.metrics = LearnerMetrics()
+        self._explore = 0.0
+        self._u = np.zeros(self.layout.width)
+        self._round_row = np.zeros(qlearning.N_ACTIONS)
+        self._before = np.zeros(qlearning.N_ACTIONS)
+        self._given_now = 0
+        self._action = -1
+        self._asking = False
+
+    # -- episode ---------------------------------------------------------------------
+
+    def begin_episode(self, episode: int) -> None:
+        """Start ``episode``: fresh episode metrics, that episode's exploration."""
+        self.settle()
+        self.episode = episode
+        self.step = -1
+        self.done = False
+        self._action = -1
+        self.metrics = LearnerMetrics()
+        self._explore = qlearning.exploration(self.config.learning, episode)
+
+    def settle(self) -> None:
+        """Pay for the answers given in the step that ended (floored at 0)."""
+        self.give_budget = max(0, self.give_budget - self._given_now)
+        self._given_now = 0
+
+    # -- one step ----------------------------------------------------------------------
+
+    def observe(self, step: int, cell: int, done: bool) -> bool:
+        """Begin ``step`` at ``cell``; return whether to ask for advice (spending a unit of budget).
+
+        Draws this step's row of uniforms whether or not the agent is done, as every agent
+        does every step, so its stream stays aligned with the simulator's.
+        """
+        self.settle()
+        self.step = step
+        self.cell = int(cell)
+        self.done = bool(done)
+        self._u = self.stream.row()
+        self._action = -1
+        self._asking = False
+        self._round_row[:] = self.q[self.cell]
+        if self.done:
+            return False
+        self.visits[self.cell] += 1
+        self._before[:] = self.q[self.cell]
+        if self.params.shares and wants_advice(int(self.visits[self.cell]), float(self.ask_budget), self.params):
+            self.ask_budget -= 1
+            self._asking = True
+        return self._asking
+
+    def wants_to_ask(self, peer_cell: int) -> bool:
+        """Whether a peer at ``peer_cell`` lies in this step's neighbour zone (everyone, for the baselines)."""
+        return not self.params.zone or bool(in_zone(self.cell, int(peer_cell), self.params.width, self.params.radius))
+
+    @property
+    def request(self) -> tuple[int, int]:
+        """``(state, visits)`` this agent asks about in the current step."""
+        return self.cell, int(self.visits[self.cell])
+
+    def answer(self, advisee: int, state: int, advisee_visits: int) -> np.ndarray | None:
+        """The answer to ``advisee``'s request about ``state`` in the current step, or ``None``.
+
+        Answers from the tables as they stood when the step began; noise comes from this
+        step's slot for ``advisee``.
+        """
+        if not 0 <= advisee < self.config.grid.agents or not 0 <= state < self.q.shape[0]:
+            return None
+        row = self._round_row if state == self.cell else self.q[state]
+        out = np.zeros(qlearning.N_ACTIONS)
+        lo = self.layout.slot_start(advisee)
+        slot = self._u[lo : lo + self.layout.slot_width]
+        gave = advise(row, int(self.visits[state]), int(advisee_visits), float(self.give_budget),
+                      self.byzantine, self.liar, slot, self.params, out)  # fmt: skip
+        if not gave:
+            return None
+        self._given_now += 1
+        self.metrics.advice_given += 1
+        return out
+
+    def merge(self, asked: int, answers: dict[int, np.ndarray]) -> None:
+        """Merge the answers of this step (advisor id -> row); ``asked`` is how many were asked."""
+        self.metrics.advice_asked += asked
+        if not answers:
+            return
+        total = np.zeros(qlearning.N_ACTIONS)
+        for advisor in sorted(answers):  # the simulator's order: the float sums agree bit for bit
+            total += answers[advisor]
+        merge_advice(self.q[self.cell], total, len(answers), self.params)
+        self.metrics.advice_received += len(answers)
+        self.metrics.advice_adopted += 1
+
+    def act(self) -> int:
+        """This step's epsilon-greedy action (``-1`` when done)."""
+        if self.done:
+            return -1
+        self._action = int(qlearning.choose_action(self.q[self.cell], self._u[EXPLORE_COIN], self._u[ACTION_UNIFORM], self._explore))
+        return self._action
+
+    def learn(self, reward: float, next_cell: int, reached: bool) -> None:
+        """Learn from the outcome of this step's action (skip it when the action never counted)."""
+        if self._action < 0:
+            return
+        s = self.cell
+        qlearning.td_update(self.q, s, self._action, float(reward), int(next_cell), bool(reached),
+                            self.config.learning.alpha, self.config.learning.gamma)  # fmt: skip
+        # Add each |dQ| into the running total in action order, as the simulator's loop does,
+        # so the float sums agree bit for bit.
+        for d in np.abs(self.q[s] - self._before).tolist():
+            if d > 0.0:
+                self.metrics.dq_sum += d
+                self.metrics.dq_changed += 1
+        self.metrics.reward += float(reward)
+        self.metrics.steps += 1
+        self._action = -1
+
+    def forfeit(self) -> None:
+        """The action of this step did not count (the deadline passed): nothing to learn."""
+        self._action = -1
+
+    # -- checkpoints -------------------------------------------------------------------
+
+    def checkpoint(self) -> dict[str, Any]:
+        """Everything needed to resume this agent exactly (arrays and plain values)."""
+        self.settle()
+        return {
+            "agent": self.agent,
+            "episode": self.episode,
+            "q": self.q.copy(),
+            "visits": self.visits.copy(),
+            "ask_budget": self.ask_budget,
+            "give_budget": self.give_budget,
+            "stream": self.stream.state(),
+        }

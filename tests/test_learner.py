@@ -1,0 +1,53 @@
+"""The one-agent Learner (what a swarm agent runs) reproduces the simulator exactly."""
+
+import numpy as np
+import pytest
+from conftest import run_config
+
+from brnes.grid import GridWorld
+from brnes.learner import Learner
+from brnes.seeding import env_generators
+from brnes.simulator import Simulator
+
+
+def run_learners(cfg, episodes):
+    """Drive one Learner per agent as the swarm does, in one process, with no network."""
+    world = GridWorld(cfg.grid, *env_generators(cfg.seed))
+    agents = [Learner(cfg, i) for i in range(cfg.grid.agents)]
+    rows = []
+    for episode in range(episodes):
+        for a in agents:
+            a.begin_episode(episode)
+        world.reset()
+        while not world.episode_over:
+            cells, done = world.state.positions.copy(), world.state.done.copy()
+            asking = [a.observe(world.steps, cells[a.agent], done[a.agent]) for a in agents]
+            for a in agents:
+                if not asking[a.agent]:
+                    continue
+                state, visits = a.request
+                targets = [b for b in agents if b is not a and a.wants_to_ask(cells[b.agent])]
+                answers = {b.agent: r for b in reversed(targets) if (r := b.answer(a.agent, state, visits)) is not None}
+                a.merge(len(targets), answers)
+            actions = np.array([a.act() for a in agents])
+            positions, rewards, reached = world.step(actions)
+            for a in agents:
+                a.learn(rewards[a.agent], positions[a.agent], reached[a.agent])
+        rows.append(
+            [(a.metrics.steps, a.metrics.reward, a.metrics.dq_sum, a.metrics.advice_given, a.metrics.advice_received) for a in agents]
+        )
+    return rows, np.stack([a.q for a in agents])
+
+
+@pytest.mark.parametrize(("framework", "strategy"), [("brnes", "paper"), ("brnes", "liar"), ("adhoctd", "paper"), ("darl", "liar")])
+def test_learners_equal_the_simulator(framework, strategy):
+    cfg = run_config("small", framework, 0.4, strategy, episodes=150, seed=3)
+    sim = Simulator(cfg)
+    expected = [
+        [(int(m.steps[i]), float(m.reward[i]), float(m.dq_sum[i]), int(m.advice_given[i]), int(m.advice_received[i])) for i in range(5)]
+        for m in sim.run()
+    ]
+    rows, q = run_learners(cfg, 150)
+    assert rows == expected
+    assert np.array_equal(q, sim.state.q)
+    assert sum(r[4] for e in rows for r in e) > 0  # advice really flowed
