@@ -177,7 +177,7 @@ class Learner:
         self.metrics.advice_adopted += 1
 
     def act(self) -> int:
-        """This step's epsilon-greedy action (``-1`` when done)."""
+        """Choose the epsilon-greedy action of the current step (``-1`` when done)."""
         if self.done:
             return -1
         self._action = int(qlearning.choose_action(self.q[self.cell], self._u[EXPLORE_COIN], self._u[ACTION_UNIFORM], self._explore))

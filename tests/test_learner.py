@@ -10,6 +10,10 @@ from brnes.seeding import env_generators
 from brnes.simulator import Simulator
 
 
+def figures(m):
+    return (m.steps, m.reward, m.dq_sum, m.advice_given, m.advice_received)
+
+
 def run_learners(cfg, episodes):
     """Drive one Learner per agent as the swarm does, in one process, with no network."""
     world = GridWorld(cfg.grid, *env_generators(cfg.seed))
