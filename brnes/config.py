@@ -89,8 +89,7 @@ class GridConfig:
         _check(
             objects < self.cells,
             "obstacles",
-            f"agents + obstacles + freeways + goal = {objects} must be fewer than the "
-            f"{self.cells} cells of a {self.height}x{self.width} grid",
+            f"agents + obstacles + freeways + goal = {objects} must be fewer than the {self.cells} cells of a {self.height}x{self.width} grid",
         )
         for name in ("reward_goal", "reward_freeway", "penalty_obstacle", "penalty_wall"):
             _check_real(getattr(self, name), name, -1e6, 1e6)

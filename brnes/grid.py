@@ -118,9 +118,7 @@ def grid_step(
 
 
 @kernel
-def place_obstacles(
-    keys: np.ndarray, count: int, goal: int, freeway_cells: np.ndarray, positions: np.ndarray, obstacle_mask: np.ndarray
-) -> None:
+def place_obstacles(keys: np.ndarray, count: int, goal: int, freeway_cells: np.ndarray, positions: np.ndarray, obstacle_mask: np.ndarray) -> None:
     """Re-place ``count`` obstacles on the allowed cells with the smallest ``keys``.
 
     One uniform key per cell gives a uniform random subset; ``keys`` is consumed (written).
@@ -196,9 +194,7 @@ class GridWorld:
     def replace_obstacles(self) -> None:
         """Draw a new obstacle layout from the obstacle stream."""
         st = self.state
-        place_obstacles(
-            self.obstacle_stream.row(), self.config.obstacles, self.params.goal, st.freeway_cells, st.positions, st.obstacle_mask
-        )
+        place_obstacles(self.obstacle_stream.row(), self.config.obstacles, self.params.goal, st.freeway_cells, st.positions, st.obstacle_mask)
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Apply every agent's action at once: ``(positions, rewards, reached)``.

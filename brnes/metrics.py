@@ -49,6 +49,8 @@ class EpisodeMetrics:
     deadline_misses: np.ndarray
     episode_steps: int = 0
     wall_s: float = 0.0
+    members: list[int] | None = None
+    """Agents that took part (``None``: all of them; a swarm may run with some absent)."""
 
     @classmethod
     def empty(cls, episode: int, roles: list[str]) -> EpisodeMetrics:
@@ -80,6 +82,7 @@ class EpisodeMetrics:
     def rows(self) -> list[dict[str, object]]:
         """One dict per agent, keyed by :data:`EPISODE_COLUMNS`."""
         dq = self.dq_mean
+        agents = range(len(self.roles)) if self.members is None else self.members
         return [
             {
                 "episode": self.episode,
@@ -97,7 +100,7 @@ class EpisodeMetrics:
                 "episode_steps": int(self.episode_steps),
                 "wall_s": float(self.wall_s),
             }
-            for i in range(len(self.roles))
+            for i in agents
         ]
 
     def honest_mean(self, values: np.ndarray) -> float:

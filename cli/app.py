@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
+from typing import Annotated
 
 import typer
 
 from brnes import __version__
-from brnes.cli import display
+from brnes.cli import display, net
 from brnes.cli import options as opt
 from brnes.cli.options import OptionError, RunOptions
 from brnes.errors import BrnesError
@@ -53,12 +55,136 @@ def sim(
     """Run every agent in this process (fast), and write a run folder."""
     from brnes.cli.sim import run_sim
 
+    options = _options(scale, height, width, agents, obstacles, framework, attackers, attack, epsilon, weight, episodes)
+    raise typer.Exit(run_sim(options, seed, out))
+
+
+swarm_app = typer.Typer(help="Run a whole swarm on this machine.", no_args_is_help=True)
+app.add_typer(swarm_app, name="swarm")
+TIMING = "Timing options"
+
+
+@app.command()
+def env(
+    scale: opt.Scale = "small",
+    height: opt.Height = None,
+    width: opt.Width = None,
+    agents: opt.Agents = None,
+    obstacles: opt.Obstacles = None,
+    framework: opt.FrameworkOpt = "brnes",
+    attackers: opt.Attackers = 0.0,
+    attack: opt.Attack = "paper",
+    epsilon: opt.Epsilon = 1.0,
+    weight: opt.Weight = 0.85,
+    episodes: opt.Episodes = 1000,
+    seed: opt.Seed = None,
+    out: opt.Out = None,
+    swarm: net.Swarm = "default",
+    connect: net.Connect = None,
+    listen: net.Listen = None,
+    config: net.ZConfig = None,
+    multicast: net.Multicast = False,
+    min_agents: Annotated[
+        int | None, typer.Option("--min-agents", help="Start with this many agents (default: all).", rich_help_panel=TIMING)
+    ] = None,
+    step_timeout: Annotated[float, typer.Option("--step-timeout", help="Per-step deadline, seconds.", rich_help_panel=TIMING)] = 2.0,
+    join_timeout: Annotated[float, typer.Option("--join-timeout", help="How long to wait for agents, seconds.", rich_help_panel=TIMING)] = 120.0,
+) -> None:
+    """Run the environment daemon: it holds the run's config and steps the shared grid."""
+    from brnes.cli.swarm import run_env
+
+    net.setup_daemon_process("env")
+    options = _options(scale, height, width, agents, obstacles, framework, attackers, attack, epsilon, weight, episodes)
+    nopts = net.net_options(swarm, connect, listen or ["tcp/0.0.0.0:7447"], config, multicast)
+    if step_timeout <= 0 or join_timeout <= 0:
+        raise OptionError("--step-timeout and --join-timeout: must be > 0")
+    raise typer.Exit(run_env(options, seed, out, nopts, min_agents=min_agents, step_timeout=step_timeout, join_timeout=join_timeout))
+
+
+@app.command()
+def agent(
+    agent_id: Annotated[int, typer.Option("--id", help="This agent's id, 0..N-1.")],
+    swarm: net.Swarm = "default",
+    connect: net.Connect = None,
+    listen: net.Listen = None,
+    config: net.ZConfig = None,
+    multicast: net.Multicast = False,
+    checkpoint_dir: Annotated[Path | None, typer.Option("--checkpoint-dir", help="Where to write checkpoints at every episode end.")] = None,
+    join_timeout: Annotated[float, typer.Option("--join-timeout", help="How long to look for the environment, seconds.")] = 30.0,
+) -> None:
+    """Run one agent daemon; it learns the run's config from the environment."""
+    from brnes.cli.swarm import run_agent
+
+    net.setup_daemon_process(f"agent-{agent_id}")
+    raise typer.Exit(run_agent(agent_id, net.net_options(swarm, connect, listen, config, multicast), checkpoint_dir, join_timeout))
+
+
+@app.command()
+def router(
+    listen: net.Listen = None,
+    connect: net.Connect = None,
+    config: net.ZConfig = None,
+    multicast: net.Multicast = False,
+) -> None:
+    """Run a Zenoh router, for networks where peers cannot reach each other directly."""
+    from brnes.cli.swarm import run_router
+
+    net.setup_daemon_process("router")
+    raise typer.Exit(run_router(net.net_options("default", connect, listen or ["tcp/0.0.0.0:7447"], config, multicast)))
+
+
+@app.command()
+def watch(
+    swarm: net.Swarm = "default",
+    connect: net.Connect = None,
+    listen: net.Listen = None,
+    config: net.ZConfig = None,
+    multicast: net.Multicast = False,
+    join_timeout: Annotated[float, typer.Option("--join-timeout", help="How long to look for the environment, seconds.")] = 15.0,
+) -> None:
+    """Attach the live view to a running swarm."""
+    from brnes.cli.swarm import run_watch
+
+    raise typer.Exit(run_watch(net.net_options(swarm, connect, listen, config, multicast), join_timeout))
+
+
+@swarm_app.command("up")
+def swarm_up(
+    scale: opt.Scale = "small",
+    height: opt.Height = None,
+    width: opt.Width = None,
+    agents: opt.Agents = None,
+    obstacles: opt.Obstacles = None,
+    framework: opt.FrameworkOpt = "brnes",
+    attackers: opt.Attackers = 0.0,
+    attack: opt.Attack = "paper",
+    epsilon: opt.Epsilon = 1.0,
+    weight: opt.Weight = 0.85,
+    episodes: opt.Episodes = 100,
+    seed: opt.Seed = None,
+    out: opt.Out = None,
+    swarm: net.Swarm = "default",
+    step_timeout: Annotated[float, typer.Option("--step-timeout", help="Per-step deadline, seconds.", rich_help_panel=TIMING)] = 2.0,
+    live: Annotated[bool, typer.Option("--live/--no-live", help="Show the live view.")] = True,
+) -> None:
+    """Spawn the environment and one process per agent on this machine, with a live view."""
+    from brnes.cli.swarm import swarm_up as up
+
+    options = _options(scale, height, width, agents, obstacles, framework, attackers, attack, epsilon, weight, episodes)
+    net.net_options(swarm, None, None, None, False)  # check the swarm name before spawning anything
+    raise typer.Exit(up(options, seed, out, swarm, step_timeout, live))
+
+
+def _options(
+    scale: str, height: int | None, width: int | None, agents: int | None, obstacles: int | None, framework: str,
+    attackers: float, attack: str, epsilon: float, weight: float, episodes: int,
+) -> RunOptions:  # fmt: skip
     options = RunOptions(
         scale=scale, height=height, width=width, agents=agents, obstacles=obstacles, framework=framework,
         attackers=attackers, attack=attack, epsilon=epsilon, weight=weight, episodes=episodes,
     )  # fmt: skip
-    options.to_config()  # reject bad options before a seed is drawn or a folder made
-    raise typer.Exit(run_sim(options, seed, out))
+    options.to_config()  # reject bad options before a seed is drawn, a folder made or a process spawned
+    return options
 
 
 def main(argv: list[str] | None = None) -> None:

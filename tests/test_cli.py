@@ -172,8 +172,7 @@ def test_version_and_help(tmp_path):
 
 def test_the_core_imports_no_network_terminal_or_cli_code():
     code = (
-        "import sys, brnes, brnes.simulator, brnes.pettingzoo_env;"
-        "print(sorted(m for m in ('zenoh', 'typer', 'rich', 'msgpack') if m in sys.modules))"
+        "import sys, brnes, brnes.simulator, brnes.pettingzoo_env;print(sorted(m for m in ('zenoh', 'typer', 'rich', 'msgpack') if m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[]"

@@ -37,9 +37,7 @@ def run_learners(cfg, episodes):
             positions, rewards, reached = world.step(actions)
             for a in agents:
                 a.learn(rewards[a.agent], positions[a.agent], reached[a.agent])
-        rows.append(
-            [(a.metrics.steps, a.metrics.reward, a.metrics.dq_sum, a.metrics.advice_given, a.metrics.advice_received) for a in agents]
-        )
+        rows.append([(a.metrics.steps, a.metrics.reward, a.metrics.dq_sum, a.metrics.advice_given, a.metrics.advice_received) for a in agents])
     return rows, np.stack([a.q for a in agents])
 
 

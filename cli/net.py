@@ -1,0 +1,46 @@
+"""Network options shared by every swarm command (``env``, ``agent``, ``router``, ``watch``, ``swarm up``)."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+from pathlib import Path
+from types import FrameType
+from typing import Annotated
+
+import typer
+
+from brnes.daemons.protocol import check_swarm_name
+from brnes.daemons.zconf import NetError, NetOptions
+
+NET = "Network options"
+
+Swarm = Annotated[str, typer.Option("--swarm", envvar="BRNES_SWARM", help="Swarm name: keys live under brnes/<swarm>/.", rich_help_panel=NET)]
+Connect = Annotated[
+    list[str] | None, typer.Option("--connect", help="Endpoint to connect to, e.g. tcp/10.0.0.1:7447 (repeatable).", rich_help_panel=NET)
+]
+Listen = Annotated[list[str] | None, typer.Option("--listen", help="Endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).", rich_help_panel=NET)]
+ZConfig = Annotated[Path | None, typer.Option("--config", help="A Zenoh config file (JSON5), applied first.", rich_help_panel=NET)]
+Multicast = Annotated[bool, typer.Option("--multicast/--no-multicast", help="Multicast scouting (off unless asked for).", rich_help_panel=NET)]
+
+
+def net_options(swarm: str, connect: list[str] | None, listen: list[str] | None, config: Path | None, multicast: bool, **kw: object) -> NetOptions:
+    """Checked :class:`NetOptions` from the command line."""
+    try:
+        check_swarm_name(swarm)
+    except ValueError as e:
+        raise NetError(str(e)) from e
+    if config is not None and not config.is_file():
+        raise NetError(f"--config: {config} is not a file")
+    return NetOptions(swarm=swarm, connect=tuple(connect or ()), listen=tuple(listen or ()), config_file=config, multicast=multicast, **kw)  # type: ignore[arg-type]
+
+
+def setup_daemon_process(name: str) -> None:
+    """Plain log lines on stderr, and SIGTERM handled like Ctrl-C, so daemons always close cleanly."""
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format=f"%(asctime)s {name} %(levelname)s %(message)s")
+
+    def stop(signum: int, frame: FrameType | None) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)

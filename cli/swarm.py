@@ -1,0 +1,187 @@
+"""Swarm commands: ``brnes env``, ``brnes agent``, ``brnes router``, ``brnes watch``, ``brnes swarm up``."""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from brnes.cli import display, live
+from brnes.cli.options import RunOptions
+from brnes.cli.sim import default_out
+from brnes.daemons.zconf import NetError, NetOptions, free_tcp_port, open_session
+from brnes.records.runfolder import RunFolderError, read_run
+from brnes.seeding import draw_seed
+
+log = logging.getLogger("brnes.cli")
+BRNES = [sys.executable, "-m", "brnes.cli.app"]
+
+
+def run_env(options: RunOptions, seed: int | None, out: Path | None, net: NetOptions, **timing: float | int | None) -> int:
+    """``brnes env``: the environment daemon in this process."""
+    from brnes.daemons.environment import EnvironmentDaemon, EnvSettings
+
+    if seed is None:
+        seed = draw_seed()
+        log.info("seed %d (pass --seed %d to repeat this run)", seed, seed)
+    config = RunOptions(**{**options.__dict__, "seed": seed}).to_config()
+    settings = EnvSettings(config=config, net=net, out=out or default_out("swarm", seed), command=sys.argv,
+                           **{k: v for k, v in timing.items() if v is not None})  # type: ignore[arg-type]  # fmt: skip
+    if settings.min_agents is not None and not 1 <= settings.min_agents <= config.grid.agents:
+        raise NetError(f"--min-agents: must be in [1, {config.grid.agents}], got {settings.min_agents}")
+    return EnvironmentDaemon(settings).run()
+
+
+def run_agent(agent: int, net: NetOptions, checkpoint_dir: Path | None, join_timeout: float) -> int:
+    """``brnes agent``: one agent daemon in this process."""
+    from brnes.daemons.agent import AgentDaemon, AgentSettings
+
+    if agent < 0:
+        raise NetError(f"--id: must be an integer >= 0, got {agent}")
+    return AgentDaemon(AgentSettings(agent=agent, net=net, checkpoint_dir=checkpoint_dir, join_timeout=join_timeout)).run()
+
+
+def run_router(net: NetOptions) -> int:
+    """``brnes router``: a Zenoh router (a Python session in router mode) until Ctrl-C."""
+    opts = NetOptions(**{**net.__dict__, "mode": "router"})
+    with open_session(opts) as session:
+        log.info("router %s listening on %s", session.info.zid(), ", ".join(net.listen) or "the default endpoint")
+        try:
+            while True:
+                time.sleep(3600)
+        except KeyboardInterrupt:
+            log.info("router stopping")
+    return 0
+
+
+def run_watch(net: NetOptions, join_timeout: float) -> int:
+    """``brnes watch``: the live view of a running swarm, until it stops or Ctrl-C."""
+    from brnes.daemons.monitor import SwarmMonitor
+
+    monitor = SwarmMonitor(net, join_timeout=join_timeout)
+    try:
+        live.watch(monitor, until=lambda: False)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        monitor.close()
+    return 0
+
+
+def _run_args(o: RunOptions) -> list[str]:
+    args = ["--scale", o.scale, "--framework", o.framework, "--attackers", repr(o.attackers), "--attack", o.attack,
+            "--epsilon", repr(o.epsilon), "--weight", repr(o.weight), "--episodes", str(o.episodes)]  # fmt: skip
+    for flag, value in (("--height", o.height), ("--width", o.width), ("--agents", o.agents), ("--obstacles", o.obstacles)):
+        if value is not None:
+            args += [flag, str(value)]
+    return args
+
+
+def _wait_port(host: str, port: int, proc: subprocess.Popen[bytes], timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise NetError(f"the environment exited with code {proc.returncode} before listening (see its log)")
+        try:
+            with socket.create_connection((host, port), timeout=0.2):
+                return
+        except OSError:
+            time.sleep(0.05)
+    raise NetError(f"the environment did not listen on {host}:{port} within {timeout:g} s")
+
+
+def stop_children(procs: list[subprocess.Popen[bytes]], grace: float = 5.0) -> None:
+    """SIGINT the environment first (it writes the run folder), then the agents; kill what is left after ``grace``."""
+    deadline = time.monotonic() + grace
+    for sig_targets in (procs[:1], procs[1:]):
+        for proc in sig_targets:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        for proc in sig_targets:
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic() - 0.5))
+            except subprocess.TimeoutExpired:
+                pass
+    for proc in procs:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def swarm_up(options: RunOptions, seed: int | None, out: Path | None, swarm: str, step_timeout: float, show: bool) -> int:
+    """``brnes swarm up``: the environment and N agent processes on this machine, with a live view."""
+    if seed is None:
+        seed = draw_seed()
+        display.console.print(f"seed: [bold]{seed}[/] (pass --seed {seed} to repeat this run)", highlight=False)
+    config = RunOptions(**{**options.__dict__, "seed": seed}).to_config()
+    out = out or default_out("swarm", seed)
+    if (out / "config.json").exists():
+        raise RunFolderError(f"--out: {out} already holds a run; choose another folder")
+    logs = out / "logs"
+    try:
+        logs.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RunFolderError(f"--out: cannot write to {out}: {e.strerror or e}") from e
+    port = free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    common = ["--swarm", swarm]
+    procs: list[subprocess.Popen[bytes]] = []
+    env_cmd = [*BRNES, "env", *_run_args(options), "--seed", str(seed), "--out", str(out), *common, "--listen", endpoint,
+               "--step-timeout", repr(step_timeout)]  # fmt: skip
+    env_log = (logs / "env.log").open("wb")
+    # Children get their own session, so a terminal's Ctrl-C reaches only us and we stop them in order.
+    procs.append(subprocess.Popen(env_cmd, stdout=env_log, stderr=subprocess.STDOUT, start_new_session=True))
+    monitor = None
+    code = 1
+    try:
+        _wait_port("127.0.0.1", port, procs[0], timeout=30)
+        for k in range(config.grid.agents):
+            agent_cmd = [*BRNES, "agent", "--id", str(k), *common, "--connect", endpoint, "--listen", "tcp/127.0.0.1:0",
+                         "--checkpoint-dir", str(out / "agents")]  # fmt: skip
+            with (logs / f"agent-{k}.log").open("wb") as f:
+                procs.append(subprocess.Popen(agent_cmd, stdout=f, stderr=subprocess.STDOUT, start_new_session=True))
+
+        def over() -> bool:
+            if procs[0].poll() is not None:
+                return True
+            if all(a.poll() not in (None, 0) for a in procs[1:]):
+                raise NetError(f"every agent process failed (see {logs}/agent-*.log)")
+            return False
+
+        if show:
+            from brnes.daemons.monitor import SwarmMonitor
+
+            monitor = SwarmMonitor(NetOptions(swarm=swarm, connect=(endpoint,), listen=("tcp/127.0.0.1:0",)))
+            live.watch(monitor, until=over)
+        while not over():
+            time.sleep(0.2)
+        code = procs[0].wait()
+    except KeyboardInterrupt:
+        display.error("interrupted: stopping the swarm")
+        code = 130
+    finally:
+        if monitor is not None:
+            monitor.close()
+        stop_children(procs)
+        env_log.close()
+    try:
+        run = read_run(out)
+        display.out.print(display.summary_table(f"brnes swarm: {run.summary.get('status')}", [
+            ("episodes", str(run.summary.get("episodes"))), ("TG (s)", f"{run.summary.get('tg_seconds', 0):.2f}"),
+            ("environment steps", f"{run.summary.get('env_steps', 0):,}"),
+            ("deadline misses", str(sum(int(r["deadline_misses"]) for r in run.episodes))),
+            ("run folder", str(out)), ("logs", str(logs)),
+        ]))  # fmt: skip
+    except RunFolderError as e:
+        display.error(f"{e} (see {logs})")
+    return code if code in (0, 130) else 1
+
+
+def child_env() -> dict[str, str]:
+    """The environment of child processes (unbuffered output, so logs are current)."""
+    return {**os.environ, "PYTHONUNBUFFERED": "1"}

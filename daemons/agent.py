@@ -1,0 +1,332 @@
+"""The agent daemon: one learning agent as its own process, a Zenoh peer.
+
+It learns the run's config from the environment, then follows the ticks. Each step it
+observes its cell, publishes its position, and, when its EHC says so, asks the agents in
+its neighbour zone (their published positions) for advice, all at once with a deadline;
+it merges what comes back, acts, and publishes its action. Its queryable answers other
+agents' requests with its LDP-noised row, applying the EGC and its budget itself. All the
+learning is :class:`brnes.learner.Learner`, which calls the simulator's own kernels.
+
+At every episode end it reports its figures to the environment and writes a checkpoint
+(Q-table, visit counts, budgets, stream state) atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from brnes.config import RunConfig
+from brnes.daemons import protocol as p
+from brnes.daemons.environment import Counters
+from brnes.daemons.zconf import NetError, NetOptions, open_session
+from brnes.errors import BrnesError
+from brnes.learner import Learner
+from brnes.records.runfolder import atomic_savez
+
+log = logging.getLogger("brnes.agent")
+
+
+@dataclass(frozen=True)
+class AgentSettings:
+    """Everything ``brnes agent`` needs: which agent, and how to reach the swarm."""
+
+    agent: int
+    net: NetOptions
+    checkpoint_dir: Path | None = None
+    join_timeout: float = 30.0
+    idle_timeout: float = 120.0
+
+
+class AgentDaemon:
+    """``main(settings)`` around a Zenoh session: join, follow the ticks, leave."""
+
+    def __init__(self, settings: AgentSettings, learner_factory: Callable[[RunConfig, int], Learner] = Learner) -> None:
+        self.s = settings
+        self.keys = p.Keys(settings.net.swarm)
+        self.counters = Counters()
+        self._factory = learner_factory
+        self._ticks: queue.Queue[p.Tick] = queue.Queue()
+        self._cv = threading.Condition()  # guards the learner and the step it is at
+        self._at: tuple[int, int] = (-1, -1)  # (episode, step) the learner has observed
+        self._positions: dict[tuple[int, int], dict[int, int]] = {}
+        self.learner: Learner | None = None
+        self.run_id = ""
+        self.lim: p.Limits | None = None
+
+    # -- joining ---------------------------------------------------------------------------
+
+    def _fetch_config(self, session: zenoh.Session) -> tuple[str, RunConfig]:
+        deadline = time.monotonic() + self.s.join_timeout
+        while time.monotonic() < deadline:
+            for reply in session.get(self.keys.config, timeout=1.0):
+                if reply.ok is None:
+                    continue
+                try:
+                    run, config, _roles = p.decode_config(reply.ok.payload.to_bytes())
+                    return run, RunConfig.from_dict(config)
+                except (p.ProtocolError, BrnesError, TypeError) as e:
+                    self.counters.bad("config", str(e))
+            time.sleep(0.2)
+        raise NetError(
+            f"no environment answered for swarm {self.keys.swarm!r} within {self.s.join_timeout:g} s "
+            "(is `brnes env` running for that swarm, and is --connect pointing at it?)"
+        )
+
+    def _check_free_id(self, session: zenoh.Session) -> None:
+        for reply in session.liveliness().get(self.keys.agent_alive(self.s.agent), timeout=1.0):
+            if reply.ok is not None:
+                raise NetError(f"--id: agent {self.s.agent} is already in swarm {self.keys.swarm!r}; pick another id")
+
+    # -- inbound ---------------------------------------------------------------------------
+
+    def _on_tick(self, sample: zenoh.Sample) -> None:
+        assert self.lim is not None
+        try:
+            tick = p.Tick.decode(sample.payload.to_bytes(), self.lim)
+        except p.ProtocolError as e:
+            self.counters.bad("tick", str(e))
+            return
+        if tick.run != self.run_id:
+            self.counters.wrong_run += 1
+            return
+        self._ticks.put(tick)
+
+    def _on_position(self, sample: zenoh.Sample) -> None:
+        assert self.lim is not None
+        try:
+            pos = p.Position.decode(sample.payload.to_bytes(), self.lim)
+        except p.ProtocolError as e:
+            self.counters.bad("pos", str(e))
+            return
+        if pos.run != self.run_id:
+            self.counters.wrong_run += 1
+            return
+        if self.keys.agent_of(str(sample.key_expr)) != pos.agent:
+            self.counters.spoofed += 1
+            return
+        with self._cv:
+            at = (pos.episode, pos.step)
+            if at >= self._at:  # keep only the current step and the next
+                self._positions.setdefault(at, {})[pos.agent] = pos.cell
+                self._cv.notify_all()
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        try:
+            data = query.payload.to_bytes() if query.payload is not None else b""
+            reply = self._answer(data)
+            if reply is not None:
+                query.reply(query.key_expr, reply)
+        except Exception as e:  # never let a request take the daemon down
+            self.counters.bad("ask", f"{type(e).__name__}: {e}")
+        finally:
+            query.drop()
+
+    def _answer(self, data: bytes) -> bytes | None:
+        assert self.lim is not None and self.learner is not None
+        try:
+            head = p.decode(data, "ping")
+            return p.encode("pong", run=self.run_id, id=self.s.agent) if head else None
+        except p.ProtocolError:
+            pass
+        try:
+            ask = p.Ask.decode(data, self.lim)
+        except p.ProtocolError as e:
+            self.counters.bad("ask", str(e))
+            return None
+        if ask.run != self.run_id:
+            self.counters.wrong_run += 1
+            return None
+        want = (ask.episode, ask.step)
+        row = None
+        with self._cv:
+            # A request can arrive before this agent has seen the tick of that step: wait for it.
+            self._cv.wait_for(lambda: self._at >= want, timeout=self._deadline_s)
+            if self._at == want:
+                out = self.learner.answer(ask.advisee, ask.state, ask.visits)
+                row = None if out is None else out.tolist()
+            else:
+                self.counters.stale += 1
+        return p.Advice(run=self.run_id, advisor=self.s.agent, episode=ask.episode, step=ask.step, row=row).encode()
+
+    # -- the run ---------------------------------------------------------------------------
+
+    def run(self) -> int:
+        """Join the swarm and follow the environment until it says stop; return the exit code."""
+        with open_session(self.s.net) as session:
+            self.run_id, config = self._fetch_config(session)
+            if not 0 <= self.s.agent < config.grid.agents:
+                raise NetError(f"--id: {self.s.agent} is outside 0..{config.grid.agents - 1} for swarm {self.keys.swarm!r}")
+            self._check_free_id(session)
+            self.learner = self._factory(config, self.s.agent)
+            g = config.grid
+            self.lim = p.Limits(agents=g.agents, cells=g.cells, episodes=config.episodes, max_steps=g.max_steps)
+            self._deadline_s = 2.0
+            keep = [
+                session.declare_subscriber(self.keys.tick, self._on_tick),
+                session.declare_subscriber(self.keys.position(), self._on_position),
+                session.declare_queryable(self.keys.advice(self.s.agent), self._on_query),
+            ]
+            self._pos_pub = session.declare_publisher(self.keys.position(self.s.agent), congestion_control=zenoh.CongestionControl.BLOCK)
+            self._act_pub = session.declare_publisher(self.keys.action(self.s.agent), congestion_control=zenoh.CongestionControl.BLOCK)
+            self._report_pub = session.declare_publisher(self.keys.report(self.s.agent), congestion_control=zenoh.CongestionControl.BLOCK)
+            keep.append(session.liveliness().declare_token(self.keys.agent_alive(self.s.agent)))
+            log.info("agent %d joined swarm %r (run %s) as %s", self.s.agent, self.keys.swarm, self.run_id, self.learner.role)
+            try:
+                self._follow(session)
+            finally:
+                del keep
+        return 0
+
+    def _follow(self, session: zenoh.Session) -> None:
+        learner = self.learner
+        assert learner is not None
+        while True:
+            try:
+                tick = self._ticks.get(timeout=self.s.idle_timeout)
+            except queue.Empty:
+                raise NetError(f"the environment of swarm {self.keys.swarm!r} sent nothing for {self.s.idle_timeout:g} s") from None
+            self._deadline_s = tick.deadline_ms / 1000.0
+            if tick.phase == p.PHASE_STOP:
+                log.info("agent %d: the environment says stop", self.s.agent)
+                return
+            if self.s.agent not in tick.members:
+                continue  # not playing this episode (joined late): wait for the next one
+            if tick.phase == p.PHASE_START:
+                with self._cv:
+                    learner.begin_episode(tick.episode)
+                    self._at = (tick.episode, -1)
+                    self._positions.clear()
+                self._wait_for_mesh(session, tick)
+                self._act_pub.put(p.Act(self.run_id, self.s.agent, tick.episode, -1, -1).encode())
+                continue
+            if tick.episode != learner.episode:
+                continue  # a tick of an episode this agent did not start (it joined mid-episode)
+            with self._cv:
+                self._learn_from(tick)
+            if tick.phase == p.PHASE_END:
+                self._end_episode(tick)
+                continue
+            self._step(session, tick)
+
+    def _learn_from(self, tick: p.Tick) -> None:
+        assert self.learner is not None
+        last, me = tick.last, self.s.agent
+        if last is None or not last.acted[me]:
+            self.learner.forfeit()  # no step yet, or the action missed the deadline: it never counted
+        else:
+            self.learner.learn(last.rewards[me], tick.cells[me], last.reached[me])
+
+    def _step(self, session: zenoh.Session, tick: p.Tick) -> None:
+        learner, me = self.learner, self.s.agent
+        assert learner is not None
+        with self._cv:
+            asking = learner.observe(tick.step, tick.cells[me], tick.done[me])
+            self._at = (tick.episode, tick.step)
+            self._positions = {k: v for k, v in self._positions.items() if k >= self._at}
+            self._cv.notify_all()
+        self._pos_pub.put(p.Position(self.run_id, me, tick.episode, tick.step, tick.cells[me], tick.done[me]).encode())
+        if asking:
+            deadline = time.monotonic() + self._deadline_s / 2
+            peers = [j for j in tick.members if j != me]
+            targets = self._zone(peers, tick, deadline)
+            answers = self._ask(session, targets, tick, deadline)
+            with self._cv:
+                learner.merge(len(targets), answers)
+        with self._cv:
+            action = learner.act()
+        if action >= 0:
+            self._act_pub.put(p.Act(self.run_id, me, tick.episode, tick.step, action).encode())
+
+    def _zone(self, peers: list[int], tick: p.Tick, deadline: float) -> list[int]:
+        learner = self.learner
+        assert learner is not None
+        if not learner.params.zone:
+            return peers
+        at = (tick.episode, tick.step)
+        with self._cv:
+            # The zone is drawn from the positions the peers publish for this step.
+            # (Wait for each peer by id: this agent's own position comes back to it too.)
+            self._cv.wait_for(lambda: all(j in self._positions.get(at, {}) for j in peers), timeout=max(0.0, deadline - time.monotonic()))
+            cells = dict(self._positions.get(at, {}))
+        return [j for j in peers if j in cells and learner.wants_to_ask(cells[j])]
+
+    def _ask(self, session: zenoh.Session, targets: list[int], tick: p.Tick, deadline: float) -> dict[int, np.ndarray]:
+        learner = self.learner
+        assert learner is not None and self.lim is not None
+        if not targets:
+            return {}
+        state, visits = learner.request
+        ask = p.Ask(self.run_id, self.s.agent, tick.episode, tick.step, state, visits).encode()
+        timeout = max(0.05, deadline - time.monotonic())
+        pending = [(j, session.get(self.keys.advice(j), payload=ask, timeout=timeout)) for j in targets]  # all at once
+        answers: dict[int, np.ndarray] = {}
+        for j, replies in pending:
+            for reply in replies:
+                if reply.ok is None:
+                    continue
+                try:
+                    adv = p.Advice.decode(reply.ok.payload.to_bytes(), self.lim)
+                except p.ProtocolError as e:
+                    self.counters.bad("advice", str(e))
+                    continue
+                if adv.advisor == j and adv.run == self.run_id and (adv.episode, adv.step) == (tick.episode, tick.step) and adv.row:
+                    answers[j] = np.array(adv.row)
+        return answers
+
+    def _wait_for_mesh(self, session: zenoh.Session, tick: p.Tick) -> None:
+        """Wait until every other member answers a ping: peers link directly, not through the environment."""
+        others = {j for j in tick.members if j != self.s.agent}
+        deadline = time.monotonic() + 15.0
+        ping = p.encode("ping", run=self.run_id, id=self.s.agent)
+        while others and time.monotonic() < deadline:
+            pending = [(j, session.get(self.keys.advice(j), payload=ping, timeout=0.5)) for j in sorted(others)]
+            for j, replies in pending:
+                if any(r.ok is not None for r in replies):
+                    others.discard(j)
+            if others:
+                time.sleep(0.05)
+        if others:
+            log.warning("agent %d cannot reach agents %s; it will not get their advice", self.s.agent, sorted(others))
+
+    def _end_episode(self, tick: p.Tick) -> None:
+        learner = self.learner
+        assert learner is not None
+        with self._cv:
+            learner.settle()
+            metrics = learner.metrics.as_dict()
+            final = tick.final
+            report = p.Report(
+                run=self.run_id, agent=self.s.agent, episode=tick.episode, role=learner.role, metrics=metrics,
+                q=learner.q.copy() if final else None, visits=learner.visits.copy() if final else None,
+                budgets=(learner.ask_budget, learner.give_budget) if final else None,
+            )  # fmt: skip
+            checkpoint = learner.checkpoint()
+        self._report_pub.put(report.encode())
+        if self.s.checkpoint_dir is not None:
+            write_checkpoint(self.s.checkpoint_dir / f"agent-{self.s.agent}.npz", checkpoint, self.run_id)
+
+
+def write_checkpoint(path: Path, checkpoint: dict[str, Any], run_id: str) -> None:
+    """Write an agent checkpoint atomically (temporary file, then rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    stream = checkpoint["stream"]
+    meta = {
+        "run": run_id,
+        "agent": checkpoint["agent"],
+        "episode": checkpoint["episode"],
+        "ask_budget": checkpoint["ask_budget"],
+        "give_budget": checkpoint["give_budget"],
+        "bit_generator": stream["bit_generator"],
+    }
+    atomic_savez(path, q=checkpoint["q"], visits=checkpoint["visits"], pending=stream["pending"], meta=np.array(json.dumps(meta)))

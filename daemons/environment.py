@@ -1,0 +1,329 @@
+"""The environment daemon: steps the shared grid in lock-step rounds and keeps the run record.
+
+One round (DESIGN.md section 5, ``docs/protocol.md``): publish a tick with every body's
+cell and the last step's outcome; wait for each playing agent's action until the step
+deadline (an agent that misses it stays put, and the miss is counted); apply all actions
+at once with :class:`brnes.grid.GridWorld`; repeat. Episodes begin with a ``start`` tick
+that every member answers with ``ready`` once it can reach every other member, and end
+with an ``end`` tick that every member answers with its figures.
+
+Membership follows Zenoh liveliness: an agent whose token appears joins at the next
+episode start; one whose token disappears is dropped at once (its body leaves the grid)
+and the run goes on. Every such event goes to ``events.jsonl`` in the run folder.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from brnes.config import RunConfig
+from brnes.daemons import protocol as p
+from brnes.daemons.zconf import NetError, NetOptions, open_session
+from brnes.grid import NO_ACTION, GridWorld
+from brnes.metrics import EpisodeMetrics, RunTotals
+from brnes.records.runfolder import STATUS_COMPLETE, STATUS_FAILED, STATUS_INTERRUPTED, RunFolder
+from brnes.seeding import env_generators
+from brnes.simulator import choose_byzantine, roles_of
+
+log = logging.getLogger("brnes.env")
+
+
+@dataclass(frozen=True)
+class EnvSettings:
+    """Everything ``brnes env`` needs."""
+
+    config: RunConfig
+    net: NetOptions
+    out: Path
+    command: list[str]
+    min_agents: int | None = None
+    step_timeout: float = 2.0
+    join_timeout: float = 120.0
+    ready_timeout: float = 20.0
+    report_timeout: float = 10.0
+
+
+@dataclass
+class Counters:
+    """Inbound traffic the daemon dropped, by reason (reported in ``summary.json``)."""
+
+    malformed: int = 0
+    wrong_run: int = 0
+    stale: int = 0
+    spoofed: int = 0
+    by_kind: dict[str, int] = field(default_factory=dict)
+
+    def bad(self, kind: str, why: str) -> None:
+        """Count one dropped message and log the first few of each kind."""
+        self.malformed += 1
+        n = self.by_kind.get(kind, 0) + 1
+        self.by_kind[kind] = n
+        if n <= 5 or n % 1000 == 0:
+            log.warning("dropped a malformed %s message (%d so far): %s", kind, n, why)
+
+
+class EnvironmentDaemon:
+    """``main(settings)`` around a Zenoh session: start, run, stop (STYLE.md 5)."""
+
+    def __init__(self, settings: EnvSettings, on_event: Callable[[dict[str, Any]], None] | None = None) -> None:
+        self.s = settings
+        cfg = settings.config
+        self.cfg = cfg
+        self.keys = p.Keys(settings.net.swarm)
+        self.lim = p.Limits(agents=cfg.grid.agents, cells=cfg.grid.cells, episodes=cfg.episodes, max_steps=cfg.grid.max_steps)
+        self.run_id = uuid.uuid4().hex[:12]
+        self.roles = roles_of(cfg, choose_byzantine(cfg))
+        self.world = GridWorld(cfg.grid, *env_generators(cfg.seed))
+        self.counters = Counters()
+        self._on_event = on_event
+        self._alive: set[int] = set()
+        self._alive_cv = threading.Condition()
+        self._acts: queue.Queue[p.Act] = queue.Queue()
+        self._reports: queue.Queue[p.Report] = queue.Queue()
+        self._events_file: Any = None
+        self.totals = RunTotals()
+
+    # -- inbound ---------------------------------------------------------------------------
+
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        agent = self.keys.agent_of(str(sample.key_expr))
+        if agent is None or not 0 <= agent < self.cfg.grid.agents:
+            return
+        with self._alive_cv:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(agent)
+            else:
+                self._alive.discard(agent)
+            self._alive_cv.notify_all()
+        self._event("alive" if sample.kind == zenoh.SampleKind.PUT else "gone", agent=agent)
+
+    def _inbound(self, kind: str, decode: Callable[[bytes], Any], sink: queue.Queue[Any]) -> Callable[[zenoh.Sample], None]:
+        def handle(sample: zenoh.Sample) -> None:
+            try:
+                msg = decode(sample.payload.to_bytes())
+            except p.ProtocolError as e:
+                self.counters.bad(kind, str(e))
+                return
+            if msg.run != self.run_id:
+                self.counters.wrong_run += 1
+                return
+            if self.keys.agent_of(str(sample.key_expr)) != msg.agent:
+                self.counters.spoofed += 1  # an id in the payload that is not the sender's key
+                return
+            sink.put(msg)
+
+        return handle
+
+    def _on_config_query(self, query: zenoh.Query) -> None:
+        try:
+            query.reply(query.key_expr, p.encode_config(self.run_id, self.cfg.to_dict(), self.roles))
+        finally:
+            query.drop()
+
+    # -- the run ---------------------------------------------------------------------------
+
+    def run(self) -> int:
+        """Run every episode; return the exit code (0 complete, 130 interrupted)."""
+        folder = RunFolder.create(self.s.out, self.cfg, self.s.command, extra={"mode": "swarm", "swarm": self.keys.swarm})
+        self._events_file = (self.s.out / "events.jsonl").open("a")
+        status = STATUS_FAILED
+        final_tables: dict[int, p.Report] = {}
+        try:
+            with open_session(self.s.net) as session:
+                self._declare(session)
+                try:
+                    status, final_tables = self._episodes(folder)
+                except KeyboardInterrupt:
+                    status = STATUS_INTERRUPTED
+                    log.warning("interrupted: telling the agents to stop")
+                finally:
+                    self._publish(self._tick(self.cfg.episodes, 0, p.PHASE_STOP, [], None))
+        finally:
+            self._finish(folder, status, final_tables)
+        return {STATUS_COMPLETE: 0, STATUS_INTERRUPTED: 130}.get(status, 1)
+
+    def _declare(self, session: zenoh.Session) -> None:
+        self._tick_pub = session.declare_publisher(self.keys.tick, congestion_control=zenoh.CongestionControl.BLOCK)
+        self._decl = [
+            session.declare_queryable(self.keys.config, self._on_config_query),
+            session.declare_subscriber(self.keys.action(), self._inbound("act", lambda b: p.Act.decode(b, self.lim), self._acts)),
+            session.declare_subscriber(self.keys.report(), self._inbound("report", lambda b: p.Report.decode(b, self.lim), self._reports)),
+            session.liveliness().declare_subscriber(self.keys.agent_alive(), self._on_liveliness, history=True),
+            session.liveliness().declare_token(self.keys.env_alive),
+        ]
+        log.info("environment of swarm %r up (run %s), waiting for agents", self.keys.swarm, self.run_id)
+        self._event("env-up", run=self.run_id)
+
+    def _episodes(self, folder: RunFolder) -> tuple[str, dict[int, p.Report]]:
+        need = self.s.min_agents or self.cfg.grid.agents
+        self._wait_for_agents(need, self.s.join_timeout)
+        final: dict[int, p.Report] = {}
+        for episode in range(self.cfg.episodes):
+            members = self._members()
+            if not members:
+                self._wait_for_agents(1, self.s.join_timeout)
+                members = self._members()
+            m, final = self._episode(episode, members)
+            folder.append([m])
+            self.totals.add(m)
+        return STATUS_COMPLETE, final
+
+    def _members(self) -> list[int]:
+        with self._alive_cv:
+            return sorted(self._alive)
+
+    def _wait_for_agents(self, need: int, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        with self._alive_cv:
+            while len(self._alive) < need:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise NetError(
+                        f"only {len(self._alive)} of {need} agents joined swarm {self.keys.swarm!r} within {timeout:g} s "
+                        "(start them with `brnes agent --id K --connect ...`, or pass --min-agents)"
+                    )
+                self._alive_cv.wait(min(left, 0.5))
+
+    def _episode(self, episode: int, members: list[int]) -> tuple[EpisodeMetrics, dict[int, p.Report]]:
+        t0 = time.perf_counter()
+        world, st, n = self.world, self.world.state, self.cfg.grid.agents
+        world.reset()
+        playing = set(members)
+        st.done[[i for i in range(n) if i not in playing]] = True  # absent agents have no body this episode
+        self._event("episode", episode=episode, members=members)
+
+        # Start: every member answers "ready" once it can reach every other member.
+        self._publish(self._tick(episode, 0, p.PHASE_START, members, None))
+        ready = self._collect_acts(episode, -1, set(members), time.monotonic() + self.s.ready_timeout)
+        for agent in sorted(playing - set(ready)):
+            self._drop(agent, episode, 0, "not-ready")
+            playing.discard(agent)
+        m = EpisodeMetrics.empty(episode, self.roles)
+        steps = np.zeros(n, dtype=np.int64)
+        reward = np.zeros(n)
+        last: p.Outcome | None = None
+        while not world.episode_over:
+            step = world.steps
+            self._publish(self._tick(episode, step, p.PHASE_STEP, sorted(playing), last))
+            acting = {i for i in playing if not st.done[i]}
+            acts = self._collect_acts(episode, step, acting, time.monotonic() + self.s.step_timeout)
+            actions = np.full(n, NO_ACTION, dtype=np.int64)
+            for agent, action in acts.items():
+                actions[agent] = action
+            for agent in acting - set(acts):
+                m.deadline_misses[agent] += 1
+                self._event("missed", episode=episode, step=step, agent=agent)
+            _, rewards, reached = world.step(actions)
+            acted = [bool(actions[i] >= 0) for i in range(n)]
+            steps[[i for i in range(n) if acted[i]]] += 1
+            reward += rewards
+            last = p.Outcome(rewards=rewards.tolist(), reached=reached.tolist(), acted=acted)
+            for agent in sorted(playing - set(self._members())):  # gone: drop it, the run goes on
+                self._drop(agent, episode, world.steps, "left")
+                playing.discard(agent)
+        final = episode == self.cfg.episodes - 1
+        self._publish(self._tick(episode, world.steps, p.PHASE_END, sorted(playing), last, final=final))
+        reports = self._collect_reports(episode, set(playing), time.monotonic() + self.s.report_timeout)
+
+        for i in sorted(playing):
+            r = reports.get(i)
+            if r is None:
+                self._event("no-report", episode=episode, agent=i)
+                m.steps[i], m.reward[i] = steps[i], reward[i]
+                continue
+            fig = r.metrics
+            m.steps[i], m.reward[i], m.dq_sum[i], m.dq_changed[i] = int(fig["steps"]), fig["reward"], fig["dq_sum"], int(fig["dq_changed"])
+            m.advice_asked[i], m.advice_given[i] = int(fig["advice_asked"]), int(fig["advice_given"])
+            m.advice_received[i], m.advice_adopted[i] = int(fig["advice_received"]), int(fig["advice_adopted"])
+        m.members = sorted(playing)
+        m.episode_steps = world.steps
+        m.wall_s = time.perf_counter() - t0
+        return m, {i: r for i, r in reports.items() if r.q is not None}
+
+    def _drop(self, agent: int, episode: int, step: int, why: str) -> None:
+        self.world.state.done[agent] = True  # its body leaves the grid for this episode
+        self._event(why, episode=episode, step=step, agent=agent)
+        log.warning("agent %d %s in episode %d; the run goes on without it", agent, why, episode)
+
+    def _collect_acts(self, episode: int, step: int, expected: set[int], deadline: float) -> dict[int, int]:
+        got: dict[int, int] = {}
+        while not expected <= set(got):
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            try:
+                act = self._acts.get(timeout=min(left, 0.25))
+            except queue.Empty:
+                expected &= set(self._members()) | set(got)  # stop waiting for agents that died
+                continue
+            if act.episode == episode and act.step == step and act.agent in expected:
+                got[act.agent] = act.action
+            else:
+                self.counters.stale += 1
+        return got
+
+    def _collect_reports(self, episode: int, expected: set[int], deadline: float) -> dict[int, p.Report]:
+        got: dict[int, p.Report] = {}
+        while not expected <= set(got):
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            try:
+                r = self._reports.get(timeout=min(left, 0.25))
+            except queue.Empty:
+                expected &= set(self._members()) | set(got)
+                continue
+            if r.episode == episode and r.agent in expected:
+                got[r.agent] = r
+        return got
+
+    def _tick(self, episode: int, step: int, phase: str, members: list[int], last: p.Outcome | None, *, final: bool = False) -> p.Tick:
+        st = self.world.state
+        return p.Tick(
+            run=self.run_id, episode=episode, step=step, phase=phase, members=members,
+            cells=st.positions.tolist(), done=st.done.tolist(),
+            obstacles=np.flatnonzero(st.obstacle_mask).tolist(), freeways=st.freeway_cells.tolist(),
+            last=last, final=final, deadline_ms=int(self.s.step_timeout * 1000),
+        )  # fmt: skip
+
+    def _publish(self, tick: p.Tick) -> None:
+        self._tick_pub.put(tick.encode())
+
+    def _event(self, event: str, **fields: Any) -> None:
+        record = {"time": round(time.time(), 3), "event": event, **fields}
+        if self._events_file is not None:
+            self._events_file.write(json.dumps(record) + "\n")
+            self._events_file.flush()
+        if self._on_event is not None:
+            self._on_event(record)
+
+    def _finish(self, folder: RunFolder, status: str, final: dict[int, p.Report]) -> None:
+        g = self.cfg.grid
+        q = np.full((g.agents, g.cells, 4), np.nan)
+        visits = np.zeros((g.agents, g.cells), dtype=np.int64)
+        budgets = np.zeros((2, g.agents), dtype=np.int64)
+        for i, r in final.items():
+            if r.q is not None and r.visits is not None and r.budgets is not None:
+                q[i], visits[i], budgets[:, i] = r.q, r.visits, r.budgets
+        folder.finish(
+            status=status, totals=self.totals, q=q, visits=visits, ask_budget=budgets[0], give_budget=budgets[1],
+            roles=self.roles, grid_shape=(g.height, g.width),
+            extra={"dropped_messages": {"malformed": self.counters.malformed, "wrong_run": self.counters.wrong_run,
+                                        "stale": self.counters.stale, "spoofed": self.counters.spoofed,
+                                        "by_kind": self.counters.by_kind},
+                   "tables_from": sorted(final)},
+        )  # fmt: skip
+        if self._events_file is not None:
+            self._events_file.close()

@@ -1,0 +1,418 @@
+"""The swarm's key space and messages (msgpack, versioned), with validation on the way in.
+
+Every message is a msgpack map with ``v`` (protocol version) and ``t`` (type). Decoding
+checks size, version, type, every field's type and range against the run (agent ids,
+cells, episodes), and raises :class:`ProtocolError` naming what is wrong; daemons log and
+drop such messages and count them. ``docs/protocol.md`` documents all of it.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from typing import Any
+
+import msgpack
+import numpy as np
+
+PROTOCOL_VERSION = 1
+MAX_MESSAGE_BYTES = 64 * 1024
+"""Largest message accepted, except reports that carry final tables."""
+MAX_REPORT_BYTES = 16 * 1024 * 1024
+"""Largest report (it may carry a final Q-table: 8 bytes x cells x 4, plus visit counts)."""
+
+SWARM_NAME = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+
+PHASE_START = "start"
+PHASE_STEP = "step"
+PHASE_END = "end"
+PHASE_STOP = "stop"
+PHASES = (PHASE_START, PHASE_STEP, PHASE_END, PHASE_STOP)
+
+
+class ProtocolError(ValueError):
+    """An inbound message is malformed; the text says what is wrong."""
+
+
+def check_swarm_name(name: str) -> str:
+    """Return ``name`` if it can be a swarm name (letters, digits, ``_`` and ``-``)."""
+    if not SWARM_NAME.match(name):
+        raise ValueError(f"--swarm: {name!r} is not a valid swarm name (1-64 letters, digits, '_' or '-')")
+    return name
+
+
+class Keys:
+    """The key expressions of one swarm, all under ``brnes/<swarm>/``."""
+
+    def __init__(self, swarm: str) -> None:
+        self.swarm = check_swarm_name(swarm)
+        self.prefix = f"brnes/{swarm}"
+
+    @property
+    def tick(self) -> str:
+        """Environment -> everyone: the lock-step tick (publication)."""
+        return f"{self.prefix}/env/tick"
+
+    @property
+    def config(self) -> str:
+        """Environment: the run's config (queryable)."""
+        return f"{self.prefix}/env/config"
+
+    @property
+    def env_alive(self) -> str:
+        """Environment's liveliness token."""
+        return f"{self.prefix}/alive/env"
+
+    def agent_alive(self, agent: int | str = "*") -> str:
+        """An agent's liveliness token (``*``: all of them)."""
+        return f"{self.prefix}/alive/agent/{agent}"
+
+    def position(self, agent: int | str = "*") -> str:
+        """Agent -> everyone: its position each step."""
+        return f"{self.prefix}/agent/{agent}/pos"
+
+    def action(self, agent: int | str = "*") -> str:
+        """Agent -> environment: its action each step (and its ``ready`` at episode start)."""
+        return f"{self.prefix}/agent/{agent}/act"
+
+    def advice(self, agent: int | str = "*") -> str:
+        """An agent's advice queryable."""
+        return f"{self.prefix}/agent/{agent}/advice"
+
+    def report(self, agent: int | str = "*") -> str:
+        """Agent -> environment: its figures at each episode end (and its final tables)."""
+        return f"{self.prefix}/agent/{agent}/report"
+
+    def agent_of(self, key: str) -> int | None:
+        """The agent id in a key ``brnes/<swarm>/{agent,alive/agent}/<id>[/...]``, if it is one."""
+        m = re.match(rf"^{re.escape(self.prefix)}/(?:alive/)?agent/(\d{{1,9}})(?:/|$)", key)
+        return int(m.group(1)) if m else None
+
+
+# -- encoding -------------------------------------------------------------------------------
+
+
+def encode(kind: str, **fields: Any) -> bytes:
+    """A message of type ``kind``."""
+    out: bytes = msgpack.packb({"v": PROTOCOL_VERSION, "t": kind, **fields}, use_bin_type=True)
+    return out
+
+
+def decode(data: bytes, kind: str, *, max_bytes: int = MAX_MESSAGE_BYTES) -> dict[str, Any]:
+    """Unpack and check the envelope: size, msgpack, map, version, type."""
+    if len(data) > max_bytes:
+        raise ProtocolError(f"{kind}: {len(data)} bytes is over the {max_bytes}-byte limit")
+    try:
+        msg = msgpack.unpackb(data, raw=False, strict_map_key=True)
+    except Exception as e:  # msgpack raises several unrelated types for bad input
+        raise ProtocolError(f"{kind}: not msgpack ({type(e).__name__})") from e
+    if not isinstance(msg, dict):
+        raise ProtocolError(f"{kind}: expected a map, got {type(msg).__name__}")
+    if msg.get("v") != PROTOCOL_VERSION:
+        raise ProtocolError(f"{kind}: protocol version {msg.get('v')!r}, expected {PROTOCOL_VERSION}")
+    if msg.get("t") != kind:
+        raise ProtocolError(f"expected a {kind!r} message, got type {msg.get('t')!r}")
+    return msg
+
+
+def _int(msg: dict[str, Any], key: str, lo: int, hi: int) -> int:
+    v = msg.get(key)
+    if type(v) is not int or not lo <= v <= hi:
+        raise ProtocolError(f"{msg.get('t')}: {key} must be an integer in [{lo}, {hi}], got {v!r}")
+    return v
+
+
+def _bool(msg: dict[str, Any], key: str) -> bool:
+    v = msg.get(key)
+    if type(v) is not bool:
+        raise ProtocolError(f"{msg.get('t')}: {key} must be a boolean, got {v!r}")
+    return v
+
+
+def _str(msg: dict[str, Any], key: str, max_len: int = 128) -> str:
+    v = msg.get(key)
+    if not isinstance(v, str) or len(v) > max_len:
+        raise ProtocolError(f"{msg.get('t')}: {key} must be a string of at most {max_len} characters")
+    return v
+
+
+def _int_list(msg: dict[str, Any], key: str, n: int | None, lo: int, hi: int) -> list[int]:
+    v = msg.get(key)
+    if not isinstance(v, list) or (n is not None and len(v) != n) or len(v) > 100_000:
+        raise ProtocolError(f"{msg.get('t')}: {key} must be a list of {n if n is not None else 'some'} integers")
+    if not all(type(x) is int and lo <= x <= hi for x in v):
+        raise ProtocolError(f"{msg.get('t')}: {key} holds a value outside [{lo}, {hi}]")
+    return v
+
+
+def _bool_list(msg: dict[str, Any], key: str, n: int) -> list[bool]:
+    v = msg.get(key)
+    if not isinstance(v, list) or len(v) != n or not all(type(x) is bool for x in v):
+        raise ProtocolError(f"{msg.get('t')}: {key} must be a list of {n} booleans")
+    return v
+
+
+def _float_list(msg: dict[str, Any], key: str, n: int, bound: float = 1e9) -> list[float]:
+    v = msg.get(key)
+    if not isinstance(v, list) or len(v) != n:
+        raise ProtocolError(f"{msg.get('t')}: {key} must be a list of {n} numbers")
+    out = []
+    for x in v:
+        if type(x) not in (int, float) or not math.isfinite(x) or abs(x) > bound:
+            raise ProtocolError(f"{msg.get('t')}: {key} holds a value that is not a finite number within +-{bound:g}")
+        out.append(float(x))
+    return out
+
+
+@dataclass(frozen=True)
+class Limits:
+    """What a run allows, for range checks: agent ids, cells, episodes."""
+
+    agents: int
+    cells: int
+    episodes: int
+    max_steps: int
+
+    @property
+    def max_id(self) -> int:
+        """Largest valid agent id."""
+        return self.agents - 1
+
+
+# -- messages ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What the last step did, for every agent (carried by a tick)."""
+
+    rewards: list[float]
+    reached: list[bool]
+    acted: list[bool]
+
+
+@dataclass(frozen=True)
+class Tick:
+    """Environment -> everyone: begin a phase of the lock-step round."""
+
+    run: str
+    episode: int
+    step: int
+    phase: str
+    members: list[int]
+    cells: list[int]
+    done: list[bool]
+    obstacles: list[int]
+    freeways: list[int]
+    last: Outcome | None
+    final: bool
+    deadline_ms: int
+
+    def encode(self) -> bytes:
+        """Wire form."""
+        last = None if self.last is None else {"rewards": self.last.rewards, "reached": self.last.reached, "acted": self.last.acted}
+        return encode(
+            "tick", run=self.run, episode=self.episode, step=self.step, phase=self.phase, members=self.members, cells=self.cells,
+            done=self.done, obstacles=self.obstacles, freeways=self.freeways, last=last, final=self.final,
+            deadline_ms=self.deadline_ms,
+        )  # fmt: skip
+
+    @classmethod
+    def decode(cls, data: bytes, lim: Limits) -> Tick:
+        """Checked wire form."""
+        m = decode(data, "tick")
+        phase = _str(m, "phase", 8)
+        if phase not in PHASES:
+            raise ProtocolError(f"tick: phase must be one of {', '.join(PHASES)}, got {phase!r}")
+        n = lim.agents
+        raw_last = m.get("last")
+        last = None
+        if raw_last is not None:
+            if not isinstance(raw_last, dict):
+                raise ProtocolError("tick: last must be a map or nil")
+            raw_last = {"t": "tick.last", **raw_last}
+            last = Outcome(_float_list(raw_last, "rewards", n), _bool_list(raw_last, "reached", n), _bool_list(raw_last, "acted", n))
+        members = _int_list(m, "members", None, 0, lim.max_id)
+        if len(set(members)) != len(members) or len(members) > n:
+            raise ProtocolError("tick: members must be distinct agent ids")
+        return cls(
+            run=_str(m, "run"),
+            episode=_int(m, "episode", 0, lim.episodes),
+            step=_int(m, "step", 0, lim.max_steps),
+            phase=phase,
+            members=members,
+            cells=_int_list(m, "cells", n, 0, lim.cells - 1),
+            done=_bool_list(m, "done", n),
+            obstacles=_int_list(m, "obstacles", None, 0, lim.cells - 1),
+            freeways=_int_list(m, "freeways", None, 0, lim.cells - 1),
+            last=last,
+            final=_bool(m, "final"),
+            deadline_ms=_int(m, "deadline_ms", 1, 3_600_000),
+        )
+
+
+@dataclass(frozen=True)
+class Position:
+    """Agent -> everyone: where it is at the start of a step."""
+
+    run: str
+    agent: int
+    episode: int
+    step: int
+    cell: int
+    done: bool
+
+    def encode(self) -> bytes:
+        """Wire form."""
+        return encode("pos", run=self.run, id=self.agent, episode=self.episode, step=self.step, cell=self.cell, done=self.done)
+
+    @classmethod
+    def decode(cls, data: bytes, lim: Limits) -> Position:
+        """Checked wire form."""
+        m = decode(data, "pos")
+        return cls(
+            _str(m, "run"), _int(m, "id", 0, lim.max_id), _int(m, "episode", 0, lim.episodes),
+            _int(m, "step", 0, lim.max_steps), _int(m, "cell", 0, lim.cells - 1), _bool(m, "done"),
+        )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Ask:
+    """Advisee -> advisor (query payload): advice about ``state``, which it has visited ``visits`` times."""
+
+    run: str
+    advisee: int
+    episode: int
+    step: int
+    state: int
+    visits: int
+
+    def encode(self) -> bytes:
+        """Wire form."""
+        return encode("ask", run=self.run, id=self.advisee, episode=self.episode, step=self.step, state=self.state, visits=self.visits)
+
+    @classmethod
+    def decode(cls, data: bytes, lim: Limits) -> Ask:
+        """Checked wire form."""
+        m = decode(data, "ask")
+        return cls(
+            _str(m, "run"), _int(m, "id", 0, lim.max_id), _int(m, "episode", 0, lim.episodes),
+            _int(m, "step", 0, lim.max_steps), _int(m, "state", 0, lim.cells - 1), _int(m, "visits", 0, 2**62),
+        )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Advice:
+    """Advisor -> advisee (query reply): its noised Q-row, or ``None`` for no advice."""
+
+    run: str
+    advisor: int
+    episode: int
+    step: int
+    row: list[float] | None
+
+    def encode(self) -> bytes:
+        """Wire form."""
+        return encode("advice", run=self.run, id=self.advisor, episode=self.episode, step=self.step, row=self.row)
+
+    @classmethod
+    def decode(cls, data: bytes, lim: Limits) -> Advice:
+        """Checked wire form."""
+        m = decode(data, "advice")
+        row = None if m.get("row") is None else _float_list(m, "row", 4)
+        return cls(_str(m, "run"), _int(m, "id", 0, lim.max_id), _int(m, "episode", 0, lim.episodes), _int(m, "step", 0, lim.max_steps), row)
+
+
+@dataclass(frozen=True)
+class Act:
+    """Agent -> environment: its action for a step; ``step = -1`` and ``action = -1`` say "ready"."""
+
+    run: str
+    agent: int
+    episode: int
+    step: int
+    action: int
+
+    def encode(self) -> bytes:
+        """Wire form."""
+        return encode("act", run=self.run, id=self.agent, episode=self.episode, step=self.step, action=self.action)
+
+    @classmethod
+    def decode(cls, data: bytes, lim: Limits) -> Act:
+        """Checked wire form."""
+        m = decode(data, "act")
+        return cls(_str(m, "run"), _int(m, "id", 0, lim.max_id), _int(m, "episode", 0, lim.episodes),
+                   _int(m, "step", -1, lim.max_steps), _int(m, "action", -1, 3))  # fmt: skip
+
+
+REPORT_FIELDS_INT = ("steps", "dq_changed", "advice_asked", "advice_given", "advice_received", "advice_adopted")
+REPORT_FIELDS_FLOAT = ("reward", "dq_sum")
+
+
+@dataclass(frozen=True)
+class Report:
+    """Agent -> environment at an episode's end: its figures; after the last episode, its tables too."""
+
+    run: str
+    agent: int
+    episode: int
+    role: str
+    metrics: dict[str, float]
+    q: np.ndarray | None = None
+    visits: np.ndarray | None = None
+    budgets: tuple[int, int] | None = None
+
+    def encode(self) -> bytes:
+        """Wire form (tables as raw little-endian bytes)."""
+        final = None
+        if self.q is not None and self.visits is not None and self.budgets is not None:
+            final = {
+                "q": np.ascontiguousarray(self.q, dtype="<f8").tobytes(),
+                "visits": np.ascontiguousarray(self.visits, dtype="<i8").tobytes(),
+                "ask_budget": self.budgets[0],
+                "give_budget": self.budgets[1],
+            }
+        return encode("report", run=self.run, id=self.agent, episode=self.episode, role=self.role, metrics=self.metrics, final=final)
+
+    @classmethod
+    def decode(cls, data: bytes, lim: Limits) -> Report:
+        """Checked wire form."""
+        m = decode(data, "report", max_bytes=MAX_REPORT_BYTES)
+        metrics = m.get("metrics")
+        if not isinstance(metrics, dict):
+            raise ProtocolError("report: metrics must be a map")
+        metrics = {"t": "report.metrics", **metrics}
+        figures: dict[str, float] = {k: _int(metrics, k, 0, 2**62) for k in REPORT_FIELDS_INT}
+        for k in REPORT_FIELDS_FLOAT:
+            figures[k] = _float_list({"t": "report.metrics", k: [metrics.get(k)]}, k, 1, 1e12)[0]
+        q = visits = budgets = None
+        final = m.get("final")
+        if final is not None:
+            if not isinstance(final, dict):
+                raise ProtocolError("report: final must be a map or nil")
+            qb, vb = final.get("q"), final.get("visits")
+            if not isinstance(qb, bytes) or len(qb) != lim.cells * 4 * 8 or not isinstance(vb, bytes) or len(vb) != lim.cells * 8:
+                raise ProtocolError(f"report: final tables must be {lim.cells} x 4 float64 and {lim.cells} int64")
+            q = np.frombuffer(qb, dtype="<f8").reshape(lim.cells, 4).copy()
+            if not np.isfinite(q).all():
+                raise ProtocolError("report: final Q-table holds a non-finite value")
+            visits = np.frombuffer(vb, dtype="<i8").copy()
+            final = {"t": "report.final", **final}
+            budgets = (_int(final, "ask_budget", 0, 2**62), _int(final, "give_budget", 0, 2**62))
+        return cls(_str(m, "run"), _int(m, "id", 0, lim.max_id), _int(m, "episode", 0, lim.episodes), _str(m, "role", 64),
+                   figures, q, visits, budgets)  # fmt: skip
+
+
+def encode_config(run: str, config: dict[str, Any], roles: list[str]) -> bytes:
+    """Environment's answer to a config query."""
+    return encode("config", run=run, config=config, roles=roles)
+
+
+def decode_config(data: bytes) -> tuple[str, dict[str, Any], list[str]]:
+    """Checked config answer: ``(run id, config dict, roles)``; the config itself is checked by ``RunConfig``."""
+    m = decode(data, "config")
+    config, roles = m.get("config"), m.get("roles")
+    if not isinstance(config, dict) or not isinstance(roles, list) or not all(isinstance(r, str) for r in roles):
+        raise ProtocolError("config: config must be a map and roles a list of strings")
+    return _str(m, "run"), config, roles
