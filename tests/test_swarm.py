@@ -1,0 +1,211 @@
+"""The swarm on loopback: real processes, real Zenoh sessions, real files."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+from conftest import run_config
+from swarmkit import BRNES, Swarm, episode_rows, processes_with, sim_rows, swarm_name
+
+from brnes.daemons.zconf import free_tcp_port
+from brnes.records.runfolder import read_run
+
+SMALL_40 = ["--scale", "small", "--framework", "brnes", "--attackers", "0.4"]
+
+
+def test_swarm_up_equals_the_simulator(tmp_path):
+    # brnes, 40 % attackers, 30 episodes; seed 4 makes advice flow (Byzantine answers included).
+    name = swarm_name()
+    r = subprocess.run(
+        [*BRNES, "swarm", "up", *SMALL_40, "--episodes", "30", "--seed", "4", "--out", "run", "--swarm", name, "--no-live",
+         "--step-timeout", "10"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stdout + r.stderr
+    run = read_run(tmp_path / "run")
+    assert run.complete and run.meta["mode"] == "swarm"
+    cfg = run_config("small", "brnes", 0.4, episodes=30, seed=4)
+    rows = episode_rows(tmp_path / "run")
+    assert rows == sim_rows(cfg)
+    assert sum(int(r["deadline_misses"]) for r in rows) == 0
+    assert sum(int(r["advice_received"]) for r in rows) > 0
+    from brnes.simulator import Simulator
+
+    sim = Simulator(cfg)
+    sim.run()
+    assert np.array_equal(run.qtables()["q"], sim.state.q)
+    # every agent checkpointed its tables at the last episode end
+    for k in range(5):
+        with np.load(tmp_path / "run" / "agents" / f"agent-{k}.npz") as ck:
+            assert np.array_equal(ck["q"], sim.state.q[k]) and json.loads(str(ck["meta"]))["episode"] == 29
+    # no child is left behind
+    assert processes_with(f"--swarm {name}") == []
+
+
+def test_late_joiner_waits_for_the_next_episode_and_the_dead_are_dropped(tmp_path):
+    sw = Swarm(tmp_path, [*SMALL_40, "--episodes", "40", "--seed", "2"], step_timeout=2, env_args=["--min-agents", "3"])
+    try:
+        for k in (0, 1, 2):
+            sw.agent(k)
+        sw.wait_episodes(2, timeout=60)
+        sw.agent(3)
+        sw.wait_episodes(8, timeout=90)
+        sw.agents[1].send_signal(signal.SIGKILL)
+        assert sw.wait(timeout=240) == 0, sw.log_tail()
+    finally:
+        sw.close()
+    run = read_run(sw.out)
+    assert run.complete
+    by_agent: dict[int, list[int]] = {}
+    for r in run.episodes:
+        by_agent.setdefault(int(r["agent"]), []).append(int(r["episode"]))
+    assert by_agent[0] == list(range(40)) and by_agent[2] == list(range(40))
+    assert min(by_agent[3]) >= 2 and by_agent[3] == list(range(min(by_agent[3]), 40))  # joined at an episode start
+    assert 8 <= max(by_agent[1]) < 39 and 4 not in by_agent
+    events = [json.loads(line) for line in (sw.out / "events.jsonl").read_text().splitlines()]
+    assert any(e["event"] == "alive" and e["agent"] == 3 for e in events)
+    gone = [e for e in events if e["event"] == "gone" and e["agent"] == 1]
+    assert gone  # killed: seen gone (mid-episode it is also "left"; between episodes it is simply not a member)
+    last_start = max(e["time"] for e in events if e["event"] == "episode" and 1 in e["members"])
+    assert all(1 not in e["members"] for e in events if e["event"] == "episode" and e["time"] > gone[0]["time"])
+    assert last_start <= gone[0]["time"]
+
+
+def test_a_missed_deadline_is_counted_and_the_agent_stays_put(tmp_path):
+    sw = Swarm(tmp_path, [*SMALL_40, "--episodes", "12", "--seed", "3"], step_timeout=0.3)
+    try:
+        for k in range(5):
+            sw.agent(k)
+        sw.wait_episodes(1, timeout=60)
+        sw.agents[2].send_signal(signal.SIGSTOP)  # frozen, not dead: its lease (3 s) outlives the pause
+        time.sleep(1.5)
+        sw.agents[2].send_signal(signal.SIGCONT)
+        assert sw.wait(timeout=240) == 0, sw.log_tail()
+    finally:
+        sw.close()
+    rows = read_run(sw.out).episodes
+    misses = {int(r["agent"]): 0 for r in rows}
+    for r in rows:
+        misses[int(r["agent"])] += int(r["deadline_misses"])
+    assert misses[2] >= 1, misses
+    events = [json.loads(line) for line in (sw.out / "events.jsonl").read_text().splitlines()]
+    assert any(e["event"] == "missed" and e["agent"] == 2 for e in events)
+    assert len({r["episode"] for r in rows}) == 12
+
+
+def test_agent_errors_are_clear_and_bounded(tmp_path):
+    def agent(*args: str, timeout: float = 30) -> tuple[subprocess.CompletedProcess[str], float]:
+        t0 = time.monotonic()
+        r = subprocess.run([*BRNES, "agent", *args], cwd=tmp_path, capture_output=True, text=True, timeout=timeout)
+        return r, time.monotonic() - t0
+
+    dead = f"tcp/127.0.0.1:{free_tcp_port()}"
+    r, took = agent("--id", "0", "--connect", dead)
+    assert r.returncode == 1 and "cannot reach" in r.stderr and "Traceback" not in r.stderr and took < 20
+    r, _ = agent("--id", "0", "--connect", "nonsense")
+    assert r.returncode == 1 and "--connect" in r.stderr
+    r, _ = agent("--id", "0", "--swarm", "bad/name")
+    assert r.returncode == 1 and "--swarm" in r.stderr
+
+    sw = Swarm(tmp_path, [*SMALL_40, "--episodes", "1000", "--seed", "1"])
+    try:
+        r, took = agent("--id", "0", "--swarm", "nosuchswarm", "--connect", sw.endpoint, "--join-timeout", "2")
+        assert r.returncode == 1 and "no environment answered for swarm 'nosuchswarm'" in r.stderr and took < 15
+        r, _ = agent("--id", "7", "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0")
+        assert r.returncode == 1 and "outside 0..4" in r.stderr
+        sw.agent(0)
+        time.sleep(1.5)
+        r, _ = agent("--id", "0", "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0")
+        assert r.returncode == 1 and "already in swarm" in r.stderr
+    finally:
+        sw.close()
+
+
+def test_env_refuses_bad_options(tmp_path):
+    r = subprocess.run([*BRNES, "env", "--min-agents", "9", "--listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--out", "r"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert r.returncode == 1 and "--min-agents" in r.stderr
+
+
+def test_watch_follows_a_swarm_to_its_end(tmp_path):
+    sw = Swarm(tmp_path, [*SMALL_40, "--episodes", "6", "--seed", "1"])
+    try:
+        watcher = subprocess.Popen([*BRNES, "watch", "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0"],
+                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        time.sleep(1.0)
+        for k in range(5):
+            sw.agent(k)
+        assert sw.wait(timeout=120) == 0
+        _, err = watcher.communicate(timeout=30)
+    finally:
+        sw.close()
+    assert watcher.returncode == 0 and "6/6 episodes" in err, err
+
+
+def test_ctrl_c_on_swarm_up_stops_every_child(tmp_path):
+    name = swarm_name()
+    proc = subprocess.Popen([*BRNES, "swarm", "up", *SMALL_40, "--episodes", "100000", "--seed", "1", "--out", "run", "--swarm", name,
+                             "--no-live"], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    csv_path = tmp_path / "run" / "episodes.csv"
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline and (not csv_path.exists() or csv_path.read_text().count("\n") < 1 + 5 * 2):
+        time.sleep(0.2)
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, out + err
+    assert time.monotonic() - t0 < 10
+    assert processes_with(f"--swarm {name}") == []
+    run = read_run(tmp_path / "run")
+    assert run.summary["status"] == "interrupted" and run.summary["episodes"] >= 2
+
+
+@pytest.mark.parametrize("garbage", ["bytes", "wrong-version", "wrong-types", "oversized"])
+def test_malformed_traffic_is_dropped_and_changes_nothing(tmp_path, garbage):
+    import msgpack
+    import zenoh
+
+    from brnes.daemons.zconf import NetOptions, open_session
+
+    payloads = {
+        "bytes": [b"\x00\xffnot msgpack", b"", b"\x93\x01\x02"],
+        "wrong-version": [msgpack.packb({"v": 99, "t": t}) for t in ("tick", "pos", "act", "report", "ask")],
+        "wrong-types": [
+            msgpack.packb({"v": 1, "t": t, "run": 5, "id": "x", "episode": -3, "cell": 1e9, "row": ["a"]})
+            for t in ("tick", "pos", "act", "report", "ask")
+        ],  # fmt: skip
+        "oversized": [b"\x01" * (200 * 1024)],
+    }[garbage]
+    cfg = run_config("small", "brnes", 0.4, episodes=12, seed=4)
+    sw = Swarm(tmp_path, [*SMALL_40, "--episodes", "12", "--seed", "4"], step_timeout=10)
+    sent = 0
+    try:
+        for k in range(5):
+            sw.agent(k)
+        with open_session(NetOptions(swarm=sw.name, connect=(sw.endpoint,), listen=("tcp/127.0.0.1:0",))) as s:
+            sw.wait_episodes(1, timeout=60)
+            keys = [f"brnes/{sw.name}/env/tick", *[f"brnes/{sw.name}/agent/{k}/{t}" for k in range(5) for t in ("pos", "act", "report")]]
+            while sw.env.poll() is None and sent < 3000:
+                for key in keys:
+                    for payload in payloads:
+                        s.put(key, payload)
+                        sent += 1
+                for k in range(5):
+                    for payload in payloads:
+                        for _ in s.get(f"brnes/{sw.name}/agent/{k}/advice", payload=payload, timeout=0.2):
+                            pass
+                        sent += 1
+        assert sw.wait(timeout=240) == 0, sw.log_tail()
+    finally:
+        sw.close()
+    run = read_run(sw.out)
+    assert run.complete
+    assert episode_rows(sw.out) == sim_rows(cfg)  # the garbage changed nothing
+    assert run.summary["dropped_messages"]["malformed"] > 0
+    assert sent >= 100
+    _ = zenoh
