@@ -23,19 +23,21 @@ def swarm_name() -> str:
 class Swarm:
     """An environment plus agents, each a process, on loopback; everything is killed at close."""
 
-    def __init__(self, tmp: Path, run_args: list[str], *, step_timeout: float = 5.0, env_args: list[str] = ()) -> None:  # type: ignore[assignment]
+    def __init__(
+        self, tmp: Path, run_args: list[str], *, step_timeout: float = 5.0, env_args: tuple[str, ...] = (),
+        endpoint: str | None = None, env_ns: str | None = None, name: str | None = None,
+    ) -> None:  # fmt: skip
         self.tmp = tmp
-        self.name = swarm_name()
-        self.port = free_tcp_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.name = name or swarm_name()
+        self.endpoint = endpoint or f"tcp/127.0.0.1:{free_tcp_port()}"
         self.out = tmp / "run"
         self.logs = tmp / "logs"
         self.logs.mkdir(exist_ok=True)
+        self.agents: dict[int, subprocess.Popen[bytes]] = {}
         self.env = self._spawn(
             "env", ["env", *run_args, "--out", str(self.out), "--swarm", self.name, "--listen", self.endpoint,
-                    "--step-timeout", str(step_timeout), "--join-timeout", "60", *env_args],
+                    "--step-timeout", str(step_timeout), "--join-timeout", "60", *env_args], ns=env_ns,
         )  # fmt: skip
-        self.agents: dict[int, subprocess.Popen[bytes]] = {}
 
     def _spawn(self, label: str, args: list[str], ns: str | None = None) -> subprocess.Popen[bytes]:
         cmd = [*BRNES, *args]

@@ -178,7 +178,7 @@ def test_malformed_traffic_is_dropped_and_changes_nothing(tmp_path, garbage):
         "wrong-types": [
             msgpack.packb({"v": 1, "t": t, "run": 5, "id": "x", "episode": -3, "cell": 1e9, "row": ["a"]})
             for t in ("tick", "pos", "act", "report", "ask")
-        ],  # fmt: skip
+        ],
         "oversized": [b"\x01" * (200 * 1024)],
     }[garbage]
     cfg = run_config("small", "brnes", 0.4, episodes=12, seed=4)
