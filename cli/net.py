@@ -44,3 +44,5 @@ def setup_daemon_process(name: str) -> None:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, stop)
+    # A shell starts background jobs with SIGINT ignored; a daemon must still stop on it.
+    signal.signal(signal.SIGINT, signal.default_int_handler)

@@ -74,10 +74,12 @@ class SwarmMonitor:
         with self.lock:
             if tick.run != self.view.run:
                 return
-            self.view.tick = tick
+            if tick.phase == p.PHASE_STOP:
+                self.view.stopped = True  # keep showing the last real tick
+            else:
+                self.view.tick = tick
             if tick.phase == p.PHASE_END:
                 self.view.episodes_done = tick.episode + 1
-            self.view.stopped = tick.phase == p.PHASE_STOP
             self.view.updated = time.monotonic()
 
     def _on_report(self, sample: zenoh.Sample) -> None:

@@ -209,3 +209,25 @@ def test_malformed_traffic_is_dropped_and_changes_nothing(tmp_path, garbage):
     assert run.summary["dropped_messages"]["malformed"] > 0
     assert sent >= 100
     _ = zenoh
+
+
+def test_a_swarm_through_a_router(tmp_path):
+    # Everyone connects only to `brnes router`; nobody needs to reach anybody else directly.
+    port = free_tcp_port()
+    router = subprocess.Popen([*BRNES, "router", "--listen", f"tcp/127.0.0.1:{port}"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        time.sleep(1.0)
+        at = f"tcp/127.0.0.1:{port}"
+        cfg = run_config("small", "brnes", 0.4, episodes=16, seed=4)
+        sw = Swarm(tmp_path, [*SMALL_40, "--episodes", "16", "--seed", "4"], step_timeout=10, env_args=("--connect", at),
+                   endpoint=f"tcp/127.0.0.1:{free_tcp_port()}")  # fmt: skip
+        try:
+            for k in range(5):
+                sw.agent(k, connect=at)
+            assert sw.wait(timeout=240) == 0, sw.log_tail()
+        finally:
+            sw.close()
+        assert episode_rows(sw.out) == sim_rows(cfg)
+    finally:
+        router.send_signal(signal.SIGINT)
+        assert router.wait(timeout=10) == 0

@@ -1,0 +1,71 @@
+"""No Docker engine runs here: check that what the image and the compose file run are valid brnes command lines."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import typer
+
+yaml = pytest.importorskip("yaml")
+
+from brnes.cli.app import app  # noqa: E402
+from brnes.cli.options import RunOptions  # noqa: E402
+from brnes.daemons.zconf import check_endpoint  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+COMPOSE = yaml.safe_load((ROOT / "docker" / "compose.yaml").read_text())
+RUN_FIELDS = set(RunOptions.__dataclass_fields__) - {"seed"}
+
+
+def parse(args: list[str]) -> tuple[str, dict[str, object]]:
+    """Parse ``brnes <args>`` exactly as the CLI would, without running it."""
+    group = typer.main.get_command(app)
+    ctx = group.make_context("brnes", list(args), resilient_parsing=False)
+    name, cmd, rest = group.resolve_command(ctx, [*getattr(ctx, "_protected_args", []), *ctx.args])
+    sub = cmd.make_context(name, rest, parent=ctx)
+    return name, sub.params
+
+
+@pytest.mark.parametrize("service", sorted(COMPOSE["services"]))
+def test_every_compose_command_is_a_valid_brnes_command_line(service):
+    args = COMPOSE["services"][service]["command"]
+    assert all(isinstance(a, str) for a in args)
+    name, params = parse(args)
+    assert name in ("router", "env", "agent")
+    for endpoint in [*(params.get("connect") or []), *(params.get("listen") or [])]:
+        check_endpoint(endpoint, "--connect/--listen")
+        assert endpoint.startswith("tcp/")  # Docker has no multicast: explicit tcp endpoints only
+    if name == "env":
+        RunOptions(**{k: v for k, v in params.items() if k in RUN_FIELDS}).to_config()  # the run options are valid
+    if name in ("env", "agent"):
+        assert params["swarm"] == "demo"
+
+
+def test_the_compose_file_has_a_router_an_environment_and_distinct_agents():
+    services = COMPOSE["services"]
+    ids = [parse(s["command"])[1]["agent_id"] for s in services.values() if s["command"][0] == "agent"]
+    assert "router" in services and "env" in services
+    env_params = parse(services["env"]["command"])[1]
+    agents = RunOptions(**{k: v for k, v in env_params.items() if k in RUN_FIELDS}).to_config().grid.agents
+    assert sorted(ids) == list(range(agents))
+
+
+def test_a_bad_command_line_is_caught_by_the_parser():
+    with pytest.raises(Exception, match="No such option"):
+        parse(["agent", "--id", "0", "--bogus"])
+
+
+def test_the_dockerfile_installs_brnes_and_its_warm_up_runs(tmp_path):
+    text = (ROOT / "docker" / "Dockerfile").read_text()
+    assert 'ENTRYPOINT ["brnes"]' in text and "pip install ." in text
+    for folder in ("brnes", "cli", "daemons", "records"):  # every package folder goes into the image
+        assert f"COPY {folder} ./{folder}" in text
+    # the command the image runs at build time, run here (with our own --out)
+    line = next(line for line in text.splitlines() if "brnes sim" in line)
+    args = line.split("brnes", 1)[1].split(">")[0].split()
+    args[args.index("--out") + 1] = str(tmp_path / "warm-up")
+    r = subprocess.run([sys.executable, "-m", "brnes.cli.app", *args], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
