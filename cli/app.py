@@ -164,6 +164,15 @@ def swarm_up(
     seed: opt.Seed = None,
     out: opt.Out = None,
     swarm: net.Swarm = "default",
+    connect: Annotated[
+        list[str] | None, typer.Option("--connect", help="Also connect every process to this endpoint, e.g. a router.", rich_help_panel=net.NET)
+    ] = None,
+    listen: Annotated[
+        list[str] | None,
+        typer.Option("--listen", help="Also let the environment listen here, so agents on other machines can join.", rich_help_panel=net.NET),
+    ] = None,
+    config: net.ZConfig = None,
+    multicast: net.Multicast = False,
     step_timeout: Annotated[float, typer.Option("--step-timeout", help="Per-step deadline, seconds.", rich_help_panel=TIMING)] = 2.0,
     live: Annotated[bool, typer.Option("--live/--no-live", help="Show the live view.")] = True,
 ) -> None:
@@ -171,8 +180,10 @@ def swarm_up(
     from brnes.cli.swarm import swarm_up as up
 
     options = _options(scale, height, width, agents, obstacles, framework, attackers, attack, epsilon, weight, episodes)
-    net.net_options(swarm, None, None, None, False)  # check the swarm name before spawning anything
-    raise typer.Exit(up(options, seed, out, swarm, step_timeout, live))
+    nopts = net.net_options(swarm, connect, listen, config, multicast)  # checked before anything is spawned
+    if step_timeout <= 0:
+        raise OptionError(f"--step-timeout: must be > 0, got {step_timeout}")
+    raise typer.Exit(up(options, seed, out, nopts, step_timeout, live))
 
 
 def _options(

@@ -113,7 +113,22 @@ def stop_children(procs: list[subprocess.Popen[bytes]], grace: float = 5.0) -> N
             proc.wait()
 
 
-def swarm_up(options: RunOptions, seed: int | None, out: Path | None, swarm: str, step_timeout: float, show: bool) -> int:
+def _net_args(net: NetOptions, *, listen: bool) -> list[str]:
+    """Command-line form of the extra network options every child of ``swarm up`` gets."""
+    args = [arg for e in net.connect for arg in ("--connect", e)]
+    if listen:
+        args += [arg for e in net.listen for arg in ("--listen", e)]
+    else:
+        # Agents listen on the same hosts (any port), so peers joining from elsewhere reach them too.
+        args += [arg for e in net.listen for arg in ("--listen", e.rsplit(":", 1)[0] + ":0")]
+    if net.config_file is not None:
+        args += ["--config", str(net.config_file.resolve())]
+    if net.multicast:
+        args.append("--multicast")
+    return args
+
+
+def swarm_up(options: RunOptions, seed: int | None, out: Path | None, net: NetOptions, step_timeout: float, show: bool) -> int:
     """``brnes swarm up``: the environment and N agent processes on this machine, with a live view."""
     if seed is None:
         seed = draw_seed()
@@ -129,10 +144,11 @@ def swarm_up(options: RunOptions, seed: int | None, out: Path | None, swarm: str
         raise RunFolderError(f"--out: cannot write to {out}: {e.strerror or e}") from e
     port = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
+    swarm = net.swarm
     common = ["--swarm", swarm]
     procs: list[subprocess.Popen[bytes]] = []
     env_cmd = [*BRNES, "env", *_run_args(options), "--seed", str(seed), "--out", str(out), *common, "--listen", endpoint,
-               "--step-timeout", repr(step_timeout)]  # fmt: skip
+               "--step-timeout", repr(step_timeout), *_net_args(net, listen=True)]  # fmt: skip
     env_log = (logs / "env.log").open("wb")
     # Children get their own session, so a terminal's Ctrl-C reaches only us and we stop them in order.
     procs.append(subprocess.Popen(env_cmd, stdout=env_log, stderr=subprocess.STDOUT, start_new_session=True))
@@ -142,7 +158,7 @@ def swarm_up(options: RunOptions, seed: int | None, out: Path | None, swarm: str
         _wait_port("127.0.0.1", port, procs[0], timeout=30)
         for k in range(config.grid.agents):
             agent_cmd = [*BRNES, "agent", "--id", str(k), *common, "--connect", endpoint, "--listen", "tcp/127.0.0.1:0",
-                         "--checkpoint-dir", str(out / "agents")]  # fmt: skip
+                         "--checkpoint-dir", str(out / "agents"), *_net_args(net, listen=False)]  # fmt: skip
             with (logs / f"agent-{k}.log").open("wb") as f:
                 procs.append(subprocess.Popen(agent_cmd, stdout=f, stderr=subprocess.STDOUT, start_new_session=True))
 

@@ -111,6 +111,11 @@ def test_agent_errors_are_clear_and_bounded(tmp_path):
     assert r.returncode == 1 and "--connect" in r.stderr
     r, _ = agent("--id", "0", "--swarm", "bad/name")
     assert r.returncode == 1 and "--swarm" in r.stderr
+    r, _ = agent("--id", "0", "--config", "no-such-file.json5")
+    assert r.returncode == 1 and "--config" in r.stderr
+    (tmp_path / "broken.json5").write_text("{ this is not json5 ")
+    r, _ = agent("--id", "0", "--config", "broken.json5")
+    assert r.returncode == 1 and "--config" in r.stderr and "Traceback" not in r.stderr
 
     sw = Swarm(tmp_path, [*SMALL_40, "--episodes", "1000", "--seed", "1"])
     try:
@@ -135,8 +140,12 @@ def test_env_refuses_bad_options(tmp_path):
 def test_watch_follows_a_swarm_to_its_end(tmp_path):
     sw = Swarm(tmp_path, [*SMALL_40, "--episodes", "6", "--seed", "1"])
     try:
-        watcher = subprocess.Popen([*BRNES, "watch", "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0"],
-                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        zconf = tmp_path / "zenoh.json5"
+        zconf.write_text("{ // a Zenoh config file, applied before the command-line options\n  scouting: { gossip: { enabled: true } },\n}\n")
+        watcher = subprocess.Popen(
+            [*BRNES, "watch", "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0", "--config", str(zconf)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
         time.sleep(1.0)
         for k in range(5):
             sw.agent(k)

@@ -1,0 +1,96 @@
+"""Wire messages: round trips, and every kind of malformed input is refused with a reason."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import numpy as np
+import pytest
+
+from brnes.daemons import protocol as p
+
+LIM = p.Limits(agents=5, cells=25, episodes=100, max_steps=500)
+
+
+def tick(**kw: object) -> p.Tick:
+    base = dict(run="r1", episode=3, step=7, phase="step", members=[0, 1, 2, 3, 4], cells=[0, 5, 24, 3, 3], done=[False] * 5,
+                obstacles=[12], freeways=[6], last=p.Outcome([0.0, -0.5, 10.0, 0.5, -1.5], [False, False, True, False, False], [True] * 5),
+                final=False, deadline_ms=2000)  # fmt: skip
+    base.update(kw)
+    return p.Tick(**base)  # type: ignore[arg-type]
+
+
+def test_round_trips():
+    t = tick()
+    assert p.Tick.decode(t.encode(), LIM) == t
+    assert p.Tick.decode(tick(last=None, phase="start").encode(), LIM).last is None
+    for msg, cls in [
+        (p.Position("r1", 2, 3, 7, 24, True), p.Position),
+        (p.Ask("r1", 1, 3, 7, 12, 150), p.Ask),
+        (p.Advice("r1", 4, 3, 7, [0.1, -2.0, 10.5, 3.0]), p.Advice),
+        (p.Advice("r1", 4, 3, 7, None), p.Advice),
+        (p.Act("r1", 0, 3, 7, 2), p.Act),
+        (p.Act("r1", 0, 3, -1, -1), p.Act),
+    ]:
+        assert cls.decode(msg.encode(), LIM) == msg
+    q, v = np.random.default_rng(0).random((25, 4)), np.arange(25)
+    r = p.Report("r1", 3, 9, "honest", {"steps": 5, "reward": 9.5, "dq_sum": 0.25, "dq_changed": 7, "advice_asked": 1,
+                                         "advice_given": 2, "advice_received": 3, "advice_adopted": 1}, q, v, (10, 20))  # fmt: skip
+    back = p.Report.decode(r.encode(), LIM)
+    assert np.array_equal(back.q, q) and np.array_equal(back.visits, v) and back.budgets == (10, 20) and back.metrics == r.metrics
+
+
+@pytest.mark.parametrize(
+    ("data", "reason"),
+    [
+        (b"\xc1", "not msgpack"),
+        (msgpack.packb([1, 2]), "expected a map"),
+        (msgpack.packb({"v": 2, "t": "pos"}), "protocol version"),
+        (msgpack.packb({"v": 1, "t": "act"}), "expected a 'pos'"),
+        (b"\x00" * (p.MAX_MESSAGE_BYTES + 1), "over the"),
+        (p.Position("r1", 5, 0, 0, 0, False).encode(), "id must be an integer in [0, 4]"),
+        (p.Position("r1", 1, 0, 0, 25, False).encode(), "cell"),
+        (p.Position("r1", 1, 0, -1, 0, False).encode(), "step"),
+        (p.encode("pos", run="r1", id=True, episode=0, step=0, cell=0, done=False), "id must be an integer"),
+        (p.encode("pos", run="r1", id=1, episode=0, step=0, cell=0, done=1), "done must be a boolean"),
+        (p.encode("pos", run=["x"], id=1, episode=0, step=0, cell=0, done=False), "run must be a string"),
+    ],
+)
+def test_malformed_positions_are_refused(data, reason):
+    with pytest.raises(p.ProtocolError, match=reason.replace("[", r"\[").replace("]", r"\]")):
+        p.Position.decode(data, LIM)
+
+
+@pytest.mark.parametrize("row", [[1.0, 2.0, 3.0], [1.0, 2.0, 3.0, math.nan], [1.0, 2.0, 3.0, math.inf], [1, 2, 3, "4"], [1e300] * 4])
+def test_bad_advice_rows_are_refused(row):
+    with pytest.raises(p.ProtocolError):
+        p.Advice.decode(p.encode("advice", run="r", id=1, episode=0, step=0, row=row), LIM)
+
+
+def test_bad_ticks_are_refused():
+    for bad in (tick(phase="dance"), tick(cells=[0, 1, 2]), tick(members=[0, 0]), tick(members=[9]), tick(obstacles=[25]),
+                tick(last=p.Outcome([0.0] * 4, [False] * 5, [True] * 5)), tick(deadline_ms=0)):  # fmt: skip
+        with pytest.raises(p.ProtocolError):
+            p.Tick.decode(bad.encode(), LIM)
+
+
+def test_bad_final_tables_are_refused():
+    good = p.Report("r", 1, 0, "honest", dict.fromkeys(p.REPORT_FIELDS_INT, 0) | {"reward": 0.0, "dq_sum": 0.0})
+    assert p.Report.decode(good.encode(), LIM).q is None
+    short = p.Report("r", 1, 0, "honest", good.metrics, np.zeros((24, 4)), np.zeros(24, dtype=np.int64), (0, 0))
+    with pytest.raises(p.ProtocolError, match="final tables"):
+        p.Report.decode(short.encode(), LIM)
+    nan = p.Report("r", 1, 0, "honest", good.metrics, np.full((25, 4), np.nan), np.zeros(25, dtype=np.int64), (0, 0))
+    with pytest.raises(p.ProtocolError, match="non-finite"):
+        p.Report.decode(nan.encode(), LIM)
+
+
+def test_keys_and_ids():
+    k = p.Keys("lab-1")
+    assert k.position(3) == "brnes/lab-1/agent/3/pos"
+    assert k.agent_of("brnes/lab-1/agent/12/act") == 12 and k.agent_of("brnes/lab-1/alive/agent/4") == 4
+    assert k.agent_of("brnes/other/agent/1/act") is None and k.agent_of("brnes/lab-1/agent/x/act") is None
+    for bad in ("", "a/b", "a*", "x" * 65, "sp ace"):
+        with pytest.raises(ValueError, match="--swarm"):
+            p.Keys(bad)
