@@ -76,6 +76,15 @@ class Swarm:
                 raise AssertionError(f"only {self.episodes_done()} episodes after {timeout} s; logs: {self.log_tail()}")
             time.sleep(0.1)
 
+    def wait_log(self, label: str, text: str, timeout: float) -> None:
+        """Wait until the log of ``label`` contains ``text``."""
+        log = self.logs / f"{label}.log"
+        deadline = time.monotonic() + timeout
+        while not (log.exists() and text in log.read_text(errors="replace")):
+            if time.monotonic() > deadline:
+                raise AssertionError(f"{label} never logged {text!r}; logs: {self.log_tail()}")
+            time.sleep(0.1)
+
     def log_tail(self, lines: int = 8) -> str:
         out = []
         for log in sorted(self.logs.glob("*.log")):
@@ -127,3 +136,18 @@ def processes_with(text: str) -> list[int]:
         if text in cmd and state != "Z":
             pids.append(int(d.name))
     return pids
+
+
+def wait_port(port: int, host: str = "127.0.0.1", timeout: float = 30) -> None:
+    """Wait until something accepts TCP connections on ``host:port``."""
+    import socket
+
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            with socket.create_connection((host, port), timeout=0.2):
+                return
+        except OSError:
+            if time.monotonic() > deadline:
+                raise AssertionError(f"nothing listens on {host}:{port} after {timeout} s") from None
+            time.sleep(0.05)

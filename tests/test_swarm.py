@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 from conftest import run_config
-from swarmkit import BRNES, Swarm, episode_rows, processes_with, sim_rows, swarm_name
+from swarmkit import BRNES, Swarm, episode_rows, processes_with, sim_rows, swarm_name, wait_port
 
 from brnes.daemons.zconf import free_tcp_port
 from brnes.records.runfolder import read_run
@@ -124,7 +124,7 @@ def test_agent_errors_are_clear_and_bounded(tmp_path):
         r, _ = agent("--id", "7", "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0")
         assert r.returncode == 1 and "outside 0..4" in r.stderr
         sw.agent(0)
-        time.sleep(1.5)
+        sw.wait_log("agent-0", "joined swarm", timeout=60)
         r, _ = agent("--id", "0", "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0")
         assert r.returncode == 1 and "already in swarm" in r.stderr
     finally:
@@ -142,15 +142,21 @@ def test_watch_follows_a_swarm_to_its_end(tmp_path):
     try:
         zconf = tmp_path / "zenoh.json5"
         zconf.write_text("{ // a Zenoh config file, applied before the command-line options\n  scouting: { gossip: { enabled: true } },\n}\n")
-        watcher = subprocess.Popen(
-            [*BRNES, "watch", "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0", "--config", str(zconf)],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        )  # fmt: skip
-        time.sleep(1.0)
+        watch_log = tmp_path / "watch.log"
+        with watch_log.open("w") as log:
+            watcher = subprocess.Popen(
+                [*BRNES, "watch", "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0", "--config", str(zconf)],
+                stdout=subprocess.DEVNULL, stderr=log,
+            )  # fmt: skip
+        deadline = time.monotonic() + 60
+        while "0/6 episodes" not in watch_log.read_text():  # attached: it prints where the swarm stands
+            assert time.monotonic() < deadline and watcher.poll() is None, watch_log.read_text()
+            time.sleep(0.1)
         for k in range(5):
             sw.agent(k)
         assert sw.wait(timeout=120) == 0
-        _, err = watcher.communicate(timeout=30)
+        watcher.wait(timeout=30)
+        err = watch_log.read_text()
     finally:
         sw.close()
     assert watcher.returncode == 0 and "6/6 episodes" in err, err
@@ -225,7 +231,7 @@ def test_a_swarm_through_a_router(tmp_path):
     port = free_tcp_port()
     router = subprocess.Popen([*BRNES, "router", "--listen", f"tcp/127.0.0.1:{port}"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
-        time.sleep(1.0)
+        wait_port(port)
         at = f"tcp/127.0.0.1:{port}"
         cfg = run_config("small", "brnes", 0.4, episodes=16, seed=4)
         sw = Swarm(tmp_path, [*SMALL_40, "--episodes", "16", "--seed", "4"], step_timeout=10, env_args=("--connect", at),
