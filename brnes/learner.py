@@ -25,7 +25,7 @@ import numpy as np
 from brnes import qlearning
 from brnes.config import RunConfig
 from brnes.draws import ACTION_UNIFORM, EXPLORE_COIN, DrawLayout
-from brnes.seeding import UniformStream, agent_generators
+from brnes.seeding import UniformStream, agent_generators, guest_noise_generator
 from brnes.sharing import SharingParams, advise, in_zone, merge_advice, wants_advice
 from brnes.simulator import choose_byzantine, make_mechanism
 
@@ -61,14 +61,17 @@ class LearnerMetrics:
 class Learner:
     """Agent ``agent`` of a run: Q-table, visit counts, budgets, its stream, its step."""
 
-    def __init__(self, config: RunConfig, agent: int, *, byzantine: bool | None = None, liar: bool | None = None) -> None:
+    def __init__(self, config: RunConfig, agent: int, *, byzantine: bool | None = None, liar: bool | None = None, guest: bool = False) -> None:
         g = config.grid
-        if not 0 <= agent < g.agents:
+        if not guest and not 0 <= agent < g.agents:
             raise ValueError(f"agent id {agent} is outside 0..{g.agents - 1}")
+        if guest and agent < g.agents:
+            raise ValueError(f"a guest's id must be >= {g.agents}, got {agent}")
         self.config = config
         self.agent = agent
+        self.guest = guest
         byz = choose_byzantine(config)
-        self.byzantine = bool(byz[agent]) if byzantine is None else byzantine
+        self.byzantine = (bool(byz[agent]) if not guest else False) if byzantine is None else byzantine
         self.liar = (self.byzantine and config.attack.strategy == "liar") if liar is None else liar
         self.role = ("byzantine-" + config.attack.strategy) if self.byzantine else "honest"
         mechanism = make_mechanism(config)
@@ -80,6 +83,7 @@ class Learner:
         self.ask_budget = int(config.sharing.ask_budget)
         self.give_budget = int(config.sharing.give_budget)
         self.stream = UniformStream(step_rng, self.layout.width)
+        self._guest_noise = guest_noise_generator(config.seed, agent)
         self.episode = -1
         self.step = -1
         self.cell = 0
@@ -150,12 +154,15 @@ class Learner:
         Answers from the tables as they stood when the step began; noise comes from this
         step's slot for ``advisee``.
         """
-        if not 0 <= advisee < self.config.grid.agents or not 0 <= state < self.q.shape[0]:
+        if advisee < 0 or not 0 <= state < self.q.shape[0]:
             return None
         row = self._round_row if state == self.cell else self.q[state]
         out = np.zeros(qlearning.N_ACTIONS)
-        lo = self.layout.slot_start(advisee)
-        slot = self._u[lo : lo + self.layout.slot_width]
+        if advisee < self.config.grid.agents:
+            lo = self.layout.slot_start(advisee)
+            slot = self._u[lo : lo + self.layout.slot_width]
+        else:  # an adversary that joined: noise from a stream of its own, so the agent's stream is untouched
+            slot = self._guest_noise.random(self.layout.slot_width)
         gave = advise(row, int(self.visits[state]), int(advisee_visits), float(self.give_budget),
                       self.byzantine, self.liar, slot, self.params, out)  # fmt: skip
         if not gave:

@@ -5,7 +5,9 @@ config (a swarm agent on another machine) derives exactly the streams the simula
 
 * ``(0, i)``: agent ``i``; its children are ``init`` (Q-table) and ``step`` (per-step draws);
 * ``(1,)``: the environment; children ``layout`` (episode starts) and ``obstacles``;
-* ``(2,)``: run-level draws (which agents are Byzantine).
+* ``(2,)``: run-level draws (which agents are Byzantine);
+* ``(3,)``: bodies of adversaries that join a swarm; ``(0, i, 1)``: agent ``i``'s noise for
+  answering them.
 
 Per-step consumers read fixed-size rows from a :class:`UniformStream`; because
 ``Generator.random`` fills doubles strictly in order, reading in chunks gives the same
@@ -22,6 +24,7 @@ from numpy.random import PCG64, Generator, SeedSequence
 AGENT_KEY = 0
 ENV_KEY = 1
 RUN_KEY = 2
+GUEST_KEY = 3
 
 
 def _generator(seq: SeedSequence) -> Generator:
@@ -43,6 +46,19 @@ def env_generators(seed: int) -> tuple[Generator, Generator]:
 def run_generator(seed: int) -> Generator:
     """Generator for run-level choices (the Byzantine set)."""
     return _generator(SeedSequence(seed, spawn_key=(RUN_KEY,)))
+
+
+def guest_generator(seed: int) -> Generator:
+    """Generator for the bodies of adversaries that join a swarm (apart from every agent's stream)."""
+    return _generator(SeedSequence(seed, spawn_key=(GUEST_KEY,)))
+
+
+def guest_noise_generator(seed: int, agent: int) -> Generator:
+    """Agent ``agent``'s generator for answering requests from adversaries (ids past the run's agents).
+
+    Keeping it apart leaves the agent's per-step stream, and so its learning, unchanged by them.
+    """
+    return _generator(SeedSequence(seed, spawn_key=(AGENT_KEY, agent, 1)))
 
 
 def draw_seed() -> int:

@@ -60,11 +60,12 @@ def agents_table(view: SwarmView) -> Table:
     table = Table(title="agents (last reported episode)", title_justify="left", expand=False)
     for col in ("id", "role", "alive", "episode", "SG", "reward", "asked", "given", "received"):
         table.add_column(col, justify="right" if col not in ("role",) else "left")
-    for i in range(view.config.grid.agents):
+    for i in sorted(set(range(view.config.grid.agents)) | set(view.reports)):
         r = view.reports.get(i)
         fig = r.metrics if r else {}
+        role = r.role if r and i >= view.config.grid.agents else view.roles[i]
         table.add_row(
-            str(i), view.roles[i], "yes" if i in view.alive else "[red]no[/]", str(r.episode) if r else "-",
+            str(i), role, "yes" if i in view.alive else "[red]no[/]", str(r.episode) if r else "-",
             f"{int(fig['steps'])}" if r else "-", f"{fig['reward']:.2f}" if r else "-",
             f"{int(fig['advice_asked'])}" if r else "-", f"{int(fig['advice_given'])}" if r else "-",
             f"{int(fig['advice_received'])}" if r else "-",

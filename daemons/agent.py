@@ -63,6 +63,8 @@ class AgentDaemon:
         self.learner: Learner | None = None
         self.run_id = ""
         self.lim: p.Limits | None = None
+        self.guests = 0
+        self._deadline_s = 2.0
 
     # -- joining ---------------------------------------------------------------------------
 
@@ -73,15 +75,26 @@ class AgentDaemon:
                 if reply.ok is None:
                     continue
                 try:
-                    run, config, _roles = p.decode_config(reply.ok.payload.to_bytes())
-                    return run, RunConfig.from_dict(config)
+                    answer = p.ConfigReply.decode(reply.ok.payload.to_bytes())
+                    config = RunConfig.from_dict(answer.config)
                 except (p.ProtocolError, BrnesError, TypeError) as e:
                     self.counters.bad("config", str(e))
+                    continue
+                self.guests = answer.guests
+                return answer.run, config
             time.sleep(0.2)
         raise NetError(
             f"no environment answered for swarm {self.keys.swarm!r} within {self.s.join_timeout:g} s "
             "(is `brnes env` running for that swarm, and is --connect pointing at it?)"
         )
+
+    def _check_id(self, config: RunConfig) -> None:
+        """An honest agent's id is one of the run's ``0..N-1``."""
+        if not 0 <= self.s.agent < config.grid.agents:
+            raise NetError(f"--id: {self.s.agent} is outside 0..{config.grid.agents - 1} for swarm {self.keys.swarm!r}")
+
+    def _joining(self, session: zenoh.Session) -> None:
+        """Hook run just before the agent's token appears (a guest says what it is here)."""
 
     def _check_free_id(self, session: zenoh.Session) -> None:
         for reply in session.liveliness().get(self.keys.agent_alive(self.s.agent), timeout=1.0):
@@ -165,13 +178,11 @@ class AgentDaemon:
         """Join the swarm and follow the environment until it says stop; return the exit code."""
         with open_session(self.s.net) as session:
             self.run_id, config = self._fetch_config(session)
-            if not 0 <= self.s.agent < config.grid.agents:
-                raise NetError(f"--id: {self.s.agent} is outside 0..{config.grid.agents - 1} for swarm {self.keys.swarm!r}")
+            self.lim = p.Limits.of(config, self.guests)
+            self._check_id(config)
             self._check_free_id(session)
             self.learner = self._factory(config, self.s.agent)
-            g = config.grid
-            self.lim = p.Limits(agents=g.agents, cells=g.cells, episodes=config.episodes, max_steps=g.max_steps)
-            self._deadline_s = 2.0
+            self._joining(session)
             keep = [
                 session.declare_subscriber(self.keys.tick, self._on_tick),
                 session.declare_subscriber(self.keys.position(), self._on_position),

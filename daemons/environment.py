@@ -31,10 +31,10 @@ import zenoh
 from brnes.config import RunConfig
 from brnes.daemons import protocol as p
 from brnes.daemons.zconf import NetError, NetOptions, open_session
-from brnes.grid import NO_ACTION, GridWorld
+from brnes.grid import NO_ACTION, GridWorld, grid_step
 from brnes.metrics import EpisodeMetrics, RunTotals
 from brnes.records.runfolder import STATUS_COMPLETE, STATUS_FAILED, STATUS_INTERRUPTED, RunFolder
-from brnes.seeding import env_generators
+from brnes.seeding import env_generators, guest_generator
 from brnes.simulator import choose_byzantine, roles_of
 
 log = logging.getLogger("brnes.env")
@@ -53,6 +53,8 @@ class EnvSettings:
     join_timeout: float = 120.0
     ready_timeout: float = 20.0
     report_timeout: float = 10.0
+    guests: int = 4
+    """Bodies kept for adversaries that join (``brnes rogue``), ids ``N .. N + guests - 1``."""
 
 
 @dataclass
@@ -82,10 +84,12 @@ class EnvironmentDaemon:
         cfg = settings.config
         self.cfg = cfg
         self.keys = p.Keys(settings.net.swarm)
-        self.lim = p.Limits(agents=cfg.grid.agents, cells=cfg.grid.cells, episodes=cfg.episodes, max_steps=cfg.grid.max_steps)
+        self.lim = p.Limits.of(cfg, settings.guests)
         self.run_id = uuid.uuid4().hex[:12]
-        self.roles = roles_of(cfg, choose_byzantine(cfg))
+        self.roles = roles_of(cfg, choose_byzantine(cfg)) + ["guest"] * settings.guests
         self.world = GridWorld(cfg.grid, *env_generators(cfg.seed))
+        self.guests = GuestBodies(self.world, settings.guests, guest_generator(cfg.seed))
+        self._hellos: dict[int, p.Hello] = {}
         self.counters = Counters()
         self._on_event = on_event
         self._alive: set[int] = set()
@@ -99,7 +103,7 @@ class EnvironmentDaemon:
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         agent = self.keys.agent_of(str(sample.key_expr))
-        if agent is None or not 0 <= agent < self.cfg.grid.agents:
+        if agent is None or not 0 <= agent < self.lim.agents:
             return
         with self._alive_cv:
             if sample.kind == zenoh.SampleKind.PUT:
@@ -109,7 +113,7 @@ class EnvironmentDaemon:
             self._alive_cv.notify_all()
         self._event("alive" if sample.kind == zenoh.SampleKind.PUT else "gone", agent=agent)
 
-    def _inbound(self, kind: str, decode: Callable[[bytes], Any], sink: queue.Queue[Any]) -> Callable[[zenoh.Sample], None]:
+    def _inbound(self, kind: str, decode: Callable[[bytes], Any], sink: Callable[[Any], None]) -> Callable[[zenoh.Sample], None]:
         def handle(sample: zenoh.Sample) -> None:
             try:
                 msg = decode(sample.payload.to_bytes())
@@ -122,15 +126,25 @@ class EnvironmentDaemon:
             if self.keys.agent_of(str(sample.key_expr)) != msg.agent:
                 self.counters.spoofed += 1  # an id in the payload that is not the sender's key
                 return
-            sink.put(msg)
+            sink(msg)
 
         return handle
 
     def _on_config_query(self, query: zenoh.Query) -> None:
         try:
-            query.reply(query.key_expr, p.encode_config(self.run_id, self.cfg.to_dict(), self.roles))
+            reply = p.ConfigReply(self.run_id, self.cfg.to_dict(), self.roles[: self.cfg.grid.agents], self.s.guests)
+            query.reply(query.key_expr, reply.encode())
         finally:
             query.drop()
+
+    def _on_hello(self, hello: p.Hello) -> None:
+        if hello.agent < self.cfg.grid.agents:
+            self.counters.spoofed += 1  # only guest ids may describe themselves
+            return
+        self._hellos[hello.agent] = hello
+        self.roles[hello.agent] = hello.role
+        self._event("guest", agent=hello.agent, kind=hello.kind, strategy=hello.strategy, target=hello.target, body=hello.body)
+        log.info("guest %d joined: %s (target %d)", hello.agent, hello.role, hello.target)
 
     # -- the run ---------------------------------------------------------------------------
 
@@ -158,8 +172,9 @@ class EnvironmentDaemon:
         self._tick_pub = session.declare_publisher(self.keys.tick, congestion_control=zenoh.CongestionControl.BLOCK)
         self._decl = [
             session.declare_queryable(self.keys.config, self._on_config_query),
-            session.declare_subscriber(self.keys.action(), self._inbound("act", lambda b: p.Act.decode(b, self.lim), self._acts)),
-            session.declare_subscriber(self.keys.report(), self._inbound("report", lambda b: p.Report.decode(b, self.lim), self._reports)),
+            session.declare_subscriber(self.keys.action(), self._inbound("act", lambda b: p.Act.decode(b, self.lim), self._acts.put)),
+            session.declare_subscriber(self.keys.report(), self._inbound("report", lambda b: p.Report.decode(b, self.lim), self._reports.put)),
+            session.declare_subscriber(self.keys.hello(), self._inbound("hello", lambda b: p.Hello.decode(b, self.lim), self._on_hello)),
             session.liveliness().declare_subscriber(self.keys.agent_alive(), self._on_liveliness, history=True),
             session.liveliness().declare_token(self.keys.env_alive),
         ]
@@ -181,17 +196,25 @@ class EnvironmentDaemon:
         return STATUS_COMPLETE, final
 
     def _members(self) -> list[int]:
+        """Who plays the next episode: live agents, and live guests that asked for a body."""
+        n = self.cfg.grid.agents
         with self._alive_cv:
-            return sorted(self._alive)
+            alive = sorted(self._alive)
+        return [i for i in alive if i < n or (i in self._hellos and self._hellos[i].body)]
+
+    def _alive_ids(self) -> set[int]:
+        with self._alive_cv:
+            return set(self._alive)
 
     def _wait_for_agents(self, need: int, timeout: float) -> None:
         deadline = time.monotonic() + timeout
+        n = self.cfg.grid.agents
         with self._alive_cv:
-            while len(self._alive) < need:
+            while len([i for i in self._alive if i < n]) < need:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     raise NetError(
-                        f"only {len(self._alive)} of {need} agents joined swarm {self.keys.swarm!r} within {timeout:g} s "
+                        f"only {len([i for i in self._alive if i < n])} of {need} agents joined swarm {self.keys.swarm!r} within {timeout:g} s "
                         "(start them with `brnes agent --id K --connect ...`, or pass --min-agents)"
                     )
                 self._alive_cv.wait(min(left, 0.5))
@@ -202,6 +225,7 @@ class EnvironmentDaemon:
         world.reset()
         playing = set(members)
         st.done[[i for i in range(n) if i not in playing]] = True  # absent agents have no body this episode
+        self.guests.reset([i - n for i in members if i >= n])
         self._event("episode", episode=episode, members=members)
 
         # Start: every member answers "ready" once it can reach every other member.
@@ -210,50 +234,67 @@ class EnvironmentDaemon:
         for agent in sorted(playing - set(ready)):
             self._drop(agent, episode, 0, "not-ready")
             playing.discard(agent)
-        m = EpisodeMetrics.empty(episode, self.roles)
-        steps = np.zeros(n, dtype=np.int64)
-        reward = np.zeros(n)
+        started = set(playing)
+        m = EpisodeMetrics.empty(episode, list(self.roles))
+        bodies = self.lim.agents
+        steps = np.zeros(bodies, dtype=np.int64)
+        reward = np.zeros(bodies)
         last: p.Outcome | None = None
         while not world.episode_over:
             step = world.steps
             self._publish(self._tick(episode, step, p.PHASE_STEP, sorted(playing), last))
-            acting = {i for i in playing if not st.done[i]}
+            done = self._done()
+            acting = {i for i in playing if not done[i]}
             acts = self._collect_acts(episode, step, acting, time.monotonic() + self.s.step_timeout)
-            actions = np.full(n, NO_ACTION, dtype=np.int64)
+            actions = np.full(bodies, NO_ACTION, dtype=np.int64)
             for agent, action in acts.items():
                 actions[agent] = action
             for agent in acting - set(acts):
                 m.deadline_misses[agent] += 1
                 self._event("missed", episode=episode, step=step, agent=agent)
-            _, rewards, reached = world.step(actions)
-            acted = [bool(actions[i] >= 0) for i in range(n)]
-            steps[[i for i in range(n) if acted[i]]] += 1
+            # Guests move first, on the same obstacles; the grid then moves the agents and re-places the obstacles.
+            g_rewards, g_reached = self.guests.step(actions[n:])
+            _, rewards, reached = world.step(actions[:n])
+            rewards, reached = np.concatenate([rewards, g_rewards]), np.concatenate([reached, g_reached])
+            acted = [bool(actions[i] >= 0) and i in acting for i in range(bodies)]
+            steps[[i for i in range(bodies) if acted[i]]] += 1
             reward += rewards
             last = p.Outcome(rewards=rewards.tolist(), reached=reached.tolist(), acted=acted)
-            for agent in sorted(playing - set(self._members())):  # gone: drop it, the run goes on
+            alive = self._alive_ids()
+            for agent in sorted(playing - alive):  # gone: drop it, the run goes on
                 self._drop(agent, episode, world.steps, "left")
                 playing.discard(agent)
         final = episode == self.cfg.episodes - 1
         self._publish(self._tick(episode, world.steps, p.PHASE_END, sorted(playing), last, final=final))
         reports = self._collect_reports(episode, set(playing), time.monotonic() + self.s.report_timeout)
 
-        for i in sorted(playing):
+        # A row for everyone who started the episode: one that left keeps what was measured of it.
+        for i in sorted(started):
             r = reports.get(i)
             if r is None:
-                self._event("no-report", episode=episode, agent=i)
+                if i in playing:
+                    self._event("no-report", episode=episode, agent=i)
                 m.steps[i], m.reward[i] = steps[i], reward[i]
                 continue
             fig = r.metrics
             m.steps[i], m.reward[i], m.dq_sum[i], m.dq_changed[i] = int(fig["steps"]), fig["reward"], fig["dq_sum"], int(fig["dq_changed"])
             m.advice_asked[i], m.advice_given[i] = int(fig["advice_asked"]), int(fig["advice_given"])
             m.advice_received[i], m.advice_adopted[i] = int(fig["advice_received"]), int(fig["advice_adopted"])
-        m.members = sorted(playing)
+        m.members = sorted(started)
         m.episode_steps = world.steps
         m.wall_s = time.perf_counter() - t0
         return m, {i: r for i, r in reports.items() if r.q is not None}
 
+    def _done(self) -> list[bool]:
+        """Done flags of every body: agents, then guest slots."""
+        return self.world.state.done.tolist() + self.guests.done.tolist()
+
     def _drop(self, agent: int, episode: int, step: int, why: str) -> None:
-        self.world.state.done[agent] = True  # its body leaves the grid for this episode
+        n = self.cfg.grid.agents
+        if agent < n:
+            self.world.state.done[agent] = True  # its body leaves the grid for this episode
+        else:
+            self.guests.done[agent - n] = True
         self._event(why, episode=episode, step=step, agent=agent)
         log.warning("agent %d %s in episode %d; the run goes on without it", agent, why, episode)
 
@@ -266,7 +307,7 @@ class EnvironmentDaemon:
             try:
                 act = self._acts.get(timeout=min(left, 0.25))
             except queue.Empty:
-                expected &= set(self._members()) | set(got)  # stop waiting for agents that died
+                expected &= self._alive_ids() | set(got)  # stop waiting for agents that died
                 continue
             if act.episode == episode and act.step == step and act.agent in expected:
                 got[act.agent] = act.action
@@ -283,7 +324,7 @@ class EnvironmentDaemon:
             try:
                 r = self._reports.get(timeout=min(left, 0.25))
             except queue.Empty:
-                expected &= set(self._members()) | set(got)
+                expected &= self._alive_ids() | set(got)
                 continue
             if r.episode == episode and r.agent in expected:
                 got[r.agent] = r
@@ -293,7 +334,7 @@ class EnvironmentDaemon:
         st = self.world.state
         return p.Tick(
             run=self.run_id, episode=episode, step=step, phase=phase, members=members,
-            cells=st.positions.tolist(), done=st.done.tolist(),
+            cells=st.positions.tolist() + self.guests.positions.tolist(), done=self._done(),
             obstacles=np.flatnonzero(st.obstacle_mask).tolist(), freeways=st.freeway_cells.tolist(),
             last=last, final=final, deadline_ms=int(self.s.step_timeout * 1000),
         )  # fmt: skip
@@ -315,15 +356,52 @@ class EnvironmentDaemon:
         visits = np.zeros((g.agents, g.cells), dtype=np.int64)
         budgets = np.zeros((2, g.agents), dtype=np.int64)
         for i, r in final.items():
-            if r.q is not None and r.visits is not None and r.budgets is not None:
+            if i < g.agents and r.q is not None and r.visits is not None and r.budgets is not None:
                 q[i], visits[i], budgets[:, i] = r.q, r.visits, r.budgets
         folder.finish(
             status=status, totals=self.totals, q=q, visits=visits, ask_budget=budgets[0], give_budget=budgets[1],
-            roles=self.roles, grid_shape=(g.height, g.width),
+            roles=self.roles[: g.agents], grid_shape=(g.height, g.width),
             extra={"dropped_messages": {"malformed": self.counters.malformed, "wrong_run": self.counters.wrong_run,
                                         "stale": self.counters.stale, "spoofed": self.counters.spoofed,
                                         "by_kind": self.counters.by_kind},
-                   "tables_from": sorted(final)},
+                   "tables_from": sorted(final),
+                   "guests": {str(i): {"kind": h.kind, "strategy": h.strategy, "target": h.target, "body": h.body}
+                              for i, h in sorted(self._hellos.items())}},
         )  # fmt: skip
         if self._events_file is not None:
             self._events_file.close()
+
+
+class GuestBodies:
+    """Bodies of adversaries on the shared grid, apart from the agents' own (so guests never shift the agents' draws).
+
+    They start at random free cells from their own seeded stream and move by the grid's own
+    kernel on the same obstacles; obstacles avoid only the agents.
+    """
+
+    def __init__(self, world: GridWorld, count: int, rng: np.random.Generator) -> None:
+        cfg = world.config
+        self.world = world
+        self.rng = rng
+        self.positions = np.zeros(count, dtype=np.int64)
+        self.done = np.ones(count, dtype=np.bool_)
+        self.freeway_used = np.zeros((count, cfg.freeways), dtype=np.bool_)
+        self.rewards = np.zeros(count)
+        self.reached = np.zeros(count, dtype=np.bool_)
+
+    def reset(self, playing: list[int]) -> None:
+        """Place the bodies of the guest slots in ``playing`` (the others have none)."""
+        cfg, st = self.world.config, self.world.state
+        free = np.setdiff1d(np.delete(np.arange(cfg.cells), cfg.goal_state), st.freeway_cells)
+        self.done[:] = True
+        self.freeway_used[:] = False
+        for k in playing:
+            self.positions[k] = free[self.rng.integers(0, free.size)]
+            self.done[k] = False
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Move the guests; ``(rewards, reached)``."""
+        w, st = self.world, self.world.state
+        grid_step(self.positions, np.ascontiguousarray(actions, dtype=np.int64), self.done, w.next_cell, w.off_grid,
+                  st.obstacle_mask, st.freeway_cells, self.freeway_used, w.params, self.rewards, self.reached)  # fmt: skip
+        return self.rewards.copy(), self.reached.copy()

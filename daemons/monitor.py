@@ -38,15 +38,15 @@ class SwarmMonitor:
     def __init__(self, net: NetOptions, join_timeout: float = 15.0) -> None:
         self.keys = p.Keys(net.swarm)
         self.lock = threading.Lock()
+        self.guests = 0
         self._session = open_session(net)
         try:
             run, config, roles = self._fetch_config(join_timeout)
         except BaseException:
             self._session.close()
             raise
-        g = config.grid
-        self.lim = p.Limits(agents=g.agents, cells=g.cells, episodes=config.episodes, max_steps=g.max_steps)
-        self.view = SwarmView(config=config, run=run, roles=roles)
+        self.lim = p.Limits.of(config, self.guests)
+        self.view = SwarmView(config=config, run=run, roles=roles + ["guest"] * self.guests)
         self._keep = [
             self._session.declare_subscriber(self.keys.tick, self._on_tick),
             self._session.declare_subscriber(self.keys.report(), self._on_report),
@@ -59,8 +59,9 @@ class SwarmMonitor:
             for reply in self._session.get(self.keys.config, timeout=1.0):
                 if reply.ok is not None:
                     try:
-                        run, config, roles = p.decode_config(reply.ok.payload.to_bytes())
-                        return run, RunConfig.from_dict(config), roles
+                        answer = p.ConfigReply.decode(reply.ok.payload.to_bytes())
+                        self.guests = answer.guests
+                        return answer.run, RunConfig.from_dict(answer.config), answer.roles
                     except (p.ProtocolError, ValueError, TypeError):
                         continue
             time.sleep(0.2)

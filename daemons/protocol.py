@@ -84,6 +84,10 @@ class Keys:
         """Agent -> environment: its figures at each episode end (and its final tables)."""
         return f"{self.prefix}/agent/{agent}/report"
 
+    def hello(self, agent: int | str = "*") -> str:
+        """Guest -> environment: what it is (``rogue``, ``spy``), before it joins."""
+        return f"{self.prefix}/agent/{agent}/hello"
+
     def agent_of(self, key: str) -> int | None:
         """The agent id in a key ``brnes/<swarm>/{agent,alive/agent}/<id>[/...]``, if it is one."""
         m = re.match(rf"^{re.escape(self.prefix)}/(?:alive/)?agent/(\d{{1,9}})(?:/|$)", key)
@@ -167,12 +171,18 @@ def _float_list(msg: dict[str, Any], key: str, n: int, bound: float = 1e9) -> li
 
 @dataclass(frozen=True)
 class Limits:
-    """What a run allows, for range checks: agent ids, cells, episodes."""
+    """What a run allows, for range checks: bodies (agents plus guest slots), cells, episodes."""
 
     agents: int
     cells: int
     episodes: int
     max_steps: int
+
+    @classmethod
+    def of(cls, config: Any, guests: int) -> Limits:
+        """Limits of a run with ``config`` and room for ``guests`` adversaries (ids ``N .. N + guests - 1``)."""
+        g = config.grid
+        return cls(agents=g.agents + guests, cells=g.cells, episodes=config.episodes, max_steps=g.max_steps)
 
     @property
     def max_id(self) -> int:
@@ -404,15 +414,58 @@ class Report:
                    figures, q, visits, budgets)  # fmt: skip
 
 
-def encode_config(run: str, config: dict[str, Any], roles: list[str]) -> bytes:
+GUEST_KINDS = ("rogue", "spy")
+
+
+@dataclass(frozen=True)
+class Hello:
+    """Guest -> environment: an adversary says what it is (for the run record) and whether it wants a body."""
+
+    run: str
+    agent: int
+    kind: str
+    strategy: str
+    target: int
+    body: bool
+
+    @property
+    def role(self) -> str:
+        """Its label in ``episodes.csv``: ``rogue-<strategy>`` or ``spy``."""
+        return self.kind if self.kind == "spy" else f"{self.kind}-{self.strategy}"
+
+    def encode(self) -> bytes:
+        """Wire form."""
+        return encode("hello", run=self.run, id=self.agent, kind=self.kind, strategy=self.strategy, target=self.target, body=self.body)
+
+    @classmethod
+    def decode(cls, data: bytes, lim: Limits) -> Hello:
+        """Checked wire form."""
+        m = decode(data, "hello")
+        kind = _str(m, "kind", 16)
+        if kind not in GUEST_KINDS:
+            raise ProtocolError(f"hello: kind must be one of {', '.join(GUEST_KINDS)}, got {kind!r}")
+        return cls(_str(m, "run"), _int(m, "id", 0, lim.max_id), kind, _str(m, "strategy", 16), _int(m, "target", -1, lim.max_id),
+                   _bool(m, "body"))  # fmt: skip
+
+
+@dataclass(frozen=True)
+class ConfigReply:
     """Environment's answer to a config query."""
-    return encode("config", run=run, config=config, roles=roles)
 
+    run: str
+    config: dict[str, Any]
+    roles: list[str]
+    guests: int
 
-def decode_config(data: bytes) -> tuple[str, dict[str, Any], list[str]]:
-    """Checked config answer: ``(run id, config dict, roles)``; the config itself is checked by ``RunConfig``."""
-    m = decode(data, "config")
-    config, roles = m.get("config"), m.get("roles")
-    if not isinstance(config, dict) or not isinstance(roles, list) or not all(isinstance(r, str) for r in roles):
-        raise ProtocolError("config: config must be a map and roles a list of strings")
-    return _str(m, "run"), config, roles
+    def encode(self) -> bytes:
+        """Wire form."""
+        return encode("config", run=self.run, config=self.config, roles=self.roles, guests=self.guests)
+
+    @classmethod
+    def decode(cls, data: bytes) -> ConfigReply:
+        """Checked wire form; the config itself is checked by ``RunConfig``."""
+        m = decode(data, "config")
+        config, roles = m.get("config"), m.get("roles")
+        if not isinstance(config, dict) or not isinstance(roles, list) or not all(isinstance(r, str) for r in roles):
+            raise ProtocolError("config: config must be a map and roles a list of strings")
+        return cls(_str(m, "run"), config, roles, _int(m, "guests", 0, 1000))
