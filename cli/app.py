@@ -84,6 +84,7 @@ def env(
     listen: net.Listen = None,
     config: net.ZConfig = None,
     multicast: net.Multicast = False,
+    guests: Annotated[int, typer.Option("--guests", help="Slots kept for adversaries that join (rogues, spies).")] = 4,
     min_agents: Annotated[
         int | None, typer.Option("--min-agents", help="Start with this many agents (default: all).", rich_help_panel=TIMING)
     ] = None,
@@ -98,7 +99,9 @@ def env(
     nopts = net.net_options(swarm, connect, listen or ["tcp/0.0.0.0:7447"], config, multicast)
     if step_timeout <= 0 or join_timeout <= 0:
         raise OptionError("--step-timeout and --join-timeout: must be > 0")
-    raise typer.Exit(run_env(options, seed, out, nopts, min_agents=min_agents, step_timeout=step_timeout, join_timeout=join_timeout))
+    if not 0 <= guests <= 1000:
+        raise OptionError(f"--guests: must be an integer in [0, 1000], got {guests}")
+    raise typer.Exit(run_env(options, seed, out, nopts, min_agents=min_agents, step_timeout=step_timeout, join_timeout=join_timeout, guests=guests))
 
 
 @app.command()
@@ -146,6 +149,54 @@ def watch(
     from brnes.cli.swarm import run_watch
 
     raise typer.Exit(run_watch(net.net_options(swarm, connect, listen, config, multicast), join_timeout))
+
+
+@app.command()
+def rogue(
+    strategy: Annotated[
+        str,
+        typer.Option(
+            "--strategy",
+            help="paper: false advice after an honest EGC; liar: also claims high visit counts; "
+            "spoof: a liar that fakes its position into --target's zone; mimic: false values shaped like LDP noise.",
+        ),
+    ] = "liar",
+    target: Annotated[int, typer.Option("--target", help="The agent a spoof rogue shadows (and whose requests are tallied).")] = -1,
+    rogue_id: Annotated[int | None, typer.Option("--id", help="A guest id N..N+guests-1 (default: the first free one).")] = None,
+    out: Annotated[Path | None, typer.Option("--out", help="Folder for rogue.json (its tally of the attack).")] = None,
+    swarm: net.Swarm = "default",
+    connect: net.Connect = None,
+    listen: net.Listen = None,
+    config: net.ZConfig = None,
+    multicast: net.Multicast = False,
+    join_timeout: Annotated[float, typer.Option("--join-timeout", help="How long to look for the environment, seconds.")] = 30.0,
+) -> None:
+    """Join a running swarm as a Byzantine advisor that answers with false Q-values."""
+    from brnes.cli.swarm import run_rogue
+
+    net.setup_daemon_process("rogue")
+    nopts = net.net_options(swarm, connect, listen, config, multicast)
+    raise typer.Exit(run_rogue(strategy, target, rogue_id, out, nopts, join_timeout))
+
+
+@app.command()
+def spy(
+    target: Annotated[int, typer.Option("--target", help="The agent whose Q-table to rebuild and whose actions to predict.")],
+    out: Annotated[Path | None, typer.Option("--out", help="Run folder of the spy (default: runs/spy-<time>).")] = None,
+    spy_id: Annotated[int | None, typer.Option("--id", help="A guest id N..N+guests-1 (default: the first free one).")] = None,
+    queries: Annotated[int, typer.Option("--queries-per-step", help="Requests sent to the target each step.")] = 8,
+    swarm: net.Swarm = "default",
+    connect: net.Connect = None,
+    listen: net.Listen = None,
+    config: net.ZConfig = None,
+    multicast: net.Multicast = False,
+    join_timeout: Annotated[float, typer.Option("--join-timeout", help="How long to look for the environment, seconds.")] = 30.0,
+) -> None:
+    """Join a running swarm as an inference attacker: rebuild an agent's Q-table, predict its moves."""
+    from brnes.cli.swarm import run_spy
+
+    nopts = net.net_options(swarm, connect, listen, config, multicast)
+    raise typer.Exit(run_spy(target, out, spy_id, queries, nopts, join_timeout))
 
 
 @swarm_app.command("up")

@@ -46,6 +46,40 @@ def run_agent(agent: int, net: NetOptions, checkpoint_dir: Path | None, join_tim
     return AgentDaemon(AgentSettings(agent=agent, net=net, checkpoint_dir=checkpoint_dir, join_timeout=join_timeout)).run()
 
 
+def run_rogue(strategy: str, target: int, agent: int | None, out: Path | None, net: NetOptions, join_timeout: float) -> int:
+    """``brnes rogue``: a Byzantine advisor process that joins a running swarm."""
+    from brnes.daemons.rogue import ROGUE_STRATEGIES, RogueDaemon, RogueSettings
+
+    if strategy not in ROGUE_STRATEGIES:
+        raise NetError(f"--strategy: must be one of {', '.join(ROGUE_STRATEGIES)}, got {strategy!r}")
+    if strategy == "spoof" and target < 0:
+        raise NetError("--target: the spoof strategy needs the id of the agent to shadow")
+    daemon = RogueDaemon(RogueSettings(net=net, strategy=strategy, target=target, agent=agent, out=out, join_timeout=join_timeout))
+    try:
+        return daemon.run()
+    except KeyboardInterrupt:
+        log.info("rogue leaving")
+        return 130
+    finally:
+        daemon.write_record()
+
+
+def run_spy(target: int, out: Path | None, agent: int | None, queries: int, net: NetOptions, join_timeout: float) -> int:
+    """``brnes spy``: an inference attacker that joins a running swarm; live success rate."""
+    from brnes.daemons.spy import SpyDaemon, SpySettings
+
+    out = out or Path("runs") / f"spy-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
+
+    def show(episode: int, e: object, rate: float) -> None:
+        hits, preds = getattr(e, "hits", 0), getattr(e, "predictions", 0)
+        display.console.print(f"spy: episode {episode}: {hits}/{preds} predicted right; success rate so far {rate:.1%}", highlight=False)
+
+    daemon = SpyDaemon(SpySettings(net=net, target=target, out=out, agent=agent, queries_per_step=queries, join_timeout=join_timeout), show)
+    code = daemon.run()
+    display.console.print(f"spy: success rate {daemon.success_rate:.1%} over {daemon.total.predictions} predictions; see {out}")
+    return code
+
+
 def run_router(net: NetOptions) -> int:
     """``brnes router``: a Zenoh router (a Python session in router mode) until Ctrl-C."""
     opts = NetOptions(**{**net.__dict__, "mode": "router"})

@@ -29,8 +29,8 @@ import zenoh
 from brnes.config import RunConfig
 from brnes.daemons import protocol as p
 from brnes.daemons.environment import Counters
+from brnes.daemons.join import Joined, fetch_config
 from brnes.daemons.zconf import NetError, NetOptions, open_session
-from brnes.errors import BrnesError
 from brnes.learner import Learner
 from brnes.records.runfolder import atomic_savez
 
@@ -53,6 +53,8 @@ class AgentDaemon:
 
     def __init__(self, settings: AgentSettings, learner_factory: Callable[[RunConfig, int], Learner] = Learner) -> None:
         self.s = settings
+        self.me = settings.agent
+        """This agent's id (a guest learns its id only when it joins)."""
         self.keys = p.Keys(settings.net.swarm)
         self.counters = Counters()
         self._factory = learner_factory
@@ -65,41 +67,35 @@ class AgentDaemon:
         self.lim: p.Limits | None = None
         self.guests = 0
         self._deadline_s = 2.0
+        self._tick: p.Tick | None = None
+        self._last_tick: tuple[int, int, int] = (-1, -1, -1)
 
     # -- joining ---------------------------------------------------------------------------
 
-    def _fetch_config(self, session: zenoh.Session) -> tuple[str, RunConfig]:
-        deadline = time.monotonic() + self.s.join_timeout
-        while time.monotonic() < deadline:
-            for reply in session.get(self.keys.config, timeout=1.0):
-                if reply.ok is None:
-                    continue
-                try:
-                    answer = p.ConfigReply.decode(reply.ok.payload.to_bytes())
-                    config = RunConfig.from_dict(answer.config)
-                except (p.ProtocolError, BrnesError, TypeError) as e:
-                    self.counters.bad("config", str(e))
-                    continue
-                self.guests = answer.guests
-                return answer.run, config
-            time.sleep(0.2)
-        raise NetError(
-            f"no environment answered for swarm {self.keys.swarm!r} within {self.s.join_timeout:g} s "
-            "(is `brnes env` running for that swarm, and is --connect pointing at it?)"
-        )
-
-    def _check_id(self, config: RunConfig) -> None:
-        """An honest agent's id is one of the run's ``0..N-1``."""
-        if not 0 <= self.s.agent < config.grid.agents:
-            raise NetError(f"--id: {self.s.agent} is outside 0..{config.grid.agents - 1} for swarm {self.keys.swarm!r}")
+    def _check_id(self, session: zenoh.Session, joined: Joined) -> None:
+        """An honest agent's id is one of the run's ``0..N-1``, and nobody else's."""
+        n = joined.config.grid.agents
+        if not 0 <= self.me < n:
+            raise NetError(f"--id: {self.me} is outside 0..{n - 1} for swarm {self.keys.swarm!r}")
+        self._check_free_id(session)
 
     def _joining(self, session: zenoh.Session) -> None:
         """Hook run just before the agent's token appears (a guest says what it is here)."""
 
+    def _not_member(self, tick: p.Tick) -> None:
+        """Hook: an episode started without this agent (it joined late, or the environment missed its hello)."""
+
+    def _published_cell(self, tick: p.Tick) -> int:
+        """The cell this agent tells its peers it is on: the truth, for an honest agent."""
+        return tick.cells[self.me]
+
+    def _asked(self, ask: p.Ask) -> None:
+        """Hook: a valid request for the current step arrived (adversaries keep statistics here)."""
+
     def _check_free_id(self, session: zenoh.Session) -> None:
-        for reply in session.liveliness().get(self.keys.agent_alive(self.s.agent), timeout=1.0):
+        for reply in session.liveliness().get(self.keys.agent_alive(self.me), timeout=1.0):
             if reply.ok is not None:
-                raise NetError(f"--id: agent {self.s.agent} is already in swarm {self.keys.swarm!r}; pick another id")
+                raise NetError(f"--id: agent {self.me} is already in swarm {self.keys.swarm!r}; pick another id")
 
     # -- inbound ---------------------------------------------------------------------------
 
@@ -113,6 +109,11 @@ class AgentDaemon:
         if tick.run != self.run_id:
             self.counters.wrong_run += 1
             return
+        with self._cv:
+            if tick.order <= self._last_tick:  # a replay (or a duplicate): ticks only move forward
+                self.counters.replayed += 1
+                return
+            self._last_tick = tick.order
         self._ticks.put(tick)
 
     def _on_position(self, sample: zenoh.Sample) -> None:
@@ -133,6 +134,8 @@ class AgentDaemon:
             if at >= self._at:  # keep only the current step and the next
                 self._positions.setdefault(at, {})[pos.agent] = pos.cell
                 self._cv.notify_all()
+            else:
+                self.counters.stale += 1
 
     def _on_query(self, query: zenoh.Query) -> None:
         try:
@@ -149,7 +152,7 @@ class AgentDaemon:
         assert self.lim is not None and self.learner is not None
         try:
             head = p.decode(data, "ping")
-            return p.encode("pong", run=self.run_id, id=self.s.agent) if head else None
+            return p.encode("pong", run=self.run_id, id=self.me) if head else None
         except p.ProtocolError:
             pass
         try:
@@ -166,33 +169,33 @@ class AgentDaemon:
             # A request can arrive before this agent has seen the tick of that step: wait for it.
             self._cv.wait_for(lambda: self._at >= want, timeout=self._deadline_s)
             if self._at == want:
+                self._asked(ask)
                 out = self.learner.answer(ask.advisee, ask.state, ask.visits)
                 row = None if out is None else out.tolist()
             else:
                 self.counters.stale += 1
-        return p.Advice(run=self.run_id, advisor=self.s.agent, episode=ask.episode, step=ask.step, row=row).encode()
+        return p.Advice(run=self.run_id, advisor=self.me, episode=ask.episode, step=ask.step, row=row).encode()
 
     # -- the run ---------------------------------------------------------------------------
 
     def run(self) -> int:
         """Join the swarm and follow the environment until it says stop; return the exit code."""
         with open_session(self.s.net) as session:
-            self.run_id, config = self._fetch_config(session)
-            self.lim = p.Limits.of(config, self.guests)
-            self._check_id(config)
-            self._check_free_id(session)
-            self.learner = self._factory(config, self.s.agent)
+            joined = fetch_config(session, self.keys, self.s.join_timeout)
+            self.run_id, config, self.guests, self.lim = joined.run, joined.config, joined.guests, joined.limits
+            self._check_id(session, joined)
+            self.learner = self._factory(config, self.me)
             self._joining(session)
             keep = [
                 session.declare_subscriber(self.keys.tick, self._on_tick),
                 session.declare_subscriber(self.keys.position(), self._on_position),
-                session.declare_queryable(self.keys.advice(self.s.agent), self._on_query),
+                session.declare_queryable(self.keys.advice(self.me), self._on_query),
             ]
-            self._pos_pub = session.declare_publisher(self.keys.position(self.s.agent), congestion_control=zenoh.CongestionControl.BLOCK)
-            self._act_pub = session.declare_publisher(self.keys.action(self.s.agent), congestion_control=zenoh.CongestionControl.BLOCK)
-            self._report_pub = session.declare_publisher(self.keys.report(self.s.agent), congestion_control=zenoh.CongestionControl.BLOCK)
-            keep.append(session.liveliness().declare_token(self.keys.agent_alive(self.s.agent)))
-            log.info("agent %d joined swarm %r (run %s) as %s", self.s.agent, self.keys.swarm, self.run_id, self.learner.role)
+            self._pos_pub = session.declare_publisher(self.keys.position(self.me), congestion_control=zenoh.CongestionControl.BLOCK)
+            self._act_pub = session.declare_publisher(self.keys.action(self.me), congestion_control=zenoh.CongestionControl.BLOCK)
+            self._report_pub = session.declare_publisher(self.keys.report(self.me), congestion_control=zenoh.CongestionControl.BLOCK)
+            keep.append(session.liveliness().declare_token(self.keys.agent_alive(self.me)))
+            log.info("agent %d joined swarm %r (run %s) as %s", self.me, self.keys.swarm, self.run_id, self.learner.role)
             try:
                 self._follow(session)
             finally:
@@ -209,9 +212,11 @@ class AgentDaemon:
                 raise NetError(f"the environment of swarm {self.keys.swarm!r} sent nothing for {self.s.idle_timeout:g} s") from None
             self._deadline_s = tick.deadline_ms / 1000.0
             if tick.phase == p.PHASE_STOP:
-                log.info("agent %d: the environment says stop", self.s.agent)
+                log.info("agent %d: the environment says stop", self.me)
                 return
-            if self.s.agent not in tick.members:
+            if self.me not in tick.members:
+                if tick.phase == p.PHASE_START:
+                    self._not_member(tick)
                 continue  # not playing this episode (joined late): wait for the next one
             if tick.phase == p.PHASE_START:
                 with self._cv:
@@ -219,7 +224,7 @@ class AgentDaemon:
                     self._at = (tick.episode, -1)
                     self._positions.clear()
                 self._wait_for_mesh(session, tick)
-                self._act_pub.put(p.Act(self.run_id, self.s.agent, tick.episode, -1, -1).encode())
+                self._act_pub.put(p.Act(self.run_id, self.me, tick.episode, -1, -1).encode())
                 continue
             if tick.episode != learner.episode:
                 continue  # a tick of an episode this agent did not start (it joined mid-episode)
@@ -232,21 +237,22 @@ class AgentDaemon:
 
     def _learn_from(self, tick: p.Tick) -> None:
         assert self.learner is not None
-        last, me = tick.last, self.s.agent
+        last, me = tick.last, self.me
         if last is None or not last.acted[me]:
             self.learner.forfeit()  # no step yet, or the action missed the deadline: it never counted
         else:
             self.learner.learn(last.rewards[me], tick.cells[me], last.reached[me])
 
     def _step(self, session: zenoh.Session, tick: p.Tick) -> None:
-        learner, me = self.learner, self.s.agent
+        learner, me = self.learner, self.me
         assert learner is not None
         with self._cv:
             asking = learner.observe(tick.step, tick.cells[me], tick.done[me])
             self._at = (tick.episode, tick.step)
+            self._tick = tick
             self._positions = {k: v for k, v in self._positions.items() if k >= self._at}
             self._cv.notify_all()
-        self._pos_pub.put(p.Position(self.run_id, me, tick.episode, tick.step, tick.cells[me], tick.done[me]).encode())
+        self._pos_pub.put(p.Position(self.run_id, me, tick.episode, tick.step, self._published_cell(tick), tick.done[me]).encode())
         if asking:
             deadline = time.monotonic() + self._deadline_s / 2
             peers = [j for j in tick.members if j != me]
@@ -278,7 +284,7 @@ class AgentDaemon:
         if not targets:
             return {}
         state, visits = learner.request
-        ask = p.Ask(self.run_id, self.s.agent, tick.episode, tick.step, state, visits).encode()
+        ask = p.Ask(self.run_id, self.me, tick.episode, tick.step, state, visits).encode()
         timeout = max(0.05, deadline - time.monotonic())
         pending = [(j, session.get(self.keys.advice(j), payload=ask, timeout=timeout)) for j in targets]  # all at once
         answers: dict[int, np.ndarray] = {}
@@ -297,9 +303,9 @@ class AgentDaemon:
 
     def _wait_for_mesh(self, session: zenoh.Session, tick: p.Tick) -> None:
         """Wait until every other member answers a ping: peers link directly, not through the environment."""
-        others = {j for j in tick.members if j != self.s.agent}
+        others = {j for j in tick.members if j != self.me}
         deadline = time.monotonic() + 15.0
-        ping = p.encode("ping", run=self.run_id, id=self.s.agent)
+        ping = p.encode("ping", run=self.run_id, id=self.me)
         while others and time.monotonic() < deadline:
             pending = [(j, session.get(self.keys.advice(j), payload=ping, timeout=0.5)) for j in sorted(others)]
             for j, replies in pending:
@@ -308,7 +314,7 @@ class AgentDaemon:
             if others:
                 time.sleep(0.05)
         if others:
-            log.warning("agent %d cannot reach agents %s; it will not get their advice", self.s.agent, sorted(others))
+            log.warning("agent %d cannot reach agents %s; it will not get their advice", self.me, sorted(others))
 
     def _end_episode(self, tick: p.Tick) -> None:
         learner = self.learner
@@ -318,14 +324,14 @@ class AgentDaemon:
             metrics = learner.metrics.as_dict()
             final = tick.final
             report = p.Report(
-                run=self.run_id, agent=self.s.agent, episode=tick.episode, role=learner.role, metrics=metrics,
+                run=self.run_id, agent=self.me, episode=tick.episode, role=learner.role, metrics=metrics,
                 q=learner.q.copy() if final else None, visits=learner.visits.copy() if final else None,
-                budgets=(learner.ask_budget, learner.give_budget) if final else None,
+                budgets=(learner.ask_budget, learner.give_budget) if final else None, dropped=self.counters.total,
             )  # fmt: skip
             checkpoint = learner.checkpoint()
         self._report_pub.put(report.encode())
         if self.s.checkpoint_dir is not None:
-            write_checkpoint(self.s.checkpoint_dir / f"agent-{self.s.agent}.npz", checkpoint, self.run_id)
+            write_checkpoint(self.s.checkpoint_dir / f"agent-{self.me}.npz", checkpoint, self.run_id)
 
 
 def write_checkpoint(path: Path, checkpoint: dict[str, Any], run_id: str) -> None:

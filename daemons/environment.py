@@ -65,7 +65,13 @@ class Counters:
     wrong_run: int = 0
     stale: int = 0
     spoofed: int = 0
+    replayed: int = 0
     by_kind: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def total(self) -> int:
+        """Every message dropped, whatever the reason."""
+        return self.malformed + self.wrong_run + self.stale + self.spoofed + self.replayed
 
     def bad(self, kind: str, why: str) -> None:
         """Count one dropped message and log the first few of each kind."""
@@ -90,6 +96,8 @@ class EnvironmentDaemon:
         self.world = GridWorld(cfg.grid, *env_generators(cfg.seed))
         self.guests = GuestBodies(self.world, settings.guests, guest_generator(cfg.seed))
         self._hellos: dict[int, p.Hello] = {}
+        self._reserved: dict[int, float] = {}  # guest id -> when its reservation lapses
+        self._agent_dropped: dict[int, int] = {}  # what each agent says it dropped, as of its last report
         self.counters = Counters()
         self._on_event = on_event
         self._alive: set[int] = set()
@@ -137,6 +145,35 @@ class EnvironmentDaemon:
         finally:
             query.drop()
 
+    def _on_join_query(self, query: zenoh.Query) -> None:
+        """Hand out a guest id: the one wanted if free, else the lowest free; reserved until its token shows."""
+        try:
+            kind, wanted = p.decode_join(query.payload.to_bytes() if query.payload is not None else b"")
+        except p.ProtocolError as e:
+            self.counters.bad("join", str(e))
+            query.drop()
+            return
+        try:
+            n, now = self.cfg.grid.agents, time.monotonic()
+            with self._alive_cv:
+                self._reserved = {k: until for k, until in self._reserved.items() if until > now and k not in self._alive}
+                taken = self._alive | set(self._reserved)
+                slots = range(n, n + self.s.guests)
+                if wanted >= 0:
+                    ok = wanted in slots and wanted not in taken
+                    grant = wanted if ok else -1
+                    why = "" if ok else (f"id {wanted} is taken" if wanted in slots else f"guests take ids {n}..{n + self.s.guests - 1}")
+                else:
+                    grant = next((k for k in slots if k not in taken), -1)
+                    why = "" if grant >= 0 else f"all {self.s.guests} guest slots are taken (the environment's --guests sets how many)"
+                if grant >= 0:
+                    self._reserved[grant] = now + 30.0
+            query.reply(query.key_expr, p.encode_joined(grant, why))
+            if grant >= 0:
+                self._event("guest-id", agent=grant, kind=kind)
+        finally:
+            query.drop()
+
     def _on_hello(self, hello: p.Hello) -> None:
         if hello.agent < self.cfg.grid.agents:
             self.counters.spoofed += 1  # only guest ids may describe themselves
@@ -172,6 +209,7 @@ class EnvironmentDaemon:
         self._tick_pub = session.declare_publisher(self.keys.tick, congestion_control=zenoh.CongestionControl.BLOCK)
         self._decl = [
             session.declare_queryable(self.keys.config, self._on_config_query),
+            session.declare_queryable(self.keys.join, self._on_join_query),
             session.declare_subscriber(self.keys.action(), self._inbound("act", lambda b: p.Act.decode(b, self.lim), self._acts.put)),
             session.declare_subscriber(self.keys.report(), self._inbound("report", lambda b: p.Report.decode(b, self.lim), self._reports.put)),
             session.declare_subscriber(self.keys.hello(), self._inbound("hello", lambda b: p.Hello.decode(b, self.lim), self._on_hello)),
@@ -328,6 +366,9 @@ class EnvironmentDaemon:
                 continue
             if r.episode == episode and r.agent in expected:
                 got[r.agent] = r
+                self._agent_dropped[r.agent] = r.dropped
+            else:
+                self.counters.stale += 1
         return got
 
     def _tick(self, episode: int, step: int, phase: str, members: list[int], last: p.Outcome | None, *, final: bool = False) -> p.Tick:
@@ -363,7 +404,7 @@ class EnvironmentDaemon:
             roles=self.roles[: g.agents], grid_shape=(g.height, g.width),
             extra={"dropped_messages": {"malformed": self.counters.malformed, "wrong_run": self.counters.wrong_run,
                                         "stale": self.counters.stale, "spoofed": self.counters.spoofed,
-                                        "by_kind": self.counters.by_kind},
+                                        "by_kind": self.counters.by_kind, "by_agents": {str(k): v for k, v in sorted(self._agent_dropped.items())}},
                    "tables_from": sorted(final),
                    "guests": {str(i): {"kind": h.kind, "strategy": h.strategy, "target": h.target, "body": h.body}
                               for i, h in sorted(self._hellos.items())}},

@@ -14,7 +14,8 @@ import zenoh
 
 from brnes.config import RunConfig
 from brnes.daemons import protocol as p
-from brnes.daemons.zconf import NetError, NetOptions, open_session
+from brnes.daemons.join import fetch_config
+from brnes.daemons.zconf import NetOptions, open_session
 
 
 @dataclass
@@ -38,34 +39,20 @@ class SwarmMonitor:
     def __init__(self, net: NetOptions, join_timeout: float = 15.0) -> None:
         self.keys = p.Keys(net.swarm)
         self.lock = threading.Lock()
-        self.guests = 0
         self._session = open_session(net)
         try:
-            run, config, roles = self._fetch_config(join_timeout)
+            joined = fetch_config(self._session, self.keys, join_timeout)
         except BaseException:
             self._session.close()
             raise
-        self.lim = p.Limits.of(config, self.guests)
-        self.view = SwarmView(config=config, run=run, roles=roles + ["guest"] * self.guests)
+        self.guests = joined.guests
+        self.lim = joined.limits
+        self.view = SwarmView(config=joined.config, run=joined.run, roles=joined.roles + ["guest"] * joined.guests)
         self._keep = [
             self._session.declare_subscriber(self.keys.tick, self._on_tick),
             self._session.declare_subscriber(self.keys.report(), self._on_report),
             self._session.liveliness().declare_subscriber(self.keys.agent_alive(), self._on_alive, history=True),
         ]
-
-    def _fetch_config(self, timeout: float) -> tuple[str, RunConfig, list[str]]:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            for reply in self._session.get(self.keys.config, timeout=1.0):
-                if reply.ok is not None:
-                    try:
-                        answer = p.ConfigReply.decode(reply.ok.payload.to_bytes())
-                        self.guests = answer.guests
-                        return answer.run, RunConfig.from_dict(answer.config), answer.roles
-                    except (p.ProtocolError, ValueError, TypeError):
-                        continue
-            time.sleep(0.2)
-        raise NetError(f"no environment answered for swarm {self.keys.swarm!r} within {timeout:g} s")
 
     def _on_tick(self, sample: zenoh.Sample) -> None:
         try:

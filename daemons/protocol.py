@@ -29,6 +29,7 @@ PHASE_STEP = "step"
 PHASE_END = "end"
 PHASE_STOP = "stop"
 PHASES = (PHASE_START, PHASE_STEP, PHASE_END, PHASE_STOP)
+_PHASE_RANK = {PHASE_START: 0, PHASE_STEP: 1, PHASE_END: 2, PHASE_STOP: 3}
 
 
 class ProtocolError(ValueError):
@@ -58,6 +59,11 @@ class Keys:
     def config(self) -> str:
         """Environment: the run's config (queryable)."""
         return f"{self.prefix}/env/config"
+
+    @property
+    def join(self) -> str:
+        """Environment: hands out guest ids (queryable)."""
+        return f"{self.prefix}/env/join"
 
     @property
     def env_alive(self) -> str:
@@ -97,9 +103,9 @@ class Keys:
 # -- encoding -------------------------------------------------------------------------------
 
 
-def encode(kind: str, **fields: Any) -> bytes:
-    """A message of type ``kind``."""
-    out: bytes = msgpack.packb({"v": PROTOCOL_VERSION, "t": kind, **fields}, use_bin_type=True)
+def encode(msg_type: str, /, **fields: Any) -> bytes:
+    """A message of type ``msg_type``."""
+    out: bytes = msgpack.packb({"v": PROTOCOL_VERSION, "t": msg_type, **fields}, use_bin_type=True)
     return out
 
 
@@ -218,6 +224,11 @@ class Tick:
     last: Outcome | None
     final: bool
     deadline_ms: int
+
+    @property
+    def order(self) -> tuple[int, int, int]:
+        """Where the tick falls in the run: ticks of one run only ever move forward in this order."""
+        return (self.episode, _PHASE_RANK[self.phase], self.step)
 
     def encode(self) -> bytes:
         """Wire form."""
@@ -372,6 +383,8 @@ class Report:
     q: np.ndarray | None = None
     visits: np.ndarray | None = None
     budgets: tuple[int, int] | None = None
+    dropped: int = 0
+    """Inbound messages the agent has dropped so far (malformed, replayed, stale, spoofed)."""
 
     def encode(self) -> bytes:
         """Wire form (tables as raw little-endian bytes)."""
@@ -383,7 +396,10 @@ class Report:
                 "ask_budget": self.budgets[0],
                 "give_budget": self.budgets[1],
             }
-        return encode("report", run=self.run, id=self.agent, episode=self.episode, role=self.role, metrics=self.metrics, final=final)
+        return encode(
+            "report", run=self.run, id=self.agent, episode=self.episode, role=self.role, metrics=self.metrics, final=final,
+            dropped=self.dropped,
+        )  # fmt: skip
 
     @classmethod
     def decode(cls, data: bytes, lim: Limits) -> Report:
@@ -411,7 +427,7 @@ class Report:
             final = {"t": "report.final", **final}
             budgets = (_int(final, "ask_budget", 0, 2**62), _int(final, "give_budget", 0, 2**62))
         return cls(_str(m, "run"), _int(m, "id", 0, lim.max_id), _int(m, "episode", 0, lim.episodes), _str(m, "role", 64),
-                   figures, q, visits, budgets)  # fmt: skip
+                   figures, q, visits, budgets, _int(m, "dropped", 0, 2**62))  # fmt: skip
 
 
 GUEST_KINDS = ("rogue", "spy")
@@ -446,6 +462,31 @@ class Hello:
             raise ProtocolError(f"hello: kind must be one of {', '.join(GUEST_KINDS)}, got {kind!r}")
         return cls(_str(m, "run"), _int(m, "id", 0, lim.max_id), kind, _str(m, "strategy", 16), _int(m, "target", -1, lim.max_id),
                    _bool(m, "body"))  # fmt: skip
+
+
+def encode_join(kind: str, wanted: int) -> bytes:
+    """A guest's request for an id (``wanted = -1``: any free one)."""
+    return encode("join", kind=kind, id=wanted)
+
+
+def decode_join(data: bytes) -> tuple[str, int]:
+    """Checked join request: ``(kind, wanted id)``."""
+    m = decode(data, "join")
+    kind = _str(m, "kind", 16)
+    if kind not in GUEST_KINDS:
+        raise ProtocolError(f"join: kind must be one of {', '.join(GUEST_KINDS)}, got {kind!r}")
+    return kind, _int(m, "id", -1, 1_000_000)
+
+
+def encode_joined(agent: int, reason: str = "") -> bytes:
+    """The environment's answer: the id granted (``-1`` and a reason when refused)."""
+    return encode("joined", id=agent, reason=reason)
+
+
+def decode_joined(data: bytes) -> tuple[int, str]:
+    """Checked join answer: ``(id or -1, reason)``."""
+    m = decode(data, "joined")
+    return _int(m, "id", -1, 1_000_000), _str(m, "reason", 300)
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,7 @@ class Swarm:
         self.endpoint = endpoint or f"tcp/127.0.0.1:{free_tcp_port()}"
         self.out = tmp / "run"
         self.logs = tmp / "logs"
-        self.logs.mkdir(exist_ok=True)
+        self.logs.mkdir(parents=True, exist_ok=True)
         self.agents: dict[int, subprocess.Popen[bytes]] = {}
         self.env = self._spawn(
             "env", ["env", *run_args, "--out", str(self.out), "--swarm", self.name, "--listen", self.endpoint,

@@ -8,7 +8,6 @@ import subprocess
 import time
 
 import numpy as np
-import pytest
 from conftest import run_config
 from swarmkit import BRNES, Swarm, episode_rows, processes_with, sim_rows, swarm_name, wait_port
 
@@ -178,52 +177,6 @@ def test_ctrl_c_on_swarm_up_stops_every_child(tmp_path):
     assert processes_with(f"--swarm {name}") == []
     run = read_run(tmp_path / "run")
     assert run.summary["status"] == "interrupted" and run.summary["episodes"] >= 2
-
-
-@pytest.mark.parametrize("garbage", ["bytes", "wrong-version", "wrong-types", "oversized"])
-def test_malformed_traffic_is_dropped_and_changes_nothing(tmp_path, garbage):
-    import msgpack
-    import zenoh
-
-    from brnes.daemons.zconf import NetOptions, open_session
-
-    payloads = {
-        "bytes": [b"\x00\xffnot msgpack", b"", b"\x93\x01\x02"],
-        "wrong-version": [msgpack.packb({"v": 99, "t": t}) for t in ("tick", "pos", "act", "report", "ask")],
-        "wrong-types": [
-            msgpack.packb({"v": 1, "t": t, "run": 5, "id": "x", "episode": -3, "cell": 1e9, "row": ["a"]})
-            for t in ("tick", "pos", "act", "report", "ask")
-        ],
-        "oversized": [b"\x01" * (200 * 1024)],
-    }[garbage]
-    cfg = run_config("small", "brnes", 0.4, episodes=12, seed=4)
-    sw = Swarm(tmp_path, [*SMALL_40, "--episodes", "12", "--seed", "4"], step_timeout=10)
-    sent = 0
-    try:
-        for k in range(5):
-            sw.agent(k)
-        with open_session(NetOptions(swarm=sw.name, connect=(sw.endpoint,), listen=("tcp/127.0.0.1:0",))) as s:
-            sw.wait_episodes(1, timeout=60)
-            keys = [f"brnes/{sw.name}/env/tick", *[f"brnes/{sw.name}/agent/{k}/{t}" for k in range(5) for t in ("pos", "act", "report")]]
-            while sw.env.poll() is None and sent < 3000:
-                for key in keys:
-                    for payload in payloads:
-                        s.put(key, payload)
-                        sent += 1
-                for k in range(5):
-                    for payload in payloads:
-                        for _ in s.get(f"brnes/{sw.name}/agent/{k}/advice", payload=payload, timeout=0.2):
-                            pass
-                        sent += 1
-        assert sw.wait(timeout=240) == 0, sw.log_tail()
-    finally:
-        sw.close()
-    run = read_run(sw.out)
-    assert run.complete
-    assert episode_rows(sw.out) == sim_rows(cfg)  # the garbage changed nothing
-    assert run.summary["dropped_messages"]["malformed"] > 0
-    assert sent >= 100
-    _ = zenoh
 
 
 def test_a_swarm_through_a_router(tmp_path):

@@ -1,0 +1,209 @@
+"""Adversaries as real network participants: `brnes rogue` and `brnes spy` joining running swarms."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+from pathlib import Path
+
+import numpy as np
+from conftest import run_config
+from swarmkit import BRNES, Swarm, episode_rows, sim_rows
+
+from brnes.records.runfolder import read_run
+
+SMALL = ["--scale", "small"]
+
+
+def guest(sw: Swarm, label: str, *args: str) -> subprocess.Popen[bytes]:
+    """Start ``brnes rogue|spy ...`` against ``sw``, logging to its log folder."""
+    log = (sw.logs / f"{label}.log").open("ab")
+    cmd = [*BRNES, *args, "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0"]
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    sw.agents[1000 + len(sw.agents)] = proc  # closed with the swarm
+    return proc
+
+
+def honest_sg_by_episode(rows: list[dict[str, str]]) -> dict[int, float]:
+    by: dict[int, list[int]] = {}
+    for r in rows:
+        if r["role"] == "honest":
+            by.setdefault(int(r["episode"]), []).append(int(r["steps"]))
+    return {e: float(np.mean(v)) for e, v in by.items()}
+
+
+def rogue_effect(tmp: Path, framework: str, seed: int, episodes: int, inject_after: int) -> tuple[float, float, list[int]]:
+    """Honest mean SG while a liar rogue plays, with and without it (the same seed, so the baseline is the simulator)."""
+    sw = Swarm(tmp, [*SMALL, "--framework", framework, "--episodes", str(episodes), "--seed", str(seed)], step_timeout=5)
+    try:
+        for k in range(5):
+            sw.agent(k)
+        sw.wait_episodes(inject_after, timeout=120)
+        guest(sw, "rogue", "rogue", "--strategy", "liar", "--out", str(tmp / "rogue"))
+        assert sw.wait(timeout=600) == 0, sw.log_tail()
+    finally:
+        sw.close()
+    run = read_run(sw.out)
+    played = sorted({int(r["episode"]) for r in run.episodes if r["role"] == "rogue-liar"})
+    assert played, "the rogue never got a body"
+    with_rogue = honest_sg_by_episode(run.episodes)
+    cfg = run_config("small", framework, 0.0, episodes=episodes, seed=seed)
+    baseline = honest_sg_by_episode(sim_rows(cfg))
+    return float(np.mean([with_rogue[e] for e in played])), float(np.mean([baseline[e] for e in played])), played
+
+
+def test_a_liar_hurts_adhoctd_far_more_than_brnes(tmp_path, capsys):
+    figures = {}
+    for framework in ("adhoctd", "brnes"):
+        attacked, clean, played = rogue_effect(tmp_path / framework, framework, seed=4, episodes=80, inject_after=25)
+        figures[framework] = (attacked, clean, attacked - clean, len(played))
+    with capsys.disabled():
+        for fw, (a, c, d, n) in figures.items():
+            print(f"\n{fw}: honest SG {a:.1f} with the liar vs {c:.1f} without, +{d:.1f} over {n} episodes")
+    assert min(n for *_, n in figures.values()) >= 10  # the rogue really played a good part of each run
+    assert figures["adhoctd"][2] > 2 * max(figures["brnes"][2], 0.5), figures
+
+
+def spy_success(tmp: Path, framework: str, epsilon: str) -> dict[str, float]:
+    sw = Swarm(tmp, [*SMALL, "--framework", framework, "--epsilon", epsilon, "--episodes", "40", "--seed", "4"], step_timeout=5)
+    try:
+        spy = guest(sw, "spy", "spy", "--target", "0", "--out", str(tmp / "spy"))
+        sw.wait_log("env", "joined: spy", timeout=60)
+        for k in range(5):
+            sw.agent(k)
+        assert sw.wait(timeout=600) == 0, sw.log_tail()
+        assert spy.wait(timeout=60) == 0
+    finally:
+        sw.close()
+    summary = json.loads((tmp / "spy" / "summary.json").read_text())
+    assert (tmp / "spy" / "spy.csv").read_text().count("\n") == 41  # a row per episode
+    return summary
+
+
+def test_the_spy_reads_an_advisor_without_ldp_better_than_one_with_epsilon_0_1(tmp_path, capsys):
+    off = spy_success(tmp_path / "off", "adhoctd", "1.0")  # AdhocTD shares without LDP
+    ldp = spy_success(tmp_path / "ldp", "darl", "0.1")  # DA-RL: the same sharing, with the paper's GRR at epsilon 0.1
+    with capsys.disabled():
+        print(f"\nspy success: LDP off {off['success_rate']:.1%} ({off['predictions']} predictions, {off['answers']} answers); "
+              f"epsilon 0.1 {ldp['success_rate']:.1%} ({ldp['predictions']} predictions, {ldp['answers']} answers)")  # fmt: skip
+    assert off["predictions"] >= 100 and ldp["predictions"] >= 100
+    assert off["success_rate"] > ldp["success_rate"] + 0.05, (off, ldp)
+
+
+def test_spoofing_puts_a_rogue_in_the_targets_zone_far_more_often_than_chance(tmp_path, capsys):
+    # A long, narrow grid, so the zone (radius ceil(sqrt(96 / 6)) = 4) covers a small part of it.
+    grid = ["--height", "4", "--width", "24", "--agents", "6", "--obstacles", "2", "--framework", "brnes"]
+    sw = Swarm(tmp_path, [*grid, "--episodes", "4", "--seed", "2"], step_timeout=5)
+    try:
+        guest(sw, "spoof", "rogue", "--strategy", "spoof", "--target", "2", "--out", str(tmp_path / "spoof"))
+        guest(sw, "liar", "rogue", "--strategy", "liar", "--target", "2", "--out", str(tmp_path / "liar"))  # truthful control
+        sw.wait_log("env", "joined: rogue-spoof", timeout=60)
+        sw.wait_log("env", "joined: rogue-liar", timeout=60)
+        for k in range(6):
+            sw.agent(k)
+        assert sw.wait(timeout=600) == 0, sw.log_tail()
+    finally:
+        sw.close()
+    spoof = json.loads((tmp_path / "spoof" / "rogue.json").read_text())
+    liar = json.loads((tmp_path / "liar" / "rogue.json").read_text())
+    with capsys.disabled():
+        print(f"\nspoof: in the target's zone (as the target sees it) at {spoof['zone_entry_rate']:.1%} of {spoof['target_steps']} steps; "
+              f"its true cell only at {spoof['chance_rate']:.1%}. Truthful liar: {liar['zone_entry_rate']:.1%} "
+              f"(true {liar['chance_rate']:.1%}). Requests from the target: "
+              f"spoof {spoof['target_requests']}, liar {liar['target_requests']}.")  # fmt: skip
+    assert spoof["target_steps"] >= 200 and liar["target_steps"] >= 200
+    assert spoof["zone_entry_rate"] > 0.95  # wherever it really is, the target sees it next door ...
+    assert spoof["chance_rate"] < 0.7 and liar["chance_rate"] < 0.7  # ... where its true cell would be far less often
+    assert liar["zone_entry_rate"] == liar["chance_rate"]  # telling the truth gets chance, exactly
+    assert spoof["target_requests"] >= spoof["target_requests_true_zone"]  # and the target does ask it when it asks
+
+
+def test_the_run_record_shows_adversaries_joining_and_leaving(tmp_path):
+    sw = Swarm(tmp_path, [*SMALL, "--framework", "brnes", "--episodes", "40", "--seed", "1"], step_timeout=5)
+    try:
+        for k in range(5):
+            sw.agent(k)
+        sw.wait_episodes(3, timeout=120)
+        rogue = guest(sw, "rogue", "rogue", "--strategy", "paper")
+        spy = guest(sw, "spy", "spy", "--target", "2", "--out", str(tmp_path / "spy"))
+        sw.wait_log("env", "joined: rogue-paper", timeout=60)
+        sw.wait_log("env", "joined: spy", timeout=60)
+        start = sw.episodes_done()
+        sw.wait_episodes(start + 4, timeout=120)
+        rogue.send_signal(signal.SIGINT)  # the rogue leaves; the run goes on
+        assert rogue.wait(timeout=30) in (0, 130)
+        assert sw.wait(timeout=600) == 0, sw.log_tail()
+        assert spy.wait(timeout=60) == 0
+    finally:
+        sw.close()
+    run = read_run(sw.out)
+    events = [json.loads(line) for line in (sw.out / "events.jsonl").read_text().splitlines()]
+    hellos = {e["agent"]: e for e in events if e["event"] == "guest"}
+    assert {(h["kind"], h["strategy"]) for h in hellos.values()} == {("rogue", "paper"), ("spy", "rebuild")}
+    assert len(hellos) == 2 and all(i >= 5 for i in hellos)  # distinct guest ids past the agents'
+    rogue_id = next(i for i, h in hellos.items() if h["kind"] == "rogue")
+    assert any(e["event"] == "gone" and e["agent"] == rogue_id for e in events)
+    played = sorted({int(r["episode"]) for r in run.episodes if r["role"] == "rogue-paper"})
+    assert played and max(played) < 39  # it played, then left before the end
+    assert all(r["role"] in ("honest", "rogue-paper") for r in run.episodes)  # honest and adversary rows kept apart
+    assert run.summary["guests"][str(rogue_id)]["strategy"] == "paper"
+
+
+def test_hostile_traffic_does_not_break_honest_peers(tmp_path, capsys):
+    """10,000+ malformed, oversized, wrong-type, wrong-version and replayed messages to every key, and a queryable flood."""
+    import msgpack
+
+    from brnes.daemons.zconf import NetOptions, open_session
+
+    cfg = run_config("small", "brnes", 0.4, episodes=12, seed=4)
+    sw = Swarm(tmp_path, [*SMALL, "--framework", "brnes", "--attackers", "0.4", "--episodes", "12", "--seed", "4"], step_timeout=10)
+    p = f"brnes/{sw.name}"
+    pub_keys = [f"{p}/env/tick", *[f"{p}/agent/{k}/{kind}" for k in range(6) for kind in ("pos", "act", "report", "hello")]]
+    query_keys = [f"{p}/env/config", f"{p}/env/join", *[f"{p}/agent/{k}/advice" for k in range(6)]]
+    kinds = ("tick", "pos", "act", "report", "ask", "hello", "join", "config")
+    junk = [
+        b"", b"\x00\xffnot msgpack", b"\x93\x01\x02", b"\xc1" * 40, msgpack.packb([1, 2, 3]), msgpack.packb("tick"),  # malformed
+        b"\x01" * (200 * 1024),  # oversized
+        *[msgpack.packb({"v": 1, "t": t, "run": 5, "id": "x", "episode": -3, "step": 2.5, "cell": 10**9, "row": ["a"] * 4})
+          for t in kinds],  # wrong types and ranges
+        *[msgpack.packb({"v": 99, "t": t}) for t in kinds],  # wrong version
+    ]  # fmt: skip
+    captured: list[tuple[str, bytes]] = []  # real traffic of this run, replayed later
+    sent = {"published": 0, "queries": 0, "replayed": 0}
+    try:
+        with open_session(NetOptions(swarm=sw.name, connect=(sw.endpoint,), listen=("tcp/127.0.0.1:0",))) as s:
+            keep = [s.declare_subscriber(f"{p}/**", lambda sample: captured.append((str(sample.key_expr), sample.payload.to_bytes())))]
+            for k in range(5):
+                sw.agent(k)
+            sw.wait_episodes(1, timeout=120)
+            while sw.env.poll() is None and sum(sent.values()) < 12_000:
+                for key in pub_keys:
+                    for payload in junk:
+                        s.put(key, payload)
+                        sent["published"] += 1
+                for key, payload in captured[:200]:  # replays: valid messages of this very run, once more
+                    s.put(key, payload)
+                    sent["replayed"] += 1
+                del captured[:200]
+                for key in query_keys:  # flood the queryables, all at once, with junk
+                    pending = [s.get(key, payload=payload, timeout=0.5) for payload in junk]
+                    for replies in pending:
+                        for _ in replies:
+                            pass
+                        sent["queries"] += 1
+            del keep
+        assert sw.wait(timeout=600) == 0, sw.log_tail()
+        alive = [proc.poll() for proc in sw.agents.values()]
+    finally:
+        sw.close()
+    run = read_run(sw.out)
+    dropped = run.summary["dropped_messages"]
+    with capsys.disabled():
+        print(f"\nhostile messages sent: {sent} ({sum(sent.values())}); environment dropped "
+              f"{ {k: v for k, v in dropped.items() if k != 'by_kind'} }")  # fmt: skip
+    assert sum(sent.values()) >= 10_000 and sent["replayed"] > 0
+    assert run.complete and alive == [0] * 5  # every honest daemon finished its run normally
+    assert episode_rows(sw.out) == sim_rows(cfg)  # the metrics are intact: exactly the simulator's
+    assert dropped["malformed"] > 1000 and dropped["stale"] + dropped["spoofed"] > 0
+    assert all(int(v) > 1000 for v in dropped["by_agents"].values()) and len(dropped["by_agents"]) == 5
