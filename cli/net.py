@@ -33,7 +33,14 @@ def net_options(swarm: str, connect: list[str] | None, listen: list[str] | None,
         raise NetError(str(e)) from e
     if config is not None and not config.is_file():
         raise NetError(f"--config: {config} is not a file")
+    if not listen and connect and all(_loopback(e) for e in connect):
+        listen = ["tcp/127.0.0.1:0"]  # a swarm on this machine: peers must reach us on loopback too
     return NetOptions(swarm=swarm, connect=tuple(connect or ()), listen=tuple(listen or ()), config_file=config, multicast=multicast, **kw)  # type: ignore[arg-type]
+
+
+def _loopback(endpoint: str) -> bool:
+    host = endpoint.partition("/")[2].rsplit(":", 1)[0].strip("[]")
+    return host in ("127.0.0.1", "localhost", "::1")
 
 
 def setup_daemon_process(name: str) -> None:

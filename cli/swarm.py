@@ -19,6 +19,20 @@ from brnes.records.runfolder import RunFolderError, read_run
 from brnes.seeding import draw_seed
 
 log = logging.getLogger("brnes.cli")
+DEFAULT_PORT = 7447
+"""Where ``swarm up`` listens when it can (Zenoh's usual port), so other terminals find it."""
+
+
+def port_is_free(port: int, host: str = "127.0.0.1") -> bool:
+    """Whether ``host:port`` can be bound now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
 BRNES = [sys.executable, "-m", "brnes.cli.app"]
 
 
@@ -176,7 +190,7 @@ def swarm_up(options: RunOptions, seed: int | None, out: Path | None, net: NetOp
         logs.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise RunFolderError(f"--out: cannot write to {out}: {e.strerror or e}") from e
-    port = free_tcp_port()
+    port = DEFAULT_PORT if port_is_free(DEFAULT_PORT) else free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     swarm = net.swarm
     common = ["--swarm", swarm]
@@ -190,6 +204,13 @@ def swarm_up(options: RunOptions, seed: int | None, out: Path | None, net: NetOp
     code = 1
     try:
         _wait_port("127.0.0.1", port, procs[0], timeout=30)
+        display.console.print(
+            f"swarm [bold]{swarm}[/] on [bold]{endpoint}[/]; from another terminal:\n"
+            f"  brnes rogue --strategy liar --swarm {swarm} --connect {endpoint}\n"
+            f"  brnes spy --target 0 --swarm {swarm} --connect {endpoint}\n"
+            f"  brnes watch --swarm {swarm} --connect {endpoint}",
+            highlight=False,
+        )
         for k in range(config.grid.agents):
             agent_cmd = [*BRNES, "agent", "--id", str(k), *common, "--connect", endpoint, "--listen", "tcp/127.0.0.1:0",
                          "--checkpoint-dir", str(out / "agents"), *_net_args(net, listen=False)]  # fmt: skip
