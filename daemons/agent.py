@@ -29,7 +29,7 @@ import zenoh
 from brnes.config import RunConfig
 from brnes.daemons import protocol as p
 from brnes.daemons.environment import Counters
-from brnes.daemons.join import Joined, fetch_config
+from brnes.daemons.join import Joined, fetch_config, guest_id
 from brnes.daemons.zconf import NetError, NetOptions, open_session
 from brnes.learner import Learner
 from brnes.records.runfolder import atomic_savez
@@ -73,11 +73,14 @@ class AgentDaemon:
     # -- joining ---------------------------------------------------------------------------
 
     def _check_id(self, session: zenoh.Session, joined: Joined) -> None:
-        """An honest agent's id is one of the run's ``0..N-1``, and nobody else's."""
+        """An honest agent's id is one of the run's ``0..N-1`` that nobody holds: the environment says which."""
         n = joined.config.grid.agents
         if not 0 <= self.me < n:
             raise NetError(f"--id: {self.me} is outside 0..{n - 1} for swarm {self.keys.swarm!r}")
-        self._check_free_id(session)
+        try:
+            guest_id(session, self.keys, self.me, "agent")
+        except NetError as e:
+            raise NetError(f"--id: {e}") from e
 
     def _joining(self, session: zenoh.Session) -> None:
         """Hook run just before the agent's token appears (a guest says what it is here)."""
@@ -91,11 +94,6 @@ class AgentDaemon:
 
     def _asked(self, ask: p.Ask) -> None:
         """Hook: a valid request for the current step arrived (adversaries keep statistics here)."""
-
-    def _check_free_id(self, session: zenoh.Session) -> None:
-        for reply in session.liveliness().get(self.keys.agent_alive(self.me), timeout=1.0):
-            if reply.ok is not None:
-                raise NetError(f"--id: agent {self.me} is already in swarm {self.keys.swarm!r}; pick another id")
 
     # -- inbound ---------------------------------------------------------------------------
 

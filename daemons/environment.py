@@ -146,7 +146,11 @@ class EnvironmentDaemon:
             query.drop()
 
     def _on_join_query(self, query: zenoh.Query) -> None:
-        """Hand out a guest id: the one wanted if free, else the lowest free; reserved until its token shows."""
+        """Hand out an id: an agent's own (if nobody holds it), or a guest slot (the one wanted, else the lowest free).
+
+        The environment sees every liveliness token, a newcomer not yet (peers link to it only
+        after gossip), so ids are settled here; an id granted is reserved until its token shows.
+        """
         try:
             kind, wanted = p.decode_join(query.payload.to_bytes() if query.payload is not None else b"")
         except p.ProtocolError as e:
@@ -154,25 +158,31 @@ class EnvironmentDaemon:
             query.drop()
             return
         try:
-            n, now = self.cfg.grid.agents, time.monotonic()
-            with self._alive_cv:
-                self._reserved = {k: until for k, until in self._reserved.items() if until > now and k not in self._alive}
-                taken = self._alive | set(self._reserved)
-                slots = range(n, n + self.s.guests)
-                if wanted >= 0:
-                    ok = wanted in slots and wanted not in taken
-                    grant = wanted if ok else -1
-                    why = "" if ok else (f"id {wanted} is taken" if wanted in slots else f"guests take ids {n}..{n + self.s.guests - 1}")
-                else:
-                    grant = next((k for k in slots if k not in taken), -1)
-                    why = "" if grant >= 0 else f"all {self.s.guests} guest slots are taken (the environment's --guests sets how many)"
-                if grant >= 0:
-                    self._reserved[grant] = now + 30.0
+            grant, why = self._grant(kind, wanted)
             query.reply(query.key_expr, p.encode_joined(grant, why))
-            if grant >= 0:
+            if grant >= 0 and kind != "agent":
                 self._event("guest-id", agent=grant, kind=kind)
         finally:
             query.drop()
+
+    def _grant(self, kind: str, wanted: int) -> tuple[int, str]:
+        n, now = self.cfg.grid.agents, time.monotonic()
+        slots = range(0, n) if kind == "agent" else range(n, n + self.s.guests)
+        with self._alive_cv:
+            self._reserved = {k: until for k, until in self._reserved.items() if until > now and k not in self._alive}
+            taken = self._alive | set(self._reserved)
+            if wanted >= 0:
+                if wanted not in slots:
+                    return -1, f"{'agents' if kind == 'agent' else 'guests'} take ids {slots.start}..{slots.stop - 1}, got {wanted}"
+                if wanted in taken:
+                    return -1, f"id {wanted} is already in the swarm; pick another id"
+                grant = wanted
+            else:
+                grant = next((k for k in slots if k not in taken), -1)
+                if grant < 0:
+                    return -1, f"all {self.s.guests} guest slots are taken (the environment's --guests sets how many)"
+            self._reserved[grant] = now + 30.0
+        return grant, ""
 
     def _on_hello(self, hello: p.Hello) -> None:
         if hello.agent < self.cfg.grid.agents:

@@ -48,7 +48,7 @@ def fetch_config(session: zenoh.Session, keys: p.Keys, timeout: float) -> Joined
 
 
 def guest_id(session: zenoh.Session, keys: p.Keys, wanted: int | None, kind: str) -> int:
-    """Ask the environment for a guest id (``wanted``, or the lowest free one); a clear error if refused."""
+    """Ask the environment for an id: ``wanted``, or (guests) the lowest free one; a clear error if refused."""
     deadline = time.monotonic() + 10.0
     while time.monotonic() < deadline:
         for reply in session.get(keys.join, payload=p.encode_join(kind, -1 if wanted is None else wanted), timeout=2.0):
@@ -59,7 +59,7 @@ def guest_id(session: zenoh.Session, keys: p.Keys, wanted: int | None, kind: str
             except p.ProtocolError:
                 continue
             if agent < 0:
-                raise NetError(f"swarm {keys.swarm!r} refused a {kind}: {reason}")
+                raise NetError(f"swarm {keys.swarm!r} refused {'the' if kind == 'agent' else 'a'} {kind}: {reason}")
             return agent
         time.sleep(0.2)
     raise NetError(f"the environment of swarm {keys.swarm!r} did not hand out a guest id")

@@ -62,7 +62,7 @@ class Keys:
 
     @property
     def join(self) -> str:
-        """Environment: hands out guest ids (queryable)."""
+        """Environment: hands out ids, agents' and guests' (queryable)."""
         return f"{self.prefix}/env/join"
 
     @property
@@ -431,6 +431,7 @@ class Report:
 
 
 GUEST_KINDS = ("rogue", "spy")
+JOIN_KINDS = ("agent", *GUEST_KINDS)
 
 
 @dataclass(frozen=True)
@@ -473,8 +474,8 @@ def decode_join(data: bytes) -> tuple[str, int]:
     """Checked join request: ``(kind, wanted id)``."""
     m = decode(data, "join")
     kind = _str(m, "kind", 16)
-    if kind not in GUEST_KINDS:
-        raise ProtocolError(f"join: kind must be one of {', '.join(GUEST_KINDS)}, got {kind!r}")
+    if kind not in JOIN_KINDS:
+        raise ProtocolError(f"join: kind must be one of {', '.join(JOIN_KINDS)}, got {kind!r}")
     return kind, _int(m, "id", -1, 1_000_000)
 
 

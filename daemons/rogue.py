@@ -65,6 +65,14 @@ def mimic_row(row: np.ndarray, low: float, high: float, rng: Generator) -> np.nd
     return out
 
 
+def zone_share(cell: int, height: int, width: int, radius: int) -> float:
+    """Share of the grid's cells inside the neighbour zone around ``cell``."""
+    x, y = cell % width, cell // width
+    cols = min(width - 1, x + radius) - max(0, x - radius) + 1
+    rows = min(height - 1, y + radius) - max(0, y - radius) + 1
+    return cols * rows / (width * height)
+
+
 class RogueLearner(Learner):
     """A learner whose answers are false, by strategy."""
 
@@ -107,7 +115,9 @@ class RogueStats:
     in_zone_published: int = 0
     """... at which the rogue's published cell lay in the target's zone: where the target sees it."""
     in_zone_true: int = 0
-    """... at which its true cell did: what an honest position would give (chance)."""
+    """... at which its true cell did: what telling the truth would have given."""
+    zone_share_sum: float = 0.0
+    """Sum over those steps of the share of the grid the target's zone covers: chance for a rogue placed at random."""
     steps_played: int = 0
     episodes_played: list[int] = field(default_factory=list)
 
@@ -119,7 +129,8 @@ class RogueStats:
             **self.__dict__,
             "true_zone_share_of_target_requests": share,
             "zone_entry_rate": self.in_zone_published / steps,
-            "chance_rate": self.in_zone_true / steps,
+            "true_cell_rate": self.in_zone_true / steps,
+            "uniform_chance": self.zone_share_sum / steps,
         }
 
 
@@ -168,6 +179,7 @@ class RogueDaemon(AgentDaemon):
             self.stats.target_steps += 1
             self.stats.in_zone_published += int(not zone.zone or in_zone(seen, cell, zone.width, zone.radius))
             self.stats.in_zone_true += int(not zone.zone or in_zone(seen, true_cell, zone.width, zone.radius))
+            self.stats.zone_share_sum += zone_share(seen, self.learner.config.grid.height, zone.width, zone.radius if zone.zone else 10**9)
         return cell
 
     def _asked(self, ask: p.Ask) -> None:

@@ -8,6 +8,7 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+import pytest
 from conftest import run_config
 from swarmkit import BRNES, Swarm, episode_rows, sim_rows
 
@@ -109,13 +110,13 @@ def test_spoofing_puts_a_rogue_in_the_targets_zone_far_more_often_than_chance(tm
     liar = json.loads((tmp_path / "liar" / "rogue.json").read_text())
     with capsys.disabled():
         print(f"\nspoof: in the target's zone (as the target sees it) at {spoof['zone_entry_rate']:.1%} of {spoof['target_steps']} steps; "
-              f"its true cell only at {spoof['chance_rate']:.1%}. Truthful liar: {liar['zone_entry_rate']:.1%} "
-              f"(true {liar['chance_rate']:.1%}). Requests from the target: "
+              f"chance (a rogue placed at random) {spoof['uniform_chance']:.1%}; its own true cell {spoof['true_cell_rate']:.1%}. "
+              f"Truthful liar: {liar['zone_entry_rate']:.1%}. Requests from the target: "
               f"spoof {spoof['target_requests']}, liar {liar['target_requests']}.")  # fmt: skip
     assert spoof["target_steps"] >= 200 and liar["target_steps"] >= 200
     assert spoof["zone_entry_rate"] > 0.95  # wherever it really is, the target sees it next door ...
-    assert spoof["chance_rate"] < 0.7 and liar["chance_rate"] < 0.7  # ... where its true cell would be far less often
-    assert liar["zone_entry_rate"] == liar["chance_rate"]  # telling the truth gets chance, exactly
+    assert spoof["uniform_chance"] < 0.4 and spoof["zone_entry_rate"] > 2 * spoof["uniform_chance"]  # ... far above chance
+    assert liar["zone_entry_rate"] == liar["true_cell_rate"]  # telling the truth gets just where it is
     assert spoof["target_requests"] >= spoof["target_requests_true_zone"]  # and the target does ask it when it asks
 
 
@@ -194,7 +195,7 @@ def test_hostile_traffic_does_not_break_honest_peers(tmp_path, capsys):
                         sent["queries"] += 1
             del keep
         assert sw.wait(timeout=600) == 0, sw.log_tail()
-        alive = [proc.poll() for proc in sw.agents.values()]
+        alive = [proc.wait(timeout=60) for proc in sw.agents.values()]  # each exits by itself at the stop tick
     finally:
         sw.close()
     run = read_run(sw.out)
@@ -220,3 +221,11 @@ def test_mimic_values_look_like_grr_outputs_and_favour_the_worst_action():
         out = mimic_row(row, -2.0, 10.5, rng)
         assert all(grr.in_domain(float(v), float(x)) for v, x in zip(out, row, strict=True))
         assert int(np.argmax(out)) == int(np.argmin(row))
+
+
+def test_zone_share_hand_values():
+    from brnes.daemons.rogue import zone_share
+
+    assert zone_share(0, 4, 24, 4) == pytest.approx(5 * 4 / 96)  # corner: columns 0..4, every row
+    assert zone_share(12, 4, 24, 4) == pytest.approx(9 * 4 / 96)  # middle of the top row
+    assert zone_share(0, 5, 5, 10**9) == 1.0

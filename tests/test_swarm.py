@@ -125,7 +125,7 @@ def test_agent_errors_are_clear_and_bounded(tmp_path):
         sw.agent(0)
         sw.wait_log("agent-0", "joined swarm", timeout=60)
         r, _ = agent("--id", "0", "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0")
-        assert r.returncode == 1 and "already in swarm" in r.stderr
+        assert r.returncode == 1 and "already in the swarm" in r.stderr
     finally:
         sw.close()
 
