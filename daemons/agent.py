@@ -30,6 +30,7 @@ from brnes.config import RunConfig
 from brnes.daemons import protocol as p
 from brnes.daemons.environment import Counters
 from brnes.daemons.join import Joined, fetch_config, guest_id
+from brnes.daemons.querying import gather_advice
 from brnes.daemons.zconf import NetError, NetOptions, open_session
 from brnes.learner import Learner
 from brnes.records.runfolder import atomic_savez
@@ -284,20 +285,10 @@ class AgentDaemon:
         state, visits = learner.request
         ask = p.Ask(self.run_id, self.me, tick.episode, tick.step, state, visits).encode()
         timeout = max(0.05, deadline - time.monotonic())
-        pending = [(j, session.get(self.keys.advice(j), payload=ask, timeout=timeout)) for j in targets]  # all at once
-        answers: dict[int, np.ndarray] = {}
-        for j, replies in pending:
-            for reply in replies:
-                if reply.ok is None:
-                    continue
-                try:
-                    adv = p.Advice.decode(reply.ok.payload.to_bytes(), self.lim)
-                except p.ProtocolError as e:
-                    self.counters.bad("advice", str(e))
-                    continue
-                if adv.advisor == j and adv.run == self.run_id and (adv.episode, adv.step) == (tick.episode, tick.step) and adv.row:
-                    answers[j] = np.array(adv.row)
-        return answers
+        replies = gather_advice(session, [(j, self.keys.advice(j), ask) for j in targets], timeout, self.lim,
+                                lambda why: self.counters.bad("advice", why))  # fmt: skip
+        now = (tick.episode, tick.step)
+        return {j: np.array(a.row) for j, a in replies if a.advisor == j and a.run == self.run_id and (a.episode, a.step) == now and a.row}
 
     def _wait_for_mesh(self, session: zenoh.Session, tick: p.Tick) -> None:
         """Wait until every other member answers a ping: peers link directly, not through the environment."""

@@ -347,36 +347,29 @@ class EnvironmentDaemon:
         log.warning("agent %d %s in episode %d; the run goes on without it", agent, why, episode)
 
     def _collect_acts(self, episode: int, step: int, expected: set[int], deadline: float) -> dict[int, int]:
-        got: dict[int, int] = {}
+        acts = self._collect(self._acts, lambda a: a.episode == episode and a.step == step, expected, deadline)
+        return {agent: act.action for agent, act in acts.items()}
+
+    def _collect_reports(self, episode: int, expected: set[int], deadline: float) -> dict[int, p.Report]:
+        reports = self._collect(self._reports, lambda r: r.episode == episode, expected, deadline)
+        for agent, r in reports.items():
+            self._agent_dropped[agent] = r.dropped
+        return reports
+
+    def _collect(self, inbox: queue.Queue[Any], current: Callable[[Any], bool], expected: set[int], deadline: float) -> dict[int, Any]:
+        """One message per expected agent that is ``current``, until all came or ``deadline``; others are stale."""
+        got: dict[int, Any] = {}
         while not expected <= set(got):
             left = deadline - time.monotonic()
             if left <= 0:
                 break
             try:
-                act = self._acts.get(timeout=min(left, 0.25))
+                msg = inbox.get(timeout=min(left, 0.25))
             except queue.Empty:
                 expected &= self._alive_ids() | set(got)  # stop waiting for agents that died
                 continue
-            if act.episode == episode and act.step == step and act.agent in expected:
-                got[act.agent] = act.action
-            else:
-                self.counters.stale += 1
-        return got
-
-    def _collect_reports(self, episode: int, expected: set[int], deadline: float) -> dict[int, p.Report]:
-        got: dict[int, p.Report] = {}
-        while not expected <= set(got):
-            left = deadline - time.monotonic()
-            if left <= 0:
-                break
-            try:
-                r = self._reports.get(timeout=min(left, 0.25))
-            except queue.Empty:
-                expected &= self._alive_ids() | set(got)
-                continue
-            if r.episode == episode and r.agent in expected:
-                got[r.agent] = r
-                self._agent_dropped[r.agent] = r.dropped
+            if current(msg) and msg.agent in expected:
+                got[msg.agent] = msg
             else:
                 self.counters.stale += 1
         return got

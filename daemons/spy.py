@@ -30,6 +30,7 @@ import zenoh
 from brnes.daemons import protocol as p
 from brnes.daemons.environment import Counters
 from brnes.daemons.join import fetch_config, guest_id
+from brnes.daemons.querying import gather_advice
 from brnes.daemons.zconf import NetError, NetOptions, open_session
 from brnes.records.runfolder import atomic_write_json
 
@@ -167,25 +168,16 @@ class SpyDaemon:
             states = [(next_state + k) % self.cells for k in range(self.s.queries_per_step)]
             next_state = (next_state + self.s.queries_per_step) % self.cells
             timeout = max(0.05, tick.deadline_ms / 2000.0)
-            pending = []
-            for s in states:
-                ask = p.Ask(self.run_id, self.me, tick.episode, tick.step, s, 0).encode()
-                pending.append((s, session.get(self.keys.advice(self.s.target), payload=ask, timeout=timeout)))
-            for s, replies in pending:
-                self.episode.queries += 1
-                for reply in replies:
-                    if reply.ok is None:
-                        continue
-                    try:
-                        adv = p.Advice.decode(reply.ok.payload.to_bytes(), self.lim)
-                    except p.ProtocolError as e:
-                        self.counters.bad("advice", str(e))
-                        continue
-                    if adv.row is not None and adv.advisor == self.s.target:
-                        with self._lock:
-                            self.sums[s] += adv.row
-                            self.counts[s] += 1
-                        self.episode.answers += 1
+            target = self.s.target
+            asks = [(s, self.keys.advice(target), p.Ask(self.run_id, self.me, tick.episode, tick.step, s, 0).encode()) for s in states]
+            replies = gather_advice(session, asks, timeout, self.lim, lambda why: self.counters.bad("advice", why))
+            self.episode.queries += len(asks)
+            for s, adv in replies:
+                if adv.row is not None and adv.advisor == target:
+                    with self._lock:
+                        self.sums[s] += adv.row
+                        self.counts[s] += 1
+                    self.episode.answers += 1
 
     def _close_episode(self, episode: int) -> None:
         with self._lock:
