@@ -14,10 +14,12 @@ from typing import Any, Literal, get_args
 from brnes.errors import ConfigError
 
 Framework = Literal["brnes", "adhoctd", "darl", "independent"]
+LdpName = Literal["paper-grr", "none"]
 AttackStrategy = Literal["paper", "liar"]
 Scale = Literal["small", "medium", "large"]
 
 FRAMEWORKS: tuple[str, ...] = get_args(Framework)
+LDP_MECHANISMS: tuple[str, ...] = get_args(LdpName)
 ATTACK_STRATEGIES: tuple[str, ...] = get_args(AttackStrategy)
 SCALES: tuple[str, ...] = get_args(Scale)
 
@@ -169,6 +171,8 @@ class SharingConfig:
     """Privacy budget epsilon of one answer (a Q-row), split evenly over its values."""
     grr_domain: int = 4
     """d in the GRR keep probability ``e^(eps/n) / (d + e^(eps/n) - 1)``; the authors' code uses d = n = 4."""
+    ldp: LdpName = "paper-grr"
+    """LDP of the frameworks that use it (``brnes``, ``darl``): the paper's GRR, or ``none`` (the non-LDP baseline)."""
 
     def __post_init__(self) -> None:
         _check(
@@ -184,6 +188,7 @@ class SharingConfig:
         _check_real(self.weight, "weight", 0.0, 1.0)
         _check_real(self.epsilon, "epsilon", 0.0, math.inf, low_open=True)
         _check_int(self.grr_domain, "grr_domain", 1)
+        _check(self.ldp in LDP_MECHANISMS, "ldp", f"must be one of {', '.join(LDP_MECHANISMS)}, got {self.ldp!r}")
 
 
 @dataclass(frozen=True, kw_only=True)

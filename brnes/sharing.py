@@ -75,7 +75,7 @@ class SharingParams(NamedTuple):
             kappa=float(s.kappa),
             ask_total=float(s.ask_budget),
             give_total=float(s.give_budget),
-            private=rules.private,
+            private=rules.private and s.ldp != "none",
             keep=float(keep),
             low=float(g.penalty_obstacle + g.penalty_wall),
             high=float(g.reward_goal + g.reward_freeway),

@@ -43,7 +43,7 @@ M_REWARD, M_DQ_SUM = range(2)
 
 def make_mechanism(cfg: RunConfig) -> Mechanism:
     """The LDP mechanism of the run's framework (the paper's GRR, or none)."""
-    if not sharing.FRAMEWORK_RULES[cfg.sharing.framework].private:
+    if not sharing.FRAMEWORK_RULES[cfg.sharing.framework].private or cfg.sharing.ldp == "none":
         return NoPrivacy()
     g = cfg.grid
     return PaperGRR(

@@ -47,6 +47,7 @@ def sim(
     attackers: opt.Attackers = 0.0,
     attack: opt.Attack = "paper",
     epsilon: opt.Epsilon = 1.0,
+    ldp: opt.Ldp = "paper-grr",
     weight: opt.Weight = 0.85,
     episodes: opt.Episodes = 1000,
     seed: opt.Seed = None,
@@ -55,7 +56,7 @@ def sim(
     """Run every agent in this process (fast), and write a run folder."""
     from brnes.cli.sim import run_sim
 
-    options = _options(scale, height, width, agents, obstacles, framework, attackers, attack, epsilon, weight, episodes)
+    options = _options(scale, height, width, agents, obstacles, framework, attackers, attack, epsilon, ldp, weight, episodes)
     raise typer.Exit(run_sim(options, seed, out))
 
 
@@ -75,6 +76,7 @@ def env(
     attackers: opt.Attackers = 0.0,
     attack: opt.Attack = "paper",
     epsilon: opt.Epsilon = 1.0,
+    ldp: opt.Ldp = "paper-grr",
     weight: opt.Weight = 0.85,
     episodes: opt.Episodes = 1000,
     seed: opt.Seed = None,
@@ -95,7 +97,7 @@ def env(
     from brnes.cli.swarm import run_env
 
     net.setup_daemon_process("env")
-    options = _options(scale, height, width, agents, obstacles, framework, attackers, attack, epsilon, weight, episodes)
+    options = _options(scale, height, width, agents, obstacles, framework, attackers, attack, epsilon, ldp, weight, episodes)
     nopts = net.net_options(swarm, connect, listen or ["tcp/0.0.0.0:7447"], config, multicast)
     if step_timeout <= 0 or join_timeout <= 0:
         raise OptionError("--step-timeout and --join-timeout: must be > 0")
@@ -210,6 +212,7 @@ def swarm_up(
     attackers: opt.Attackers = 0.0,
     attack: opt.Attack = "paper",
     epsilon: opt.Epsilon = 1.0,
+    ldp: opt.Ldp = "paper-grr",
     weight: opt.Weight = 0.85,
     episodes: opt.Episodes = 100,
     seed: opt.Seed = None,
@@ -230,7 +233,7 @@ def swarm_up(
     """Spawn the environment and one process per agent on this machine, with a live view."""
     from brnes.cli.swarm import swarm_up as up
 
-    options = _options(scale, height, width, agents, obstacles, framework, attackers, attack, epsilon, weight, episodes)
+    options = _options(scale, height, width, agents, obstacles, framework, attackers, attack, epsilon, ldp, weight, episodes)
     nopts = net.net_options(swarm, connect, listen, config, multicast)  # checked before anything is spawned
     if step_timeout <= 0:
         raise OptionError(f"--step-timeout: must be > 0, got {step_timeout}")
@@ -239,11 +242,11 @@ def swarm_up(
 
 def _options(
     scale: str, height: int | None, width: int | None, agents: int | None, obstacles: int | None, framework: str,
-    attackers: float, attack: str, epsilon: float, weight: float, episodes: int,
+    attackers: float, attack: str, epsilon: float, ldp: str, weight: float, episodes: int,
 ) -> RunOptions:  # fmt: skip
     options = RunOptions(
         scale=scale, height=height, width=width, agents=agents, obstacles=obstacles, framework=framework,
-        attackers=attackers, attack=attack, epsilon=epsilon, weight=weight, episodes=episodes,
+        attackers=attackers, attack=attack, epsilon=epsilon, ldp=ldp, weight=weight, episodes=episodes,
     )  # fmt: skip
     options.to_config()  # reject bad options before a seed is drawn, a folder made or a process spawned
     return options

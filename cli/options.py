@@ -12,7 +12,7 @@ from typing import Annotated
 
 import typer
 
-from brnes.config import ATTACK_STRATEGIES, FRAMEWORKS, SCALES, AttackConfig, RunConfig, SharingConfig, scale_grid
+from brnes.config import ATTACK_STRATEGIES, FRAMEWORKS, LDP_MECHANISMS, SCALES, AttackConfig, RunConfig, SharingConfig, scale_grid
 from brnes.errors import ConfigError
 
 RUN = "Run options"
@@ -26,6 +26,7 @@ FrameworkOpt = Annotated[str, typer.Option("--framework", help=f"Sharing framewo
 Attackers = Annotated[float, typer.Option("--attackers", help="Fraction of Byzantine agents, in [0, 1].", rich_help_panel=RUN)]
 Attack = Annotated[str, typer.Option("--attack", help=f"Byzantine strategy: {', '.join(ATTACK_STRATEGIES)}.", rich_help_panel=RUN)]
 Epsilon = Annotated[float, typer.Option("--epsilon", help="LDP privacy budget per answer (> 0).", rich_help_panel=RUN)]
+Ldp = Annotated[str, typer.Option("--ldp", help=f"LDP of brnes and darl answers: {', '.join(LDP_MECHANISMS)}.", rich_help_panel=RUN)]
 Weight = Annotated[float, typer.Option("--weight", help="BRNES aggregation weight w, in [0, 1].", rich_help_panel=RUN)]
 Episodes = Annotated[int, typer.Option("--episodes", help="Episodes to learn for (>= 0).", rich_help_panel=RUN)]
 Seed = Annotated[int | None, typer.Option("--seed", help="Root seed; drawn and printed when absent.", rich_help_panel=RUN)]
@@ -42,6 +43,7 @@ OPTION_OF_FIELD = {
     "fraction": "--attackers",
     "strategy": "--attack",
     "epsilon": "--epsilon",
+    "ldp": "--ldp",
     "weight": "--weight",
     "episodes": "--episodes",
     "seed": "--seed",
@@ -65,6 +67,7 @@ class RunOptions:
     attackers: float = 0.0
     attack: str = "paper"
     epsilon: float = 1.0
+    ldp: str = "paper-grr"
     weight: float = 0.85
     episodes: int = 1000
     seed: int = 0
@@ -75,7 +78,7 @@ class RunOptions:
             grid = scale_grid(self.scale, height=self.height, width=self.width, agents=self.agents, obstacles=self.obstacles)
             return RunConfig(
                 grid=grid,
-                sharing=SharingConfig(framework=self.framework, weight=self.weight, epsilon=self.epsilon),  # type: ignore[arg-type]
+                sharing=SharingConfig(framework=self.framework, weight=self.weight, epsilon=self.epsilon, ldp=self.ldp),  # type: ignore[arg-type]
                 attack=AttackConfig(fraction=self.attackers, strategy=self.attack),  # type: ignore[arg-type]
                 episodes=self.episodes,
                 seed=self.seed,

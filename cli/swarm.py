@@ -123,7 +123,7 @@ def run_watch(net: NetOptions, join_timeout: float) -> int:
 
 def _run_args(o: RunOptions) -> list[str]:
     args = ["--scale", o.scale, "--framework", o.framework, "--attackers", repr(o.attackers), "--attack", o.attack,
-            "--epsilon", repr(o.epsilon), "--weight", repr(o.weight), "--episodes", str(o.episodes)]  # fmt: skip
+            "--epsilon", repr(o.epsilon), "--ldp", o.ldp, "--weight", repr(o.weight), "--episodes", str(o.episodes)]  # fmt: skip
     for flag, value in (("--height", o.height), ("--width", o.width), ("--agents", o.agents), ("--obstacles", o.obstacles)):
         if value is not None:
             args += [flag, str(value)]
