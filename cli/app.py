@@ -62,6 +62,8 @@ def sim(
 
 swarm_app = typer.Typer(help="Run a whole swarm on this machine.", no_args_is_help=True)
 app.add_typer(swarm_app, name="swarm")
+bench_app = typer.Typer(help="Reproduce the paper's experiments.", no_args_is_help=True)
+app.add_typer(bench_app, name="bench")
 TIMING = "Timing options"
 
 
@@ -238,6 +240,36 @@ def swarm_up(
     if step_timeout <= 0:
         raise OptionError(f"--step-timeout: must be > 0, got {step_timeout}")
     raise typer.Exit(up(options, seed, out, nopts, step_timeout, live))
+
+
+@bench_app.command("paper")
+def bench_paper(
+    out: Annotated[Path | None, typer.Option("--out", help="Sweep folder (default runs/paper or runs/paper-quick).")] = None,
+    quick: Annotated[bool, typer.Option("--quick", help="100 episodes, 2 seeds, small and medium scales only.")] = False,
+    episodes: Annotated[int | None, typer.Option("--episodes", help="Episodes per run (default 1000; quick 100).")] = None,
+    seeds: Annotated[int | None, typer.Option("--seeds", help="Seeds per case (default 5; quick 2).")] = None,
+    workers: Annotated[int | None, typer.Option("--workers", help="Worker processes (default: every core).")] = None,
+) -> None:
+    """Run the paper's grid (scales x Table III attacker fractions x frameworks x seeds, and the privacy sweep); resumable."""
+    from brnes.cli.bench import bench_paper as run
+
+    if workers is not None and workers < 1:
+        raise OptionError(f"--workers: must be >= 1, got {workers}")
+    try:
+        raise typer.Exit(run(out, quick, episodes, seeds, workers))
+    except ValueError as e:
+        raise OptionError(str(e)) from e
+
+
+@app.command("report")
+def report_cmd(
+    paths: Annotated[list[Path], typer.Argument(help="Run folders or sweep folders (searched recursively).")],
+    out: Annotated[Path | None, typer.Option("--out", help="Where to write report.md and table3.csv (default: the first path).")] = None,
+) -> None:
+    """Rebuild the paper's tables from existing run folders alone (sim, sweep or swarm runs)."""
+    from brnes.cli.bench import report
+
+    raise typer.Exit(report(paths, out))
 
 
 def _options(

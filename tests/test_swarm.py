@@ -44,6 +44,10 @@ def test_swarm_up_equals_the_simulator(tmp_path):
             assert np.array_equal(ck["q"], sim.state.q[k]) and json.loads(str(ck["meta"]))["episode"] == 29
     # no child is left behind
     assert processes_with(f"--swarm {name}") == []
+    # and the paper's tables rebuild from the swarm's run folder alone
+    from brnes.records.report import write_report
+
+    assert "| small | 40% | brnes | eps=1 | 1 | 30 |" in write_report([tmp_path / "run"], tmp_path / "report").read_text()
 
 
 def test_late_joiner_waits_for_the_next_episode_and_the_dead_are_dropped(tmp_path):
