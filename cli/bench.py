@@ -53,5 +53,5 @@ def bench_paper(out: Path | None, quick: bool, episodes: int | None, seeds: int 
 def report(paths: list[Path], out: Path | None) -> int:
     """Rebuild the report from existing run folders."""
     path = write_report(paths, out or paths[0])
-    display.out.print(path.read_text())
+    display.out.print(path.read_text(), markup=False, highlight=False)
     return 0

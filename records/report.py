@@ -80,6 +80,7 @@ class RunFigures:
     episodes: int
     honest_sg: list[float]
     honest_reward: list[float]
+    honest_dq: list[float]
 
     @classmethod
     def of(cls, run: RunRecord) -> RunFigures:
@@ -89,12 +90,14 @@ class RunFigures:
         length: dict[int, int] = {}
         sg: dict[int, list[float]] = defaultdict(list)
         reward: dict[int, list[float]] = defaultdict(list)
+        dq: dict[int, list[float]] = defaultdict(list)
         for r in run.episodes:
             e = int(r["episode"])
             wall[e], length[e] = float(r["wall_s"]), int(r["episode_steps"])
             if r["role"] == "honest":
                 sg[e].append(float(r["steps"]))
                 reward[e].append(float(r["reward"]))
+                dq[e].append(float(r["dq_mean"]))
         s = cfg.sharing
         privacy = "none" if s.framework in ("adhoctd", "independent") or s.ldp == "none" else f"eps={s.epsilon:g}"
         order = sorted(wall)
@@ -102,6 +105,7 @@ class RunFigures:
             path=run.path, scale=scale_of(cfg), fraction=cfg.attack.fraction, framework=s.framework, privacy=privacy, seed=cfg.seed,
             tg_seconds=sum(wall.values()), env_steps=sum(length.values()), episodes=len(order),
             honest_sg=[sum(sg[e]) / max(len(sg[e]), 1) for e in order], honest_reward=[sum(reward[e]) / max(len(reward[e]), 1) for e in order],
+            honest_dq=[sum(dq[e]) / max(len(dq[e]), 1) for e in order],
         )  # fmt: skip
 
 
@@ -118,6 +122,16 @@ def collect(paths: list[Path]) -> list[RunFigures]:
             if run.complete and "config" in run.meta:
                 out.append(RunFigures.of(run))
     return out
+
+
+def collect_spies(paths: list[Path]) -> list[Path]:
+    """Spy run folders (``brnes spy --out``) at or below ``paths``."""
+    found = []
+    for root in paths:
+        for spy_csv in [root / "spy.csv"] if (root / "spy.csv").exists() else sorted(root.rglob("spy.csv")):
+            if (spy_csv.parent / "config.json").exists():
+                found.append(spy_csv.parent)
+    return found
 
 
 def table3_rows(runs: list[RunFigures]) -> list[dict[str, object]]:
@@ -221,6 +235,17 @@ def write_report(paths: list[Path], out: Path) -> Path:
     for claim, ok, detail in claims(rows):
         verdict = "not judged" if ok is None else ("supported" if ok else "NOT supported")
         lines.append(f"- **{claim}**: {verdict} by our runs ({detail}).")
+    lines += ["", "## Figures", ""]
+    try:
+        from brnes.records.figures import all_figures
+
+        figures = all_figures(runs, rows, collect_spies(paths), out)
+    except ImportError:
+        figures = []
+        lines.append("matplotlib is not installed (`pip install -e '.[figures]'`): no figures drawn.")
+    lines += [f"- ![{f.stem}]({f.name})" for f in figures]
+    if not collect_spies(paths):
+        lines.append("- Fig. 6b (inference success) needs spy runs: `brnes spy --target K --out DIR` against swarms at several epsilons.")
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
     return path

@@ -115,3 +115,20 @@ def test_brnes_report_rebuilds_from_sim_runs(tmp_path):
     assert "| small | 0% | brnes | eps=1 | 2 | 10 |" in (tmp_path / "rep" / "report.md").read_text()
     r = subprocess.run([*BRNES, "report", str(tmp_path / "nothing")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 1 and "no complete run folder" in r.stderr
+
+
+def png_size(path) -> tuple[int, int]:  # type: ignore[no-untyped-def]
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR", f"{path} is not a PNG"
+    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+
+
+def test_figures_are_valid_pngs_of_the_expected_size(tmp_path):
+    pytest.importorskip("matplotlib")
+    run_sweep(tiny_specs(), tmp_path, workers=2)
+    report = write_report([tmp_path / "runs"], tmp_path).read_text()
+    # one attacker case: 2 rows x 1 column of 4 x 3 inches at 100 dpi
+    assert png_size(tmp_path / "fig4_sg_reward_small.png") == (400, 600)
+    assert png_size(tmp_path / "fig6a_tg.png")[1] == 380
+    assert png_size(tmp_path / "fig3_heatmap.png") == (1100, 220)  # five agents in a row, 2.2 inches each
+    assert "![fig4_sg_reward_small](fig4_sg_reward_small.png)" in report
