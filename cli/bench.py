@@ -10,6 +10,7 @@ from typing import Any
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from brnes.cli import display
+from brnes.records.inference import run_inference
 from brnes.records.report import write_report
 from brnes.records.sweep import QUICK, paper_specs, pending, run_sweep
 
@@ -44,8 +45,11 @@ def bench_paper(out: Path | None, quick: bool, episodes: int | None, seeds: int 
 
         ran = run_sweep(specs, out, workers=workers, command=sys.argv, manifest={"preset": "quick" if quick else "paper", **preset},
                         on_done=done)  # fmt: skip
+    display.console.print("inference stage (Fig. 6b): one swarm with a spy per privacy setting", highlight=False)
+    inferred = run_inference(out, episodes=30 if quick else 200)
     wall = time.perf_counter() - t0
-    report = write_report([out / "runs"], out)
+    report = write_report([out], out)
+    display.console.print(f"inference swarms run: {len(inferred)} ({', '.join(inferred) or 'all done before'})", highlight=False)
     display.console.print(f"ran {len(ran)} runs in {wall:.1f} s ({steps['agent']:,} agent-steps); report: {report}", highlight=False)
     return 0
 

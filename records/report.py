@@ -113,6 +113,8 @@ def collect(paths: list[Path]) -> list[RunFigures]:
     """Every complete run folder at or below ``paths``."""
     out = []
     for root in paths:
+        if (root / "sweep.json").exists():
+            root = root / "runs"  # a sweep folder: its tables come from its runs (the inference swarms are for Fig. 6b)
         candidates = [root] if (root / "config.json").exists() else sorted(p.parent for p in root.rglob("config.json"))
         for path in candidates:
             try:
@@ -128,6 +130,10 @@ def collect_spies(paths: list[Path]) -> list[Path]:
     """Spy run folders (``brnes spy --out``) at or below ``paths``."""
     found = []
     for root in paths:
+        if (root / "sweep.json").exists():
+            root = root / "inference"
+        if not root.exists():
+            continue
         for spy_csv in [root / "spy.csv"] if (root / "spy.csv").exists() else sorted(root.rglob("spy.csv")):
             if (spy_csv.parent / "config.json").exists():
                 found.append(spy_csv.parent)
