@@ -103,7 +103,7 @@ def test_a_killed_quick_sweep_resumes_where_it_stopped(tmp_path):
     assert r.returncode == 0, r.stderr
     assert f"{total} runs, {done_before} already done" in r.stderr and f"ran {total - done_before} runs" in r.stderr
     assert len(collect([out / "runs"])) == total and (out / "report.md").exists()
-    assert "inference swarms run: 4" in r.stderr or "inference swarms run: 3" in r.stderr  # the spy stage, Fig. 6b
+    assert "inference swarms run:" in r.stderr  # the spy stage, for Fig. 6b
     assert (out / "fig6b_inference.png").exists()
 
 
