@@ -17,7 +17,7 @@ for each request received, :meth:`merge` of the answers received, :meth:`act`, t
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -42,7 +42,6 @@ class LearnerMetrics:
     advice_given: int = 0
     advice_received: int = 0
     advice_adopted: int = 0
-    extra: dict[str, float] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict (for the wire and for checkpoints)."""

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -122,7 +122,6 @@ class RunTotals:
     """Actions taken, summed over agents and episodes."""
     episodes: int = 0
     """Episodes completed."""
-    extra: dict[str, float] = field(default_factory=dict)
 
     def add(self, m: EpisodeMetrics) -> None:
         """Fold one episode in."""

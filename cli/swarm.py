@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import os
 import signal
 import socket
 import subprocess
@@ -251,8 +250,3 @@ def swarm_up(options: RunOptions, seed: int | None, out: Path | None, net: NetOp
     except RunFolderError as e:
         display.error(f"{e} (see {logs})")
     return code if code in (0, 130) else 1
-
-
-def child_env() -> dict[str, str]:
-    """The environment of child processes (unbuffered output, so logs are current)."""
-    return {**os.environ, "PYTHONUNBUFFERED": "1"}
