@@ -28,7 +28,7 @@ import zenoh
 
 from brnes.config import RunConfig
 from brnes.daemons import protocol as p
-from brnes.daemons.environment import Counters
+from brnes.daemons.counters import Counters
 from brnes.daemons.join import Joined, fetch_config, guest_id
 from brnes.daemons.querying import gather_advice
 from brnes.daemons.zconf import NetError, NetOptions, open_session

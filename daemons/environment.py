@@ -21,7 +21,7 @@ import threading
 import time
 import uuid
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +30,7 @@ import zenoh
 
 from brnes.config import RunConfig
 from brnes.daemons import protocol as p
+from brnes.daemons.counters import Counters
 from brnes.daemons.zconf import NetError, NetOptions, open_session
 from brnes.grid import NO_ACTION, GridWorld, grid_step
 from brnes.metrics import EpisodeMetrics, RunTotals
@@ -55,31 +56,6 @@ class EnvSettings:
     report_timeout: float = 10.0
     guests: int = 4
     """Bodies kept for adversaries that join (``brnes rogue``), ids ``N .. N + guests - 1``."""
-
-
-@dataclass
-class Counters:
-    """Inbound traffic the daemon dropped, by reason (reported in ``summary.json``)."""
-
-    malformed: int = 0
-    wrong_run: int = 0
-    stale: int = 0
-    spoofed: int = 0
-    replayed: int = 0
-    by_kind: dict[str, int] = field(default_factory=dict)
-
-    @property
-    def total(self) -> int:
-        """Every message dropped, whatever the reason."""
-        return self.malformed + self.wrong_run + self.stale + self.spoofed + self.replayed
-
-    def bad(self, kind: str, why: str) -> None:
-        """Count one dropped message and log the first few of each kind."""
-        self.malformed += 1
-        n = self.by_kind.get(kind, 0) + 1
-        self.by_kind[kind] = n
-        if n <= 5 or n % 1000 == 0:
-            log.warning("dropped a malformed %s message (%d so far): %s", kind, n, why)
 
 
 class EnvironmentDaemon:

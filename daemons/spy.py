@@ -28,7 +28,7 @@ import numpy as np
 import zenoh
 
 from brnes.daemons import protocol as p
-from brnes.daemons.environment import Counters
+from brnes.daemons.counters import Counters
 from brnes.daemons.join import fetch_config, guest_id
 from brnes.daemons.querying import gather_advice
 from brnes.daemons.zconf import NetError, NetOptions, open_session

@@ -11,21 +11,16 @@ import json
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
 import uuid
 from pathlib import Path
 
+from brnes.daemons.zconf import free_tcp_port
+
 BRNES = [sys.executable, "-m", "brnes.cli.app"]
 INFERENCE_EPSILONS: tuple[float | None, ...] = (0.1, 0.5, 1.0, None)  # None: the non-LDP baseline
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def label_of(epsilon: float | None) -> str:
@@ -52,7 +47,7 @@ def run_inference(root: Path, *, episodes: int, epsilons: tuple[float | None, ..
         if folder.exists():
             shutil.rmtree(folder)  # killed midway: from nothing again
         (folder / "logs").mkdir(parents=True)
-        endpoint = f"tcp/127.0.0.1:{_free_port()}"
+        endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
         swarm = "inf" + uuid.uuid4().hex[:8]
         privacy = ["--ldp", "none"] if eps is None else ["--epsilon", repr(eps)]
         common = ["--swarm", swarm]
