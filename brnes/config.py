@@ -14,12 +14,14 @@ from typing import Any, Literal, get_args
 from brnes.errors import ConfigError
 
 Framework = Literal["brnes", "adhoctd", "darl", "independent"]
-LdpName = Literal["paper-grr", "none"]
+LdpName = Literal["paper-grr", "piecewise", "duchi", "laplace", "none"]
+Aggregator = Literal["mean", "median", "trimmed-mean", "clipped-mean"]
 AttackStrategy = Literal["paper", "liar"]
 Scale = Literal["small", "medium", "large"]
 
 FRAMEWORKS: tuple[str, ...] = get_args(Framework)
 LDP_MECHANISMS: tuple[str, ...] = get_args(LdpName)
+AGGREGATORS: tuple[str, ...] = get_args(Aggregator)
 ATTACK_STRATEGIES: tuple[str, ...] = get_args(AttackStrategy)
 SCALES: tuple[str, ...] = get_args(Scale)
 
@@ -172,7 +174,21 @@ class SharingConfig:
     grr_domain: int = 4
     """d in the GRR keep probability ``e^(eps/n) / (d + e^(eps/n) - 1)``; the authors' code uses d = n = 4."""
     ldp: LdpName = "paper-grr"
-    """LDP of the frameworks that use it (``brnes``, ``darl``): the paper's GRR, or ``none`` (the non-LDP baseline)."""
+    """LDP of the frameworks that use it (``brnes``, ``darl``): the paper's GRR (not sound), the sound
+    ``piecewise``, ``duchi`` or ``laplace`` (values clipped to ``[phi_O + phi_W, phi_G + phi_F]``), or ``none``."""
+    aggregate: Aggregator = "mean"
+    """How an advisee combines the answers of a step, per action: the paper's ``mean``, ``median``,
+    ``trimmed-mean`` (drops ``trim`` of the answers at each end) or ``clipped-mean`` (each answer
+    clipped to within ``clip_radius`` of the advisee's own value)."""
+    trim: float = 0.2
+    """Fraction of the answers a trimmed mean drops at each end (rounded up, always keeping one)."""
+    clip_radius: float = 1.0
+    """How far (in Q units) a clipped-mean answer may pull from the advisee's own value."""
+    ledger: bool = False
+    """Privacy ledger of every advisor: epsilon spent per requester, and a repeated request for the
+    same state and the same Q-row version gets the same noisy answer (free: post-processing)."""
+    privacy_cap: float | None = None
+    """With the ledger: total epsilon an advisor spends on one requester before it refuses (``None``: no cap)."""
 
     def __post_init__(self) -> None:
         _check(
@@ -189,6 +205,13 @@ class SharingConfig:
         _check_real(self.epsilon, "epsilon", 0.0, math.inf, low_open=True)
         _check_int(self.grr_domain, "grr_domain", 1)
         _check(self.ldp in LDP_MECHANISMS, "ldp", f"must be one of {', '.join(LDP_MECHANISMS)}, got {self.ldp!r}")
+        _check(self.aggregate in AGGREGATORS, "aggregate", f"must be one of {', '.join(AGGREGATORS)}, got {self.aggregate!r}")
+        _check_real(self.trim, "trim", 0.0, 0.5)
+        _check_real(self.clip_radius, "clip_radius", 0.0, 1e6)
+        _check(isinstance(self.ledger, bool), "ledger", "must be true or false")
+        if self.privacy_cap is not None:
+            _check_real(self.privacy_cap, "privacy_cap", 0.0, math.inf, low_open=True)
+            _check(self.ledger, "privacy_cap", "needs the privacy ledger (ledger = true)")
 
 
 @dataclass(frozen=True, kw_only=True)

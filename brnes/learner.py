@@ -26,8 +26,8 @@ from brnes import qlearning
 from brnes.config import RunConfig
 from brnes.draws import ACTION_UNIFORM, EXPLORE_COIN, DrawLayout
 from brnes.seeding import UniformStream, agent_generators, guest_noise_generator
-from brnes.sharing import SharingParams, advise, in_zone, merge_advice, wants_advice
-from brnes.simulator import choose_byzantine, make_mechanism
+from brnes.sharing import ANSWERED, REPEATED, SharingParams, aggregate, answer_request, in_zone, merge_advice, wants_advice
+from brnes.simulator import choose_byzantine
 
 
 @dataclass
@@ -57,6 +57,36 @@ class LearnerMetrics:
         }
 
 
+class PrivacyLedger:
+    """An advisor's ledger: epsilon spent per requester and the last answer per (requester, state).
+
+    Holds the arrays :func:`brnes.sharing.answer_request` reads and writes, one set per
+    requester, made when that requester first asks (requesters include guests).
+    """
+
+    def __init__(self, cells: int) -> None:
+        self.cells = cells
+        self._spent: dict[int, np.ndarray] = {}
+        self._versions: dict[int, np.ndarray] = {}
+        self._answers: dict[int, np.ndarray] = {}
+
+    def entry(self, requester: int, state: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Views ``(spent[1], memo_version[1], memo_answer[4])`` for ``requester`` and ``state``."""
+        if requester not in self._spent:
+            self._spent[requester] = np.zeros(1)
+            self._versions[requester] = np.full(self.cells, -1, dtype=np.int64)
+            self._answers[requester] = np.zeros((self.cells, qlearning.N_ACTIONS))
+        return self._spent[requester], self._versions[requester][state : state + 1], self._answers[requester][state]
+
+    def spent(self, requester: int) -> float:
+        """Epsilon spent on ``requester`` so far."""
+        return float(self._spent[requester][0]) if requester in self._spent else 0.0
+
+    def state(self) -> dict[str, Any]:
+        """Plain copy for a checkpoint."""
+        return {"spent": {k: float(v[0]) for k, v in self._spent.items()}}
+
+
 class Learner:
     """Agent ``agent`` of a run: Q-table, visit counts, budgets, its stream, its step."""
 
@@ -73,14 +103,15 @@ class Learner:
         self.byzantine = (bool(byz[agent]) if not guest else False) if byzantine is None else byzantine
         self.liar = (self.byzantine and config.attack.strategy == "liar") if liar is None else liar
         self.role = ("byzantine-" + config.attack.strategy) if self.byzantine else "honest"
-        mechanism = make_mechanism(config)
-        self.params = SharingParams.of(config, getattr(mechanism, "keep_probability", 1.0))
+        self.params = SharingParams.of(config)
         self.layout = DrawLayout(agents=g.agents, n=qlearning.N_ACTIONS)
         init_rng, step_rng = agent_generators(config.seed, agent)
         self.q = qlearning.initial_q(config.learning, g.cells, init_rng)
         self.visits = np.zeros(g.cells, dtype=np.int64)
         self.ask_budget = int(config.sharing.ask_budget)
         self.give_budget = int(config.sharing.give_budget)
+        self.version = np.zeros(g.cells, dtype=np.int64)
+        self.ledger = PrivacyLedger(g.cells)
         self.stream = UniformStream(step_rng, self.layout.width)
         self._guest_noise = guest_noise_generator(config.seed, agent)
         self.episode = -1
@@ -91,6 +122,7 @@ class Learner:
         self._explore = 0.0
         self._u = np.zeros(self.layout.width)
         self._round_row = np.zeros(qlearning.N_ACTIONS)
+        self._round_version = 0
         self._before = np.zeros(qlearning.N_ACTIONS)
         self._given_now = 0
         self._action = -1
@@ -129,6 +161,7 @@ class Learner:
         self._action = -1
         self._asking = False
         self._round_row[:] = self.q[self.cell]
+        self._round_version = int(self.version[self.cell])
         if self.done:
             return False
         self.visits[self.cell] += 1
@@ -155,16 +188,20 @@ class Learner:
         """
         if advisee < 0 or not 0 <= state < self.q.shape[0]:
             return None
-        row = self._round_row if state == self.cell else self.q[state]
+        at_cell = state == self.cell
+        row = self._round_row if at_cell else self.q[state]
+        version = self._round_version if at_cell else int(self.version[state])
         out = np.zeros(qlearning.N_ACTIONS)
         if advisee < self.config.grid.agents:
             lo = self.layout.slot_start(advisee)
             slot = self._u[lo : lo + self.layout.slot_width]
         else:  # an adversary that joined: noise from a stream of its own, so the agent's stream is untouched
             slot = self._guest_noise.random(self.layout.slot_width)
-        gave = advise(row, int(self.visits[state]), int(advisee_visits), float(self.give_budget),
-                      self.byzantine, self.liar, slot, self.params, out)  # fmt: skip
-        if not gave:
+        spent, memo_version, memo_answer = self.ledger.entry(advisee, state)
+        status = answer_request(row, version, int(self.visits[state]), int(advisee_visits), float(self.give_budget),
+                                self.byzantine, self.liar, slot, self.params, spent, memo_version, memo_answer, out)  # fmt: skip
+        self.last_status = int(status)
+        if status != ANSWERED and status != REPEATED:
             return None
         self._given_now += 1
         self.metrics.advice_given += 1
@@ -175,10 +212,12 @@ class Learner:
         self.metrics.advice_asked += asked
         if not answers:
             return
-        total = np.zeros(qlearning.N_ACTIONS)
-        for advisor in sorted(answers):  # the simulator's order: the float sums agree bit for bit
-            total += answers[advisor]
-        merge_advice(self.q[self.cell], total, len(answers), self.params)
+        # The simulator's order (by advisor id), so that the float sums agree bit for bit.
+        rows = np.stack([answers[advisor] for advisor in sorted(answers)])
+        merged = np.zeros(qlearning.N_ACTIONS)
+        aggregate(rows, len(answers), self.q[self.cell], self.params, merged)
+        merge_advice(self.q[self.cell], merged, self.params)
+        self.version[self.cell] += 1
         self.metrics.advice_received += len(answers)
         self.metrics.advice_adopted += 1
 
@@ -196,6 +235,7 @@ class Learner:
         s = self.cell
         qlearning.td_update(self.q, s, self._action, float(reward), int(next_cell), bool(reached),
                             self.config.learning.alpha, self.config.learning.gamma)  # fmt: skip
+        self.version[s] += 1
         # Add each |dQ| into the running total in action order, as the simulator's loop does,
         # so the float sums agree bit for bit.
         for d in np.abs(self.q[s] - self._before).tolist():

@@ -15,7 +15,14 @@ import numpy as np
 from brnes._jit import kernel
 from brnes.byzantine import falsify_row
 from brnes.config import RunConfig
-from brnes.ldp import grr_value
+from brnes.ldp import KIND_NONE, Mechanism, mechanism_named, perturb_value
+
+# Codes of the aggregators inside compiled kernels (SharingParams.aggregate).
+AGG_MEAN, AGG_MEDIAN, AGG_TRIMMED, AGG_CLIPPED = range(4)
+AGGREGATOR_CODES = {"mean": AGG_MEAN, "median": AGG_MEDIAN, "trimmed-mean": AGG_TRIMMED, "clipped-mean": AGG_CLIPPED}
+
+# What an advisor did with one request (see :func:`answer_request`).
+REFUSED, ANSWERED, REPEATED, CAPPED = range(4)
 
 
 @dataclass(frozen=True)
@@ -53,18 +60,28 @@ class SharingParams(NamedTuple):
     ask_total: float
     give_total: float
     private: bool
+    ldp_kind: int
+    value_eps: float
     keep: float
     low: float
     high: float
     weighted: bool
     weight: float
     shift: float
+    aggregate: int
+    trim: float
+    clip_radius: float
+    ledger: bool
+    epsilon: float
+    cap: float
 
     @classmethod
-    def of(cls, cfg: RunConfig, keep: float) -> SharingParams:
-        """Resolve from ``cfg``; ``keep`` is the LDP keep probability (1 without LDP)."""
+    def of(cls, cfg: RunConfig) -> SharingParams:
+        """Resolve from ``cfg``."""
         rules = FRAMEWORK_RULES[cfg.sharing.framework]
         g, s = cfg.grid, cfg.sharing
+        mech = mechanism_of(cfg)
+        private = mech.kind != KIND_NONE
         return cls(
             shares=rules.shares,
             zone=rules.zone,
@@ -75,14 +92,33 @@ class SharingParams(NamedTuple):
             kappa=float(s.kappa),
             ask_total=float(s.ask_budget),
             give_total=float(s.give_budget),
-            private=rules.private and s.ldp != "none",
-            keep=float(keep),
+            private=private,
+            ldp_kind=mech.kind,
+            value_eps=float(getattr(mech, "value_epsilon", math.inf)),
+            keep=float(getattr(mech, "keep_probability", 1.0)),
             low=float(g.penalty_obstacle + g.penalty_wall),
             high=float(g.reward_goal + g.reward_freeway),
             weighted=rules.weighted,
             weight=float(s.weight),
             shift=float(g.reward_goal / 2.0),
+            aggregate=AGGREGATOR_CODES[s.aggregate],
+            trim=float(s.trim),
+            clip_radius=float(s.clip_radius),
+            # The ledger accounts for epsilon: without LDP there is nothing to account for.
+            ledger=bool(s.ledger and private),
+            epsilon=float(s.epsilon),
+            cap=math.inf if s.privacy_cap is None else float(s.privacy_cap),
         )
+
+
+def mechanism_of(cfg: RunConfig) -> Mechanism:
+    """The LDP mechanism of the run's framework (``none`` for the frameworks without LDP)."""
+    if not FRAMEWORK_RULES[cfg.sharing.framework].private:
+        return mechanism_named("none", 1.0)
+    g, s = cfg.grid, cfg.sharing
+    return mechanism_named(
+        s.ldp, s.epsilon, n_values=4, domain=s.grr_domain, low=g.penalty_obstacle + g.penalty_wall, high=g.reward_goal + g.reward_freeway
+    )
 
 
 def zone_radius(height: int, width: int, agents: int) -> int:
@@ -131,7 +167,7 @@ def advise(
     p: SharingParams,
     out: np.ndarray,
 ) -> bool:
-    """An advisor's answer to one request (Algorithm 3, with the Byzantine variants).
+    """An advisor's answer to one request (Algorithm 3, with the Byzantine variants), without a ledger.
 
     Returns whether it answers; if so ``out`` holds the answer: the row, LDP-perturbed
     with ``slot[:n]``, then falsified with ``slot[n]`` by a Byzantine advisor. A liar
@@ -139,20 +175,108 @@ def advise(
     """
     if not liar and giving_confidence(advisor_visits, advisee_visits, budget, p.give_total) <= 0.0:
         return False
-    n = q_row.size
-    for k in range(n):
-        out[k] = grr_value(q_row[k], slot[k], p.keep, p.low, p.high) if p.private else q_row[k]
+    _noised(q_row, slot, p, out)
     if byzantine:
-        falsify_row(out, slot[n], p.shift)
+        falsify_row(out, slot[q_row.size], p.shift)
     return True
 
 
 @kernel
-def merge_advice(row: np.ndarray, advice_sum: np.ndarray, count: int, p: SharingParams) -> None:
-    """Merge the mean of ``count`` answers into ``row`` in place (Algorithm 1, lines 10-12).
+def _noised(q_row: np.ndarray, slot: np.ndarray, p: SharingParams, out: np.ndarray) -> None:
+    for k in range(q_row.size):
+        out[k] = perturb_value(p.ldp_kind, q_row[k], slot[k], p.value_eps, p.keep, p.low, p.high) if p.private else q_row[k]
 
-    BRNES mixes, ``w * row + (1 - w) * mean``; the baselines replace the row by the mean.
+
+@kernel
+def answer_request(
+    q_row: np.ndarray,
+    version: int,
+    advisor_visits: int,
+    advisee_visits: int,
+    budget: float,
+    byzantine: bool,
+    liar: bool,
+    slot: np.ndarray,
+    p: SharingParams,
+    spent: np.ndarray,
+    memo_version: np.ndarray,
+    memo_answer: np.ndarray,
+    out: np.ndarray,
+) -> int:
+    """:func:`advise` behind the advisor's privacy ledger for one requester.
+
+    ``spent[0]`` is the epsilon spent on this requester so far; ``memo_version[0]`` and
+    ``memo_answer`` the version of the row (``version`` counts its changes) and the noisy
+    answer last released for this state. A repeat for the same version gets that answer
+    again and costs nothing, since it is post-processing of a release already paid for;
+    a fresh answer costs ``epsilon`` (sequential composition) and is refused past the cap.
+    Returns ``REFUSED`` (EGC), ``CAPPED`` (ledger), ``ANSWERED`` or ``REPEATED``.
+    Without the ledger it is :func:`advise`.
+    """
+    if not liar and giving_confidence(advisor_visits, advisee_visits, budget, p.give_total) <= 0.0:
+        return REFUSED
+    status = ANSWERED
+    if p.ledger:
+        if memo_version[0] == version:
+            out[:] = memo_answer
+            status = REPEATED
+        else:
+            if spent[0] + p.epsilon > p.cap * (1.0 + 1e-12):
+                return CAPPED
+            _noised(q_row, slot, p, out)
+            memo_answer[:] = out
+            memo_version[0] = version
+            spent[0] += p.epsilon
+    else:
+        _noised(q_row, slot, p, out)
+    if byzantine:
+        falsify_row(out, slot[q_row.size], p.shift)
+    return status
+
+
+@kernel
+def _sorted_column(answers: np.ndarray, count: int, k: int) -> np.ndarray:
+    return np.sort(answers[:count, k].copy())
+
+
+@kernel
+def aggregate(answers: np.ndarray, count: int, own: np.ndarray, p: SharingParams, out: np.ndarray) -> None:
+    """Combine the first ``count`` rows of ``answers``, action by action, into ``out``.
+
+    ``mean``: sum in arrival-independent order (the rows are sorted by advisor), over ``count``;
+    ``median``: the middle value (mean of the two middle ones for an even count);
+    ``trimmed-mean``: drop ``ceil(trim * count)`` values at each end, keeping at least one;
+    ``clipped-mean``: the mean of the answers each clipped to ``own +- clip_radius``.
+    """
+    n = own.size
+    for k in range(n):
+        if p.aggregate == AGG_MEAN:
+            total = 0.0
+            for c in range(count):
+                total += answers[c, k]
+            out[k] = total / count
+        elif p.aggregate == AGG_CLIPPED:
+            total = 0.0
+            for c in range(count):
+                total += min(max(answers[c, k], own[k] - p.clip_radius), own[k] + p.clip_radius)
+            out[k] = total / count
+        else:
+            col = _sorted_column(answers, count, k)
+            if p.aggregate == AGG_MEDIAN:
+                drop = (count - 1) // 2
+            else:
+                drop = min(math.ceil(p.trim * count - 1e-9), (count - 1) // 2)
+            total = 0.0
+            for c in range(drop, count - drop):
+                total += col[c]
+            out[k] = total / (count - 2 * drop)
+
+
+@kernel
+def merge_advice(row: np.ndarray, advice: np.ndarray, p: SharingParams) -> None:
+    """Merge the aggregated ``advice`` into ``row`` in place (Algorithm 1, lines 10-12).
+
+    BRNES mixes, ``w * row + (1 - w) * advice``; the baselines replace the row by the advice.
     """
     for k in range(row.size):
-        mean = advice_sum[k] / count
-        row[k] = p.weight * row[k] + (1.0 - p.weight) * mean if p.weighted else mean
+        row[k] = p.weight * row[k] + (1.0 - p.weight) * advice[k] if p.weighted else advice[k]

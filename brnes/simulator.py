@@ -29,10 +29,10 @@ from brnes._jit import kernel
 from brnes.config import RunConfig
 from brnes.draws import ACTION_UNIFORM, EXPLORE_COIN, HEADER, DrawLayout
 from brnes.grid import GridParams, GridWorld, grid_step, place_obstacles
-from brnes.ldp import Mechanism, NoPrivacy, PaperGRR
+from brnes.ldp import Mechanism
 from brnes.metrics import EpisodeMetrics, RunTotals
 from brnes.seeding import StackedStreams, agent_generators, env_generators, run_generator
-from brnes.sharing import SharingParams, advise, merge_advice, wants_advice
+from brnes.sharing import ANSWERED, REPEATED, SharingParams, aggregate, answer_request, merge_advice, wants_advice
 
 # Columns of the integer metric accumulator of the compiled loop.
 M_STEPS, M_DQ_CHANGED, M_ASKED, M_GIVEN, M_RECEIVED, M_ADOPTED = range(6)
@@ -42,17 +42,8 @@ M_REWARD, M_DQ_SUM = range(2)
 
 
 def make_mechanism(cfg: RunConfig) -> Mechanism:
-    """The LDP mechanism of the run's framework (the paper's GRR, or none)."""
-    if not sharing.FRAMEWORK_RULES[cfg.sharing.framework].private or cfg.sharing.ldp == "none":
-        return NoPrivacy()
-    g = cfg.grid
-    return PaperGRR(
-        cfg.sharing.epsilon,
-        n_values=qlearning.N_ACTIONS,
-        domain=cfg.sharing.grr_domain,
-        low=g.penalty_obstacle + g.penalty_wall,
-        high=g.reward_goal + g.reward_freeway,
-    )
+    """The LDP mechanism of the run's framework (see :func:`brnes.sharing.mechanism_of`)."""
+    return sharing.mechanism_of(cfg)
 
 
 def choose_byzantine(cfg: RunConfig) -> np.ndarray:
@@ -82,6 +73,24 @@ class LearnerState:
     """Advice-seeking budget left ``(N,)``."""
     give_budget: np.ndarray
     """Advice-giving budget left ``(N,)``."""
+    version: np.ndarray
+    """How often each Q-row has changed ``(N, S)`` (the privacy ledger's row version)."""
+    spent: np.ndarray
+    """Epsilon each advisor spent on each requester ``(N, N)`` (privacy ledger)."""
+    memo_version: np.ndarray
+    """Row version of the last answer advisor j gave requester i about state s ``(N, N, S)``, -1 for none."""
+    memo_answer: np.ndarray
+    """That answer ``(N, N, S, 4)`` (only allocated with the ledger)."""
+
+
+def ledger_arrays(agents: int, cells: int, ledger: bool) -> dict[str, np.ndarray]:
+    """The privacy ledger's arrays (placeholders of size 1 when the run has no ledger)."""
+    n, s = (agents, cells) if ledger else (1, 1)
+    return {
+        "spent": np.zeros((n, n)),
+        "memo_version": np.full((n, n, s), -1, dtype=np.int64),
+        "memo_answer": np.zeros((n, n, s, qlearning.N_ACTIONS)),
+    }
 
 
 @kernel
@@ -90,6 +99,10 @@ def run_steps(
     visits: np.ndarray,
     ask_budget: np.ndarray,
     give_budget: np.ndarray,
+    version: np.ndarray,
+    spent: np.ndarray,
+    memo_version: np.ndarray,
+    memo_answer: np.ndarray,
     byz: np.ndarray,
     liar: np.ndarray,
     positions: np.ndarray,
@@ -126,7 +139,8 @@ def run_steps(
     rewards = np.zeros(n)
     reached = np.zeros(n, dtype=np.bool_)
     before = np.zeros((n, n_act))
-    sums = np.zeros((n, n_act))
+    answers = np.zeros((n, n, n_act))
+    merged = np.zeros(n_act)
     counts = np.zeros(n, dtype=np.int64)
     given = np.zeros(n, dtype=np.int64)
     answer = np.zeros(n_act)
@@ -150,7 +164,6 @@ def run_steps(
         if sp.shares:
             counts[:] = 0
             given[:] = 0
-            sums[:, :] = 0.0
             for i in range(n):
                 if not active[i]:
                     continue
@@ -165,13 +178,20 @@ def run_steps(
                         continue
                     m_int[i, M_ASKED] += 1
                     slot = u[j, lo : lo + slot_width]
-                    if advise(q[j, s], visits[j, s], n_i, give_budget[j], byz[j], liar[j], slot, sp, answer):
+                    # Without the ledger its arrays are placeholders of size 1: index 0.
+                    lj, li, ls = (j, i, s) if sp.ledger else (0, 0, 0)
+                    status = answer_request(q[j, s], version[j, s], visits[j, s], n_i, give_budget[j], byz[j], liar[j], slot, sp,
+                                            spent[lj, li : li + 1], memo_version[lj, li, ls : ls + 1], memo_answer[lj, li, ls], answer)  # fmt: skip
+                    if status == ANSWERED or status == REPEATED:
                         given[j] += 1
+                        answers[i, counts[i], :] = answer
                         counts[i] += 1
-                        sums[i, :] += answer
             for i in range(n):
                 if counts[i] > 0:
-                    merge_advice(q[i, positions[i]], sums[i], counts[i], sp)
+                    s = positions[i]
+                    aggregate(answers[i], counts[i], q[i, s], sp, merged)
+                    merge_advice(q[i, s], merged, sp)
+                    version[i, s] += 1
                     m_int[i, M_RECEIVED] += counts[i]
                     m_int[i, M_ADOPTED] += 1
                 give_budget[i] = max(0, give_budget[i] - given[i])
@@ -191,6 +211,7 @@ def run_steps(
                 continue
             s = prev[i]
             qlearning.td_update(q[i], s, actions[i], rewards[i], positions[i], reached[i], alpha, gamma)
+            version[i, s] += 1
             for k in range(n_act):
                 d = abs(q[i, s, k] - before[i, k])
                 if d > 0.0:
@@ -210,7 +231,7 @@ class Simulator:
         g, lc, sc = config.grid, config.learning, config.sharing
         self.rules = sharing.FRAMEWORK_RULES[sc.framework]
         self.mechanism = make_mechanism(config)
-        self.params = SharingParams.of(config, getattr(self.mechanism, "keep_probability", 1.0))
+        self.params = SharingParams.of(config)
         self.byzantine = choose_byzantine(config)
         self.liar = self.byzantine & (config.attack.strategy == "liar")
         self.roles = roles_of(config, self.byzantine)
@@ -228,6 +249,8 @@ class Simulator:
             visits=np.zeros((n, g.cells), dtype=np.int64),
             ask_budget=np.full(n, sc.ask_budget, dtype=np.int64),
             give_budget=np.full(n, sc.give_budget, dtype=np.int64),
+            version=np.zeros((n, g.cells), dtype=np.int64),
+            **ledger_arrays(n, g.cells, self.params.ledger),
         )
         self._streams = StackedStreams(step_rngs, self.layout.width, chunk=chunk)
         self.env = GridWorld(g, *env_generators(config.seed))
@@ -262,7 +285,8 @@ class Simulator:
             obstacle_u, obstacle_row = env.obstacle_stream.block()
             room = min(agent_u.shape[1] - agent_row, obstacle_u.shape[0] - obstacle_row, cfg.grid.max_steps - env.steps, max_steps - total)
             ran = run_steps(
-                st.q, st.visits, st.ask_budget, st.give_budget, self.byzantine, self.liar,
+                st.q, st.visits, st.ask_budget, st.give_budget, st.version, st.spent, st.memo_version, st.memo_answer,
+                self.byzantine, self.liar,
                 gs.positions, gs.done, env.next_cell, env.off_grid, gs.obstacle_mask,
                 gs.freeway_cells, gs.freeway_used, env.params, cfg.grid.obstacles,
                 agent_u, agent_row, obstacle_u, obstacle_row, room,

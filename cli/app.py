@@ -37,26 +37,15 @@ def _root(
 
 
 @app.command()
+@opt.with_run_options(episodes=1000)
 def sim(
-    scale: opt.Scale = "small",
-    height: opt.Height = None,
-    width: opt.Width = None,
-    agents: opt.Agents = None,
-    obstacles: opt.Obstacles = None,
-    framework: opt.FrameworkOpt = "brnes",
-    attackers: opt.Attackers = 0.0,
-    attack: opt.Attack = "paper",
-    epsilon: opt.Epsilon = 1.0,
-    ldp: opt.Ldp = "paper-grr",
-    weight: opt.Weight = 0.85,
-    episodes: opt.Episodes = 1000,
+    options: RunOptions,
     seed: opt.Seed = None,
     out: opt.Out = None,
 ) -> None:
     """Run every agent in this process (fast), and write a run folder."""
     from brnes.cli.sim import run_sim
 
-    options = _options(scale, height, width, agents, obstacles, framework, attackers, attack, epsilon, ldp, weight, episodes)
     raise typer.Exit(run_sim(options, seed, out))
 
 
@@ -68,19 +57,9 @@ TIMING = "Timing options"
 
 
 @app.command()
+@opt.with_run_options(episodes=1000)
 def env(
-    scale: opt.Scale = "small",
-    height: opt.Height = None,
-    width: opt.Width = None,
-    agents: opt.Agents = None,
-    obstacles: opt.Obstacles = None,
-    framework: opt.FrameworkOpt = "brnes",
-    attackers: opt.Attackers = 0.0,
-    attack: opt.Attack = "paper",
-    epsilon: opt.Epsilon = 1.0,
-    ldp: opt.Ldp = "paper-grr",
-    weight: opt.Weight = 0.85,
-    episodes: opt.Episodes = 1000,
+    options: RunOptions,
     seed: opt.Seed = None,
     out: opt.Out = None,
     swarm: net.Swarm = "default",
@@ -99,7 +78,6 @@ def env(
     from brnes.cli.swarm import run_env
 
     net.setup_daemon_process("env")
-    options = _options(scale, height, width, agents, obstacles, framework, attackers, attack, epsilon, ldp, weight, episodes)
     nopts = net.net_options(swarm, connect, listen or ["tcp/0.0.0.0:7447"], config, multicast)
     if step_timeout <= 0 or join_timeout <= 0:
         raise OptionError("--step-timeout and --join-timeout: must be > 0")
@@ -204,19 +182,9 @@ def spy(
 
 
 @swarm_app.command("up")
+@opt.with_run_options(episodes=100)
 def swarm_up(
-    scale: opt.Scale = "small",
-    height: opt.Height = None,
-    width: opt.Width = None,
-    agents: opt.Agents = None,
-    obstacles: opt.Obstacles = None,
-    framework: opt.FrameworkOpt = "brnes",
-    attackers: opt.Attackers = 0.0,
-    attack: opt.Attack = "paper",
-    epsilon: opt.Epsilon = 1.0,
-    ldp: opt.Ldp = "paper-grr",
-    weight: opt.Weight = 0.85,
-    episodes: opt.Episodes = 100,
+    options: RunOptions,
     seed: opt.Seed = None,
     out: opt.Out = None,
     swarm: net.Swarm = "default",
@@ -235,7 +203,6 @@ def swarm_up(
     """Spawn the environment and one process per agent on this machine, with a live view."""
     from brnes.cli.swarm import swarm_up as up
 
-    options = _options(scale, height, width, agents, obstacles, framework, attackers, attack, epsilon, ldp, weight, episodes)
     nopts = net.net_options(swarm, connect, listen, config, multicast)  # checked before anything is spawned
     if step_timeout <= 0:
         raise OptionError(f"--step-timeout: must be > 0, got {step_timeout}")
@@ -270,18 +237,6 @@ def report_cmd(
     from brnes.cli.bench import report
 
     raise typer.Exit(report(paths, out))
-
-
-def _options(
-    scale: str, height: int | None, width: int | None, agents: int | None, obstacles: int | None, framework: str,
-    attackers: float, attack: str, epsilon: float, ldp: str, weight: float, episodes: int,
-) -> RunOptions:  # fmt: skip
-    options = RunOptions(
-        scale=scale, height=height, width=width, agents=agents, obstacles=obstacles, framework=framework,
-        attackers=attackers, attack=attack, epsilon=epsilon, ldp=ldp, weight=weight, episodes=episodes,
-    )  # fmt: skip
-    options.to_config()  # reject bad options before a seed is drawn, a folder made or a process spawned
-    return options
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -7,8 +7,14 @@ from brnes.byzantine import falsify
 from brnes.config import RunConfig, SharingConfig, scale_grid
 from brnes.qlearning import choose_action, td_update
 from brnes.sharing import (
+    ANSWERED,
+    CAPPED,
+    REFUSED,
+    REPEATED,
     SharingParams,
     advise,
+    aggregate,
+    answer_request,
     giving_confidence,
     harvest_confidence,
     in_zone,
@@ -18,8 +24,8 @@ from brnes.sharing import (
 )
 
 
-def params(framework: str = "brnes", keep: float = 1.0) -> SharingParams:
-    return SharingParams.of(RunConfig(grid=scale_grid("medium"), sharing=SharingConfig(framework=framework)), keep)
+def params(framework: str = "brnes", **sharing) -> SharingParams:
+    return SharingParams.of(RunConfig(grid=scale_grid("medium"), sharing=SharingConfig(framework=framework, **sharing)))
 
 
 def test_harvest_confidence_hand_values():
@@ -56,10 +62,10 @@ def test_zone_is_a_square_box():
 
 def test_merge_weighted_and_replace():
     row = np.array([1.0, 2.0, 3.0, 4.0])
-    merge_advice(row, np.array([4.0, 0.0, 0.0, 8.0]), 2, params("brnes"))
+    merge_advice(row, np.array([2.0, 0.0, 0.0, 4.0]), params("brnes"))
     assert row == pytest.approx([1.15, 1.7, 2.55, 4.0])
     row = np.array([1.0, 2.0, 3.0, 4.0])
-    merge_advice(row, np.array([4.0, 0.0, 0.0, 8.0]), 2, params("adhoctd"))
+    merge_advice(row, np.array([2.0, 0.0, 0.0, 4.0]), params("adhoctd"))
     assert row == pytest.approx([2.0, 0.0, 0.0, 4.0])
 
 
@@ -74,8 +80,7 @@ def test_advise_follows_the_egc_and_liars_answer_everything():
 
 
 def test_advise_applies_ldp_with_the_slot():
-    keep = 0.3
-    p = params("brnes", keep)
+    p = params("brnes")._replace(keep=0.3)
     row, out = np.array([0.5, 0.5, 0.5, 0.5]), np.zeros(4)
     slot = np.array([0.0, 0.29, 0.31, 0.99, 0.0])
     assert advise(row, 10, 5, 100.0, False, False, slot, p, out)
@@ -105,3 +110,95 @@ def test_epsilon_greedy_and_td_update():
     td_update(q, 1, 0, 10.0, 2, True, 0.1, 0.8)
     assert q[1, 0] == pytest.approx(1.0)  # terminal: no bootstrap
     assert math.isclose(q[2, 1], 2.0)
+
+
+# Five answers about one state; column k is action k. Hand-computed aggregates below.
+ANSWERS = np.array(
+    [
+        [1.0, 0.0, 2.0, -1.0],
+        [2.0, 0.0, 2.0, -1.0],
+        [3.0, 10.0, 2.0, 1.0],
+        [4.0, 0.0, 2.0, 1.0],
+        [100.0, 0.0, 2.0, 9.0],  # a loud liar in column 0 and 3
+    ]
+)
+OWN = np.array([2.0, 0.5, 0.0, 0.0])
+
+
+@pytest.mark.parametrize(
+    ("name", "count", "expected"),
+    [
+        ("mean", 5, [22.0, 2.0, 2.0, 1.8]),
+        ("mean", 2, [1.5, 0.0, 2.0, -1.0]),
+        ("median", 5, [3.0, 0.0, 2.0, 1.0]),
+        ("median", 4, [2.5, 0.0, 2.0, 0.0]),  # even count: mean of the two middle values
+        ("median", 1, [1.0, 0.0, 2.0, -1.0]),
+        # trim 0.2 of 5 -> drop 1 at each end: mean of the middle three
+        ("trimmed-mean", 5, [3.0, 0.0, 2.0, 1.0 / 3.0]),
+        # trim 0.2 of 4 -> ceil(0.8) = 1 at each end
+        ("trimmed-mean", 4, [2.5, 0.0, 2.0, 0.0]),
+        # 2 answers: dropping one at each end would leave none, so keep both
+        ("trimmed-mean", 2, [1.5, 0.0, 2.0, -1.0]),
+        # clip radius 1 around OWN: col 0 -> [1, 2, 3, 3, 3], col 1 -> [0, 0, 1.5, 0, 0],
+        # col 2 -> [1] * 5, col 3 -> [-1, -1, 1, 1, 1]
+        ("clipped-mean", 5, [12.0 / 5, 1.5 / 5, 1.0, 0.2]),
+    ],
+)
+def test_aggregators_on_hand_computed_examples(name, count, expected):
+    out = np.zeros(4)
+    aggregate(ANSWERS, count, OWN, params(aggregate=name, trim=0.2, clip_radius=1.0), out)
+    assert out == pytest.approx(expected)
+
+
+def test_trimmed_mean_with_more_trim():
+    out = np.zeros(4)
+    aggregate(ANSWERS, 5, OWN, params(aggregate="trimmed-mean", trim=0.4), out)  # ceil(2.0) = 2 each end: the median
+    assert out == pytest.approx([3.0, 0.0, 2.0, 1.0])
+
+
+def test_one_liar_moves_the_mean_but_not_the_median():
+    honest = np.array([[5.0, 1.0, 1.0, 1.0]] * 4)
+    liar = np.array([[-1000.0, 1000.0, 1000.0, 1000.0]])
+    rows = np.vstack([honest, liar])
+    mean, median = np.zeros(4), np.zeros(4)
+    aggregate(rows, 5, OWN, params(aggregate="mean"), mean)
+    aggregate(rows, 5, OWN, params(aggregate="median"), median)
+    assert mean[0] < -190 and median.tolist() == [5.0, 1.0, 1.0, 1.0]
+
+
+def ledger_call(p, version, spent, memo_v, memo_a, slot):
+    out = np.zeros(4)
+    status = answer_request(np.array([1.0, 2.0, 3.0, 4.0]), version, 10, 5, 100.0, False, False, slot, p, spent, memo_v, memo_a, out)
+    return status, out
+
+
+def test_the_ledger_memoizes_per_row_version_and_charges_fresh_answers():
+    p = params(ldp="laplace", epsilon=1.0, ledger=True, privacy_cap=2.5)
+    spent, memo_v, memo_a = np.zeros(1), np.full(1, -1, dtype=np.int64), np.zeros(4)
+    rng = np.random.default_rng(3)
+    s1, a1 = ledger_call(p, 7, spent, memo_v, memo_a, rng.random(5))
+    assert s1 == ANSWERED and spent[0] == 1.0 and memo_v[0] == 7
+    s2, a2 = ledger_call(p, 7, spent, memo_v, memo_a, rng.random(5))  # new noise offered, same version
+    assert s2 == REPEATED and np.array_equal(a1, a2) and spent[0] == 1.0
+    s3, a3 = ledger_call(p, 8, spent, memo_v, memo_a, rng.random(5))  # the row changed: a fresh answer
+    assert s3 == ANSWERED and not np.array_equal(a1, a3) and spent[0] == 2.0
+    s4, _ = ledger_call(p, 9, spent, memo_v, memo_a, rng.random(5))  # 2 + 1 > cap 2.5
+    assert s4 == CAPPED and spent[0] == 2.0
+    s5, a5 = ledger_call(p, 8, spent, memo_v, memo_a, rng.random(5))  # ... but what was released stays free
+    assert s5 == REPEATED and np.array_equal(a5, a3)
+
+
+def test_without_the_ledger_every_answer_is_fresh():
+    p = params(ldp="laplace", epsilon=1.0)
+    spent, memo_v, memo_a = np.zeros(1), np.full(1, -1, dtype=np.int64), np.zeros(4)
+    rng = np.random.default_rng(3)
+    outs = [ledger_call(p, 7, spent, memo_v, memo_a, rng.random(5)) for _ in range(3)]
+    assert all(s == ANSWERED for s, _ in outs) and spent[0] == 0.0
+    assert len({tuple(o) for _, o in outs}) == 3
+
+
+def test_the_ledger_still_follows_the_egc():
+    p = params(ldp="laplace", ledger=True)
+    out = np.zeros(4)
+    status = answer_request(np.ones(4), 0, 5, 5, 100.0, False, False, np.zeros(5), p, np.zeros(1), np.full(1, -1), np.zeros(4), out)
+    assert status == REFUSED
