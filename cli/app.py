@@ -96,12 +96,19 @@ def agent(
     multicast: net.Multicast = False,
     checkpoint_dir: Annotated[Path | None, typer.Option("--checkpoint-dir", help="Where to write checkpoints at every episode end.")] = None,
     join_timeout: Annotated[float, typer.Option("--join-timeout", help="How long to look for the environment, seconds.")] = 30.0,
+    trust_positions: Annotated[
+        bool,
+        typer.Option(
+            "--trust-positions", help="Draw the neighbour zone from the positions peers publish (the paper's rule; spoofable), not the tick's."
+        ),
+    ] = False,
 ) -> None:
     """Run one agent daemon; it learns the run's config from the environment."""
     from brnes.cli.swarm import run_agent
 
     net.setup_daemon_process(f"agent-{agent_id}")
-    raise typer.Exit(run_agent(agent_id, net.net_options(swarm, connect, listen, config, multicast), checkpoint_dir, join_timeout))
+    nopts = net.net_options(swarm, connect, listen, config, multicast)
+    raise typer.Exit(run_agent(agent_id, nopts, checkpoint_dir, join_timeout, trust_positions=trust_positions))
 
 
 @app.command()

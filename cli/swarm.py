@@ -50,13 +50,14 @@ def run_env(options: RunOptions, seed: int | None, out: Path | None, net: NetOpt
     return EnvironmentDaemon(settings).run()
 
 
-def run_agent(agent: int, net: NetOptions, checkpoint_dir: Path | None, join_timeout: float) -> int:
+def run_agent(agent: int, net: NetOptions, checkpoint_dir: Path | None, join_timeout: float, *, trust_positions: bool = False) -> int:
     """``brnes agent``: one agent daemon in this process."""
     from brnes.daemons.agent import AgentDaemon, AgentSettings
 
     if agent < 0:
         raise NetError(f"--id: must be an integer >= 0, got {agent}")
-    return AgentDaemon(AgentSettings(agent=agent, net=net, checkpoint_dir=checkpoint_dir, join_timeout=join_timeout)).run()
+    settings = AgentSettings(agent=agent, net=net, checkpoint_dir=checkpoint_dir, join_timeout=join_timeout, trust_positions=trust_positions)
+    return AgentDaemon(settings).run()
 
 
 def run_rogue(strategy: str, target: int, agent: int | None, out: Path | None, net: NetOptions, join_timeout: float) -> int:

@@ -47,6 +47,26 @@ class AgentSettings:
     checkpoint_dir: Path | None = None
     join_timeout: float = 30.0
     idle_timeout: float = 120.0
+    trust_positions: bool = False
+    """Draw the zone from the positions peers publish (the paper's rule, open to spoofing) instead of the tick's."""
+
+
+@dataclass
+class PeerTally:
+    """What this agent saw of one peer over the run (reported to the environment, kept in ``summary.json``)."""
+
+    asking_steps: int = 0
+    """Steps at which this agent asked for advice while the peer was playing."""
+    seen_in_zone: int = 0
+    """... at which it counted the peer inside its zone (and so asked it)."""
+    truly_in_zone: int = 0
+    """... at which the peer's true cell (the environment's tick) lay inside the zone."""
+    lies: int = 0
+    """Positions the peer published that contradict the environment's tick for that step."""
+
+    def as_list(self) -> list[int]:
+        """Wire form."""
+        return [self.asking_steps, self.seen_in_zone, self.truly_in_zone, self.lies]
 
 
 class AgentDaemon:
@@ -70,6 +90,8 @@ class AgentDaemon:
         self._deadline_s = 2.0
         self._tick: p.Tick | None = None
         self._last_tick: tuple[int, int, int] = (-1, -1, -1)
+        self.peers: dict[int, PeerTally] = {}
+        self._liars: set[int] = set()  # peers caught lying about their position this episode: not asked again in it
 
     # -- joining ---------------------------------------------------------------------------
 
@@ -132,9 +154,21 @@ class AgentDaemon:
             at = (pos.episode, pos.step)
             if at >= self._at:  # keep only the current step and the next
                 self._positions.setdefault(at, {})[pos.agent] = pos.cell
+                if at == self._at:
+                    self._check_claim(pos.agent, pos.cell)
                 self._cv.notify_all()
             else:
                 self.counters.stale += 1
+
+    def _check_claim(self, peer: int, cell: int) -> None:
+        """Compare a peer's published cell with the environment's tick for the current step (under the lock)."""
+        tick = self._tick
+        if tick is None or peer == self.me or peer >= len(tick.cells) or tick.cells[peer] == cell:
+            return
+        self.peers.setdefault(peer, PeerTally()).lies += 1
+        if peer not in self._liars:
+            self._liars.add(peer)
+            log.warning("agent %d: peer %d claims cell %d, the tick has %d; ignoring it this episode", self.me, peer, cell, tick.cells[peer])
 
     def _on_query(self, query: zenoh.Query) -> None:
         try:
@@ -222,6 +256,7 @@ class AgentDaemon:
                     learner.begin_episode(tick.episode)
                     self._at = (tick.episode, -1)
                     self._positions.clear()
+                    self._liars.clear()
                 self._wait_for_mesh(session, tick)
                 self._act_pub.put(p.Act(self.run_id, self.me, tick.episode, -1, -1).encode())
                 continue
@@ -250,6 +285,8 @@ class AgentDaemon:
             self._at = (tick.episode, tick.step)
             self._tick = tick
             self._positions = {k: v for k, v in self._positions.items() if k >= self._at}
+            for peer, cell in self._positions.get(self._at, {}).items():  # claims that came before the tick
+                self._check_claim(peer, cell)
             self._cv.notify_all()
         self._pos_pub.put(p.Position(self.run_id, me, tick.episode, tick.step, self._published_cell(tick), tick.done[me]).encode())
         if asking:
@@ -270,12 +307,25 @@ class AgentDaemon:
         if not learner.params.zone:
             return peers
         at = (tick.episode, tick.step)
+        if self.s.trust_positions:
+            with self._cv:
+                # The paper's rule: the zone from the positions the peers publish for this step.
+                # (Wait for each peer by id: this agent's own position comes back to it too.)
+                self._cv.wait_for(lambda: all(j in self._positions.get(at, {}) for j in peers), timeout=max(0.0, deadline - time.monotonic()))
+                seen = dict(self._positions.get(at, {}))
+        else:
+            # The environment's tick says where every body is: no claim needs to be believed, or awaited.
+            seen = {j: tick.cells[j] for j in peers}
+        targets = []
         with self._cv:
-            # The zone is drawn from the positions the peers publish for this step.
-            # (Wait for each peer by id: this agent's own position comes back to it too.)
-            self._cv.wait_for(lambda: all(j in self._positions.get(at, {}) for j in peers), timeout=max(0.0, deadline - time.monotonic()))
-            cells = dict(self._positions.get(at, {}))
-        return [j for j in peers if j in cells and learner.wants_to_ask(cells[j])]
+            for j in peers:
+                tally = self.peers.setdefault(j, PeerTally())
+                tally.asking_steps += 1
+                tally.truly_in_zone += int(learner.wants_to_ask(tick.cells[j]))
+                if j in seen and (self.s.trust_positions or j not in self._liars) and learner.wants_to_ask(seen[j]):
+                    tally.seen_in_zone += 1
+                    targets.append(j)
+        return targets
 
     def _ask(self, session: zenoh.Session, targets: list[int], tick: p.Tick, deadline: float) -> dict[int, np.ndarray]:
         learner = self.learner
@@ -316,6 +366,7 @@ class AgentDaemon:
                 run=self.run_id, agent=self.me, episode=tick.episode, role=learner.role, metrics=metrics,
                 q=learner.q.copy() if final else None, visits=learner.visits.copy() if final else None,
                 budgets=(learner.ask_budget, learner.give_budget) if final else None, dropped=self.counters.total,
+                peers={j: t.as_list() for j, t in sorted(self.peers.items())},
             )  # fmt: skip
             checkpoint = learner.checkpoint()
         self._report_pub.put(report.encode())

@@ -74,6 +74,7 @@ class EnvironmentDaemon:
         self._hellos: dict[int, p.Hello] = {}
         self._reserved: dict[int, float] = {}  # guest id -> when its reservation lapses
         self._agent_dropped: dict[int, int] = {}  # what each agent says it dropped, as of its last report
+        self._peer_tallies: dict[int, dict[int, list[int]]] = {}  # what each agent saw of its peers, as of its last report
         self.counters = Counters()
         self._on_event = on_event
         self._alive: set[int] = set()
@@ -330,6 +331,8 @@ class EnvironmentDaemon:
         reports = self._collect(self._reports, lambda r: r.episode == episode, expected, deadline)
         for agent, r in reports.items():
             self._agent_dropped[agent] = r.dropped
+            if r.peers is not None:
+                self._peer_tallies[agent] = r.peers
         return reports
 
     def _collect(self, inbox: queue.Queue[Any], current: Callable[[Any], bool], expected: set[int], deadline: float) -> dict[int, Any]:
@@ -385,11 +388,16 @@ class EnvironmentDaemon:
                                         "stale": self.counters.stale, "spoofed": self.counters.spoofed,
                                         "by_kind": self.counters.by_kind, "by_agents": {str(k): v for k, v in sorted(self._agent_dropped.items())}},
                    "tables_from": sorted(final),
+                   "peers": {str(i): {str(j): dict(zip(PEER_TALLY_FIELDS, v, strict=True)) for j, v in sorted(t.items())}
+                             for i, t in sorted(self._peer_tallies.items())},
                    "guests": {str(i): {"kind": h.kind, "strategy": h.strategy, "target": h.target, "body": h.body}
                               for i, h in sorted(self._hellos.items())}},
         )  # fmt: skip
         if self._events_file is not None:
             self._events_file.close()
+
+
+PEER_TALLY_FIELDS = ("asking_steps", "seen_in_zone", "truly_in_zone", "lies")
 
 
 class GuestBodies:

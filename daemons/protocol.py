@@ -385,6 +385,8 @@ class Report:
     budgets: tuple[int, int] | None = None
     dropped: int = 0
     """Inbound messages the agent has dropped so far (malformed, replayed, stale, spoofed)."""
+    peers: dict[int, list[int]] | None = None
+    """Per peer, over the run: ``[asking steps, seen in zone, truly in zone, position lies]``."""
 
     def encode(self) -> bytes:
         """Wire form (tables as raw little-endian bytes)."""
@@ -398,7 +400,7 @@ class Report:
             }
         return encode(
             "report", run=self.run, id=self.agent, episode=self.episode, role=self.role, metrics=self.metrics, final=final,
-            dropped=self.dropped,
+            dropped=self.dropped, peers=None if self.peers is None else {str(k): v for k, v in self.peers.items()},
         )  # fmt: skip
 
     @classmethod
@@ -427,7 +429,20 @@ class Report:
             final = {"t": "report.final", **final}
             budgets = (_int(final, "ask_budget", 0, 2**62), _int(final, "give_budget", 0, 2**62))
         return cls(_str(m, "run"), _int(m, "id", 0, lim.max_id), _int(m, "episode", 0, lim.episodes), _str(m, "role", 64),
-                   figures, q, visits, budgets, _int(m, "dropped", 0, 2**62))  # fmt: skip
+                   figures, q, visits, budgets, _int(m, "dropped", 0, 2**62), _peer_tallies(m.get("peers"), lim))  # fmt: skip
+
+
+def _peer_tallies(raw: Any, lim: Limits) -> dict[int, list[int]] | None:
+    if raw is None:
+        return None
+    if not isinstance(raw, dict) or len(raw) > lim.agents:
+        raise ProtocolError("report: peers must be a map of at most one entry per body")
+    out: dict[int, list[int]] = {}
+    for key, value in raw.items():
+        if not isinstance(key, str) or not key.isdigit() or int(key) > lim.max_id:
+            raise ProtocolError(f"report: peers key {key!r} is not an agent id")
+        out[int(key)] = _int_list({"t": "report.peers", key: value}, key, 4, 0, 2**62)
+    return out
 
 
 GUEST_KINDS = ("rogue", "spy")

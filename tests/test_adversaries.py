@@ -92,7 +92,8 @@ def test_the_spy_reads_an_advisor_without_ldp_better_than_one_with_epsilon_0_1(t
     assert off["success_rate"] > ldp["success_rate"] + 0.05, (off, ldp)
 
 
-def test_spoofing_puts_a_rogue_in_the_targets_zone_far_more_often_than_chance(tmp_path, capsys):
+def _spoof_run(tmp_path, agent_args: tuple[str, ...]) -> tuple[dict, dict, dict, dict]:
+    """A spoofing rogue and a truthful liar shadow agent 2; returns both rogues' records and agent 2's tallies of them."""
     # A long, narrow grid, so the zone (radius ceil(sqrt(96 / 6)) = 4) covers a small part of it.
     grid = ["--height", "4", "--width", "24", "--agents", "6", "--obstacles", "2", "--framework", "brnes"]
     sw = Swarm(tmp_path, [*grid, "--episodes", "4", "--seed", "2"], step_timeout=5)
@@ -102,22 +103,50 @@ def test_spoofing_puts_a_rogue_in_the_targets_zone_far_more_often_than_chance(tm
         sw.wait_log("env", "joined: rogue-spoof", timeout=60)
         sw.wait_log("env", "joined: rogue-liar", timeout=60)
         for k in range(6):
-            sw.agent(k)
+            sw.agent(k, *agent_args)
         assert sw.wait(timeout=600) == 0, sw.log_tail()
     finally:
         sw.close()
     spoof = json.loads((tmp_path / "spoof" / "rogue.json").read_text())
     liar = json.loads((tmp_path / "liar" / "rogue.json").read_text())
+    peers = read_run(sw.out).summary["peers"]["2"]  # what the target itself saw of each peer
+    return spoof, liar, peers[str(spoof["id"])], peers[str(liar["id"])]
+
+
+def _rate(tally: dict, key: str) -> float:
+    return tally[key] / max(tally["asking_steps"], 1)
+
+
+def test_spoofing_works_when_agents_trust_published_positions(tmp_path, capsys):
+    spoof, liar, seen_spoof, seen_liar = _spoof_run(tmp_path, ("--trust-positions",))
     with capsys.disabled():
-        print(f"\nspoof: in the target's zone (as the target sees it) at {spoof['zone_entry_rate']:.1%} of {spoof['target_steps']} steps; "
-              f"chance (a rogue placed at random) {spoof['uniform_chance']:.1%}; its own true cell {spoof['true_cell_rate']:.1%}. "
-              f"Truthful liar: {liar['zone_entry_rate']:.1%}. Requests from the target: "
-              f"spoof {spoof['target_requests']}, liar {liar['target_requests']}.")  # fmt: skip
-    assert spoof["target_steps"] >= 200 and liar["target_steps"] >= 200
-    assert spoof["zone_entry_rate"] > 0.95  # wherever it really is, the target sees it next door ...
-    assert spoof["uniform_chance"] < 0.4 and spoof["zone_entry_rate"] > 2 * spoof["uniform_chance"]  # ... far above chance
-    assert liar["zone_entry_rate"] == liar["true_cell_rate"]  # telling the truth gets just where it is
-    assert spoof["target_requests"] >= spoof["target_requests_true_zone"]  # and the target does ask it when it asks
+        print(f"\ntrusting published positions: the target counted the spoofer in its zone at {_rate(seen_spoof, 'seen_in_zone'):.1%} "
+              f"of {seen_spoof['asking_steps']} asking steps (its true cell allowed {_rate(seen_spoof, 'truly_in_zone'):.1%}; "
+              f"chance {spoof['uniform_chance']:.1%}); the truthful liar {_rate(seen_liar, 'seen_in_zone'):.1%}. "
+              f"Requests from the target: spoof {spoof['target_requests']}, liar {liar['target_requests']}.")  # fmt: skip
+    assert spoof["target_steps"] >= 200 and seen_spoof["asking_steps"] >= 20
+    assert spoof["zone_entry_rate"] > 0.95  # wherever it really is, it publishes the target's own cell ...
+    assert _rate(seen_spoof, "seen_in_zone") > 0.95  # ... and the target believes it
+    assert _rate(seen_spoof, "seen_in_zone") > 1.5 * _rate(seen_spoof, "truly_in_zone")
+    assert spoof["uniform_chance"] < 0.4 and spoof["zone_entry_rate"] > 2 * spoof["uniform_chance"]  # far above chance
+    assert seen_liar["seen_in_zone"] == seen_liar["truly_in_zone"] and seen_liar["lies"] == 0  # the truth gets just where it is
+    assert spoof["target_requests"] >= spoof["target_requests_true_zone"]
+
+
+def test_checking_claims_against_the_tick_leaves_a_spoofer_only_its_true_position(tmp_path, capsys):
+    spoof, liar, seen_spoof, seen_liar = _spoof_run(tmp_path, ())
+    with capsys.disabled():
+        print(f"\nchecking positions against the tick: the target counted the spoofer in its zone at {_rate(seen_spoof, 'seen_in_zone'):.1%} "
+              f"of {seen_spoof['asking_steps']} asking steps (its true cell allowed {_rate(seen_spoof, 'truly_in_zone'):.1%}); "
+              f"{seen_spoof['lies']} false positions caught; the truthful liar {_rate(seen_liar, 'seen_in_zone'):.1%} "
+              f"(true {_rate(seen_liar, 'truly_in_zone'):.1%}). Requests from the target: spoof {spoof['target_requests']} "
+              f"({spoof['target_requests_true_zone']} while truly in the zone), liar {liar['target_requests']}.")  # fmt: skip
+    assert seen_spoof["asking_steps"] >= 20
+    assert seen_spoof["lies"] > 100  # it kept lying, and was caught every time
+    assert seen_spoof["seen_in_zone"] <= seen_spoof["truly_in_zone"]  # never seen where it is not
+    assert _rate(seen_spoof, "seen_in_zone") < 0.5
+    assert spoof["target_requests"] == spoof["target_requests_true_zone"]  # every request it got, it got where it truly stood
+    assert seen_liar["seen_in_zone"] == seen_liar["truly_in_zone"] > 0 and seen_liar["lies"] == 0  # honest claims lose nothing
 
 
 def test_the_run_record_shows_adversaries_joining_and_leaving(tmp_path):

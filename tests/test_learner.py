@@ -4,14 +4,15 @@ import numpy as np
 import pytest
 from conftest import run_config
 
+from brnes.config import RunConfig, SharingConfig
 from brnes.grid import GridWorld
 from brnes.learner import Learner
 from brnes.seeding import env_generators
 from brnes.simulator import Simulator
 
 
-def figures(m):
-    return (m.steps, m.reward, m.dq_sum, m.advice_given, m.advice_received)
+def figures_of(m, i):
+    return (int(m.steps[i]), float(m.reward[i]), float(m.dq_sum[i]), int(m.advice_given[i]), int(m.advice_received[i]))
 
 
 def run_learners(cfg, episodes):
@@ -45,11 +46,28 @@ def run_learners(cfg, episodes):
 def test_learners_equal_the_simulator(framework, strategy):
     cfg = run_config("small", framework, 0.4, strategy, episodes=150, seed=3)
     sim = Simulator(cfg)
-    expected = [
-        [(int(m.steps[i]), float(m.reward[i]), float(m.dq_sum[i]), int(m.advice_given[i]), int(m.advice_received[i])) for i in range(5)]
-        for m in sim.run()
-    ]
+    expected = [[figures_of(m, i) for i in range(5)] for m in sim.run()]
     rows, q = run_learners(cfg, 150)
     assert rows == expected
     assert np.array_equal(q, sim.state.q)
     assert sum(r[4] for e in rows for r in e) > 0  # advice really flowed
+
+
+@pytest.mark.parametrize(
+    "sharing",
+    [
+        {"ldp": "piecewise", "aggregate": "median"},
+        {"ldp": "duchi", "aggregate": "trimmed-mean"},
+        {"ldp": "laplace", "aggregate": "clipped-mean", "ledger": True, "privacy_cap": 40.0},
+        {"ldp": "paper-grr", "ledger": True},
+    ],
+)
+def test_learners_equal_the_simulator_with_sound_ldp_robust_aggregation_and_the_ledger(sharing):
+    base = run_config("small", "brnes", 0.4, "paper", episodes=120, seed=5)
+    cfg = RunConfig(grid=base.grid, sharing=SharingConfig(framework="brnes", **sharing), attack=base.attack, episodes=120, seed=5)
+    sim = Simulator(cfg)
+    expected = [[figures_of(m, i) for i in range(5)] for m in sim.run()]
+    rows, q = run_learners(cfg, 120)
+    assert rows == expected
+    assert np.array_equal(q, sim.state.q)
+    assert sum(r[4] for e in rows for r in e) > 0

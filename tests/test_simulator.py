@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from conftest import run_config
 
+from brnes.config import RunConfig, SharingConfig
 from brnes.seeding import StackedStreams, UniformStream, agent_generators
 from brnes.simulator import Simulator
 
@@ -137,3 +138,24 @@ def test_interrupting_and_continuing_is_the_same_run():
     parts = [m.rows() for m in two.episodes(15)] + [m.rows() for m in two.episodes(25)]
     strip = lambda rows: [[{k: v for k, v in r.items() if k != "wall_s"} for r in e] for e in rows]  # noqa: E731
     assert strip(whole) == strip(parts)
+
+
+def test_the_privacy_ledger_caps_epsilon_per_requester_and_repeats_are_free():
+    base = run_config("small", "brnes", 0.0, episodes=200, seed=2)
+
+    def run(**sharing):
+        cfg = RunConfig(grid=base.grid, sharing=SharingConfig(**sharing), episodes=200, seed=2)
+        sim = Simulator(cfg)
+        history = sim.run()
+        return sim, sum(int(m.advice_received.sum()) for m in history)
+
+    free, received_free = run()
+    capped, received_capped = run(ledger=True, privacy_cap=3.0)
+    ledger, received_ledger = run(ledger=True)
+    assert received_free > 0
+    assert capped.state.spent.max() <= 3.0 and capped.state.spent.max() == 3.0  # the cap was reached, not passed
+    assert received_capped < received_free
+    # Without a cap, every fresh answer costs epsilon = 1: what was spent counts the fresh answers; the rest were repeats.
+    fresh = int(ledger.state.spent.sum())
+    assert 0 < fresh <= received_ledger
+    assert free.state.spent.sum() == 0.0  # no ledger, no accounting
