@@ -59,3 +59,29 @@ def falsify(row: np.ndarray, u: float, shift: float) -> np.ndarray:
     out = np.array(row, dtype=float, copy=True)
     falsify_row(out, float(u), float(shift))
     return out
+
+
+@kernel
+def mimic_into(row: np.ndarray, u: np.ndarray, low: float, high: float, out: np.ndarray) -> None:
+    """False values drawn from the paper's GRR output lattice, so they pass for LDP noise: the worst action looks best.
+
+    Every value is one a GRR replacement could give for the true value (``low + k`` below it,
+    ``x + 1 + k`` above it); the worst action gets one near the top of its upper lattice, the
+    others one near the bottom of their lower lattice. One uniform ``u[k]`` per value.
+    """
+    worst = 0
+    for k in range(1, row.size):
+        if row[k] < row[worst]:
+            worst = k
+    for k in range(row.size):
+        x = row[k]
+        below = max(math.ceil(x - low), 0)
+        above = max(math.ceil(high - x), 0)
+        if k == worst and above > 0:
+            span = max(1, above // 4)
+            out[k] = x + 1.0 + (above - 1 - min(math.floor(u[k] * span), span - 1))
+        elif below > 0:
+            span = max(1, (below + 1) // 2)
+            out[k] = low + min(math.floor(u[k] * span), span - 1)
+        else:
+            out[k] = low

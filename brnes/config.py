@@ -16,7 +16,7 @@ from brnes.errors import ConfigError
 Framework = Literal["brnes", "adhoctd", "darl", "independent"]
 LdpName = Literal["paper-grr", "piecewise", "duchi", "laplace", "none"]
 Aggregator = Literal["mean", "median", "trimmed-mean", "clipped-mean"]
-AttackStrategy = Literal["paper", "liar"]
+AttackStrategy = Literal["paper", "liar", "spoof", "mimic"]
 Scale = Literal["small", "medium", "large"]
 
 FRAMEWORKS: tuple[str, ...] = get_args(Framework)
@@ -189,6 +189,9 @@ class SharingConfig:
     same state and the same Q-row version gets the same noisy answer (free: post-processing)."""
     privacy_cap: float | None = None
     """With the ledger: total epsilon an advisor spends on one requester before it refuses (``None``: no cap)."""
+    trust_positions: bool = False
+    """Draw neighbour zones from the positions peers claim (the paper's rule, open to spoofing) instead of
+    checking every claim against the environment's authoritative state and ignoring peers that lie."""
 
     def __post_init__(self) -> None:
         _check(
@@ -209,6 +212,7 @@ class SharingConfig:
         _check_real(self.trim, "trim", 0.0, 0.5)
         _check_real(self.clip_radius, "clip_radius", 0.0, 1e6)
         _check(isinstance(self.ledger, bool), "ledger", "must be true or false")
+        _check(isinstance(self.trust_positions, bool), "trust_positions", "must be true or false")
         if self.privacy_cap is not None:
             _check_real(self.privacy_cap, "privacy_cap", 0.0, math.inf, low_open=True)
             _check(self.ledger, "privacy_cap", "needs the privacy ledger (ledger = true)")
@@ -221,7 +225,10 @@ class AttackConfig:
     fraction: float = 0.0
     """Fraction of agents that give false advice; ``ceil(fraction * N)`` of them, seeded."""
     strategy: AttackStrategy = "paper"
-    """``paper``: honest EGC, then false values; ``liar``: also claims high visit counts."""
+    """``paper``: honest EGC, then false values; ``liar``: also claims high visit counts; ``spoof``: a liar
+    that claims to stand in every asking agent's zone (caught, and never asked, unless agents trust claimed
+    positions); ``mimic``: honest EGC, then values on the paper's GRR lattice that make the worst action look best.
+    ``spoof`` is simulator-only: in a swarm, run ``brnes rogue --strategy spoof``."""
 
     def __post_init__(self) -> None:
         _check_real(self.fraction, "fraction", 0.0, 1.0)

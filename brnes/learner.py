@@ -101,7 +101,7 @@ class Learner:
         self.guest = guest
         byz = choose_byzantine(config)
         self.byzantine = (bool(byz[agent]) if not guest else False) if byzantine is None else byzantine
-        self.liar = (self.byzantine and config.attack.strategy == "liar") if liar is None else liar
+        self.liar = (self.byzantine and config.attack.strategy in ("liar", "spoof")) if liar is None else liar
         self.role = ("byzantine-" + config.attack.strategy) if self.byzantine else "honest"
         self.params = SharingParams.of(config)
         self.layout = DrawLayout(agents=g.agents, n=qlearning.N_ACTIONS)

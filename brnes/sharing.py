@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 
 from brnes._jit import kernel
-from brnes.byzantine import falsify_row
+from brnes.byzantine import falsify_row, mimic_into
 from brnes.config import RunConfig
 from brnes.ldp import KIND_NONE, Mechanism, mechanism_named, perturb_value
 
@@ -74,6 +74,8 @@ class SharingParams(NamedTuple):
     ledger: bool
     epsilon: float
     cap: float
+    mimic: bool
+    trust_positions: bool
 
     @classmethod
     def of(cls, cfg: RunConfig) -> SharingParams:
@@ -108,6 +110,8 @@ class SharingParams(NamedTuple):
             ledger=bool(s.ledger and private),
             epsilon=float(s.epsilon),
             cap=math.inf if s.privacy_cap is None else float(s.privacy_cap),
+            mimic=cfg.attack.strategy == "mimic",
+            trust_positions=bool(s.trust_positions),
         )
 
 
@@ -177,7 +181,7 @@ def advise(
         return False
     _noised(q_row, slot, p, out)
     if byzantine:
-        falsify_row(out, slot[q_row.size], p.shift)
+        _falsify(q_row, slot, p, out)
     return True
 
 
@@ -185,6 +189,15 @@ def advise(
 def _noised(q_row: np.ndarray, slot: np.ndarray, p: SharingParams, out: np.ndarray) -> None:
     for k in range(q_row.size):
         out[k] = perturb_value(p.ldp_kind, q_row[k], slot[k], p.value_eps, p.keep, p.low, p.high) if p.private else q_row[k]
+
+
+@kernel
+def _falsify(q_row: np.ndarray, slot: np.ndarray, p: SharingParams, out: np.ndarray) -> None:
+    """A Byzantine advisor's false answer: the authors' (in place, from its noised row) or a mimic's (from its true row)."""
+    if p.mimic:
+        mimic_into(q_row, slot, p.low, p.high, out)
+    else:
+        falsify_row(out, slot[q_row.size], p.shift)
 
 
 @kernel
@@ -230,7 +243,7 @@ def answer_request(
     else:
         _noised(q_row, slot, p, out)
     if byzantine:
-        falsify_row(out, slot[q_row.size], p.shift)
+        _falsify(q_row, slot, p, out)
     return status
 
 

@@ -105,6 +105,7 @@ def run_steps(
     memo_answer: np.ndarray,
     byz: np.ndarray,
     liar: np.ndarray,
+    spoof: np.ndarray,
     positions: np.ndarray,
     done: np.ndarray,
     next_cell: np.ndarray,
@@ -174,7 +175,14 @@ def run_steps(
                 ask_budget[i] -= 1
                 lo = HEADER + i * slot_width
                 for j in range(n):
-                    if j == i or (sp.zone and not sharing.in_zone(s, positions[j], sp.width, sp.radius)):
+                    if j == i:
+                        continue
+                    if spoof[j]:
+                        # A spoofer claims to stand next to whoever asks: believed only by agents that trust
+                        # claims; agents that check them against the true state catch it and never ask it.
+                        if not sp.trust_positions:
+                            continue
+                    elif sp.zone and not sharing.in_zone(s, positions[j], sp.width, sp.radius):
                         continue
                     m_int[i, M_ASKED] += 1
                     slot = u[j, lo : lo + slot_width]
@@ -233,7 +241,8 @@ class Simulator:
         self.mechanism = make_mechanism(config)
         self.params = SharingParams.of(config)
         self.byzantine = choose_byzantine(config)
-        self.liar = self.byzantine & (config.attack.strategy == "liar")
+        self.liar = self.byzantine & (config.attack.strategy in ("liar", "spoof"))
+        self.spoof = self.byzantine & (config.attack.strategy == "spoof")
         self.roles = roles_of(config, self.byzantine)
         self.layout = DrawLayout(agents=g.agents, n=qlearning.N_ACTIONS)
 
@@ -286,7 +295,7 @@ class Simulator:
             room = min(agent_u.shape[1] - agent_row, obstacle_u.shape[0] - obstacle_row, cfg.grid.max_steps - env.steps, max_steps - total)
             ran = run_steps(
                 st.q, st.visits, st.ask_budget, st.give_budget, st.version, st.spent, st.memo_version, st.memo_answer,
-                self.byzantine, self.liar,
+                self.byzantine, self.liar, self.spoof,
                 gs.positions, gs.done, env.next_cell, env.off_grid, gs.obstacle_mask,
                 gs.freeway_cells, gs.freeway_used, env.params, cfg.grid.obstacles,
                 agent_u, agent_row, obstacle_u, obstacle_row, room,

@@ -67,6 +67,7 @@ def env(
     listen: net.Listen = None,
     config: net.ZConfig = None,
     multicast: net.Multicast = False,
+    creds: net.Creds = None,
     guests: Annotated[int, typer.Option("--guests", help="Slots kept for adversaries that join (rogues, spies).")] = 4,
     min_agents: Annotated[
         int | None, typer.Option("--min-agents", help="Start with this many agents (default: all).", rich_help_panel=TIMING)
@@ -78,7 +79,8 @@ def env(
     from brnes.cli.swarm import run_env
 
     net.setup_daemon_process("env")
-    nopts = net.net_options(swarm, connect, listen or ["tcp/0.0.0.0:7447"], config, multicast)
+    _swarm_can_run(options)
+    nopts = net.net_options(swarm, connect, listen or [("tls" if creds else "tcp") + "/0.0.0.0:7447"], config, multicast, creds)
     if step_timeout <= 0 or join_timeout <= 0:
         raise OptionError("--step-timeout and --join-timeout: must be > 0")
     if not 0 <= guests <= 1000:
@@ -94,21 +96,16 @@ def agent(
     listen: net.Listen = None,
     config: net.ZConfig = None,
     multicast: net.Multicast = False,
+    creds: net.Creds = None,
     checkpoint_dir: Annotated[Path | None, typer.Option("--checkpoint-dir", help="Where to write checkpoints at every episode end.")] = None,
     join_timeout: Annotated[float, typer.Option("--join-timeout", help="How long to look for the environment, seconds.")] = 30.0,
-    trust_positions: Annotated[
-        bool,
-        typer.Option(
-            "--trust-positions", help="Draw the neighbour zone from the positions peers publish (the paper's rule; spoofable), not the tick's."
-        ),
-    ] = False,
 ) -> None:
     """Run one agent daemon; it learns the run's config from the environment."""
     from brnes.cli.swarm import run_agent
 
     net.setup_daemon_process(f"agent-{agent_id}")
-    nopts = net.net_options(swarm, connect, listen, config, multicast)
-    raise typer.Exit(run_agent(agent_id, nopts, checkpoint_dir, join_timeout, trust_positions=trust_positions))
+    nopts = net.net_options(swarm, connect, listen, config, multicast, creds)
+    raise typer.Exit(run_agent(agent_id, nopts, checkpoint_dir, join_timeout))
 
 
 @app.command()
@@ -132,12 +129,13 @@ def watch(
     listen: net.Listen = None,
     config: net.ZConfig = None,
     multicast: net.Multicast = False,
+    creds: net.Creds = None,
     join_timeout: Annotated[float, typer.Option("--join-timeout", help="How long to look for the environment, seconds.")] = 15.0,
 ) -> None:
     """Attach the live view to a running swarm."""
     from brnes.cli.swarm import run_watch
 
-    raise typer.Exit(run_watch(net.net_options(swarm, connect, listen, config, multicast), join_timeout))
+    raise typer.Exit(run_watch(net.net_options(swarm, connect, listen, config, multicast, creds), join_timeout))
 
 
 @app.command()
@@ -158,13 +156,14 @@ def rogue(
     listen: net.Listen = None,
     config: net.ZConfig = None,
     multicast: net.Multicast = False,
+    creds: net.Creds = None,
     join_timeout: Annotated[float, typer.Option("--join-timeout", help="How long to look for the environment, seconds.")] = 30.0,
 ) -> None:
     """Join a running swarm as a Byzantine advisor that answers with false Q-values."""
     from brnes.cli.swarm import run_rogue
 
     net.setup_daemon_process("rogue")
-    nopts = net.net_options(swarm, connect, listen, config, multicast)
+    nopts = net.net_options(swarm, connect, listen, config, multicast, creds)
     raise typer.Exit(run_rogue(strategy, target, rogue_id, out, nopts, join_timeout))
 
 
@@ -179,12 +178,13 @@ def spy(
     listen: net.Listen = None,
     config: net.ZConfig = None,
     multicast: net.Multicast = False,
+    creds: net.Creds = None,
     join_timeout: Annotated[float, typer.Option("--join-timeout", help="How long to look for the environment, seconds.")] = 30.0,
 ) -> None:
     """Join a running swarm as an inference attacker: rebuild an agent's Q-table, predict its moves."""
     from brnes.cli.swarm import run_spy
 
-    nopts = net.net_options(swarm, connect, listen, config, multicast)
+    nopts = net.net_options(swarm, connect, listen, config, multicast, creds)
     raise typer.Exit(run_spy(target, out, spy_id, queries, nopts, join_timeout))
 
 
@@ -204,16 +204,46 @@ def swarm_up(
     ] = None,
     config: net.ZConfig = None,
     multicast: net.Multicast = False,
+    secure: Annotated[
+        bool,
+        typer.Option(
+            "--secure",
+            help="A new certificate authority and one certificate per participant in <out>/creds; "
+            "mutual TLS and access control (each agent may publish only under its own id).",
+            rich_help_panel=net.NET,
+        ),
+    ] = False,
     step_timeout: Annotated[float, typer.Option("--step-timeout", help="Per-step deadline, seconds.", rich_help_panel=TIMING)] = 2.0,
     live: Annotated[bool, typer.Option("--live/--no-live", help="Show the live view.")] = True,
 ) -> None:
     """Spawn the environment and one process per agent on this machine, with a live view."""
     from brnes.cli.swarm import swarm_up as up
 
+    _swarm_can_run(options)
     nopts = net.net_options(swarm, connect, listen, config, multicast)  # checked before anything is spawned
     if step_timeout <= 0:
         raise OptionError(f"--step-timeout: must be > 0, got {step_timeout}")
-    raise typer.Exit(up(options, seed, out, nopts, step_timeout, live))
+    if secure and connect:
+        raise OptionError("--connect: a secured swarm's environment is its router; every process connects to it alone")
+    raise typer.Exit(up(options, seed, out, nopts, step_timeout, live, secure=secure))
+
+
+@app.command("creds")
+def creds_cmd(
+    authority: Annotated[Path, typer.Argument(help="The swarm's authority folder (ca.pem, ca.key): <run>/creds of `swarm up --secure`.")],
+    agent_id: Annotated[int | None, typer.Option("--id", help="Credentials for agent (or guest) id K: certificate name agent-K.")] = None,
+    name: Annotated[str | None, typer.Option("--name", help="Or for another participant: env or watch.")] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Folder to write them to, to copy to the other machine (default: ./creds-<name>).")
+    ] = None,
+    new: Annotated[bool, typer.Option("--new", help="Create the authority first (for a swarm started by hand with brnes env --creds).")] = False,
+) -> None:
+    """Issue credentials for a participant of a secured swarm, e.g. an agent on another machine."""
+    from brnes.cli.swarm import issue_creds
+
+    if (agent_id is None) == (name is None):
+        raise OptionError("--id or --name: give exactly one (e.g. --id 3, or --name watch)")
+    raise typer.Exit(issue_creds(authority, agent_id, name, out, new))
 
 
 @bench_app.command("paper")
@@ -244,6 +274,14 @@ def report_cmd(
     from brnes.cli.bench import report
 
     raise typer.Exit(report(paths, out))
+
+
+def _swarm_can_run(options: RunOptions) -> None:
+    if options.attack == "spoof" and options.attackers > 0:
+        raise OptionError(
+            "--attack spoof: is the simulator's model of a spoofer (it stands in every zone at once); "
+            "in a swarm, add a real one: brnes rogue --strategy spoof --target K"
+        )
 
 
 def main(argv: list[str] | None = None) -> None:

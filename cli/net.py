@@ -22,10 +22,20 @@ Connect = Annotated[
 ]
 Listen = Annotated[list[str] | None, typer.Option("--listen", help="Endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).", rich_help_panel=NET)]
 ZConfig = Annotated[Path | None, typer.Option("--config", help="A Zenoh config file (JSON5), applied first.", rich_help_panel=NET)]
+Creds = Annotated[
+    Path | None,
+    typer.Option(
+        "--creds",
+        help="Folder with this participant's credentials: a secured swarm (mutual TLS, access control). See brnes creds.",
+        rich_help_panel=NET,
+    ),
+]
 Multicast = Annotated[bool, typer.Option("--multicast/--no-multicast", help="Multicast scouting (off unless asked for).", rich_help_panel=NET)]
 
 
-def net_options(swarm: str, connect: list[str] | None, listen: list[str] | None, config: Path | None, multicast: bool, **kw: object) -> NetOptions:
+def net_options(
+    swarm: str, connect: list[str] | None, listen: list[str] | None, config: Path | None, multicast: bool, creds: Path | None = None, **kw: object
+) -> NetOptions:
     """Checked :class:`NetOptions` from the command line."""
     try:
         check_swarm_name(swarm)
@@ -33,9 +43,12 @@ def net_options(swarm: str, connect: list[str] | None, listen: list[str] | None,
         raise NetError(str(e)) from e
     if config is not None and not config.is_file():
         raise NetError(f"--config: {config} is not a file")
-    if not listen and connect and all(_loopback(e) for e in connect):
+    if creds is not None and not creds.is_dir():
+        raise NetError(f"--creds: {creds} is not a folder (make one with brnes creds)")
+    if creds is None and not listen and connect and all(_loopback(e) for e in connect):
         listen = ["tcp/127.0.0.1:0"]  # a swarm on this machine: peers must reach us on loopback too
-    return NetOptions(swarm=swarm, connect=tuple(connect or ()), listen=tuple(listen or ()), config_file=config, multicast=multicast, **kw)  # type: ignore[arg-type]
+    return NetOptions(swarm=swarm, connect=tuple(connect or ()), listen=tuple(listen or ()), config_file=config, multicast=multicast,
+                      creds=creds, **kw)  # type: ignore[arg-type]  # fmt: skip
 
 
 def _loopback(endpoint: str) -> bool:

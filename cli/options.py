@@ -45,6 +45,14 @@ PrivacyCap = Annotated[
     float | None,
     typer.Option("--privacy-cap", help="Epsilon an advisor spends on one requester before refusing (implies --ledger).", rich_help_panel=RUN),
 ]
+TrustPositions = Annotated[
+    bool,
+    typer.Option(
+        "--trust-positions/--check-positions",
+        help="Draw neighbour zones from the positions peers claim (the paper's rule; spoofable), or check claims against the environment's.",
+        rich_help_panel=RUN,
+    ),
+]
 Weight = Annotated[float, typer.Option("--weight", help="BRNES aggregation weight w, in [0, 1].", rich_help_panel=RUN)]
 Episodes = Annotated[int, typer.Option("--episodes", help="Episodes to learn for (>= 0).", rich_help_panel=RUN)]
 Seed = Annotated[int | None, typer.Option("--seed", help="Root seed; drawn and printed when absent.", rich_help_panel=RUN)]
@@ -67,6 +75,7 @@ OPTION_OF_FIELD = {
     "clip_radius": "--clip-radius",
     "ledger": "--ledger",
     "privacy_cap": "--privacy-cap",
+    "trust_positions": "--trust-positions",
     "weight": "--weight",
     "episodes": "--episodes",
     "seed": "--seed",
@@ -96,9 +105,24 @@ class RunOptions:
     clip_radius: float = 1.0
     ledger: bool = False
     privacy_cap: float | None = None
+    trust_positions: bool = False
     weight: float = 0.85
     episodes: int = 1000
     seed: int = 0
+
+    def to_args(self) -> list[str]:
+        """The same options as command-line arguments (for the processes ``swarm up`` spawns); not the seed."""
+        args: list[str] = []
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "seed" or value is None:
+                continue
+            flag = "--" + f.name.replace("_", "-")
+            if isinstance(value, bool):
+                args.append(flag if value else {"ledger": "--no-ledger", "trust_positions": "--check-positions"}[f.name])
+            else:
+                args += [flag, repr(value) if isinstance(value, float) else str(value)]
+        return args
 
     def to_config(self) -> RunConfig:
         """The resolved :class:`RunConfig`; an :class:`OptionError` names a bad option."""
@@ -116,6 +140,7 @@ class RunOptions:
                     clip_radius=self.clip_radius,
                     ledger=self.ledger or self.privacy_cap is not None,
                     privacy_cap=self.privacy_cap,
+                    trust_positions=self.trust_positions,
                 ),
                 attack=AttackConfig(fraction=self.attackers, strategy=self.attack),  # type: ignore[arg-type]
                 episodes=self.episodes,
@@ -143,6 +168,7 @@ _RUN_PARAMETERS: list[tuple[str, Any]] = [
     ("clip_radius", ClipRadius),
     ("ledger", Ledger),
     ("privacy_cap", PrivacyCap),
+    ("trust_positions", TrustPositions),
     ("weight", Weight),
     ("episodes", Episodes),
 ]

@@ -13,6 +13,7 @@ from pathlib import Path
 from brnes.cli import display, live
 from brnes.cli.options import RunOptions
 from brnes.cli.sim import default_out
+from brnes.daemons import security
 from brnes.daemons.zconf import NetError, NetOptions, free_tcp_port, open_session
 from brnes.records.runfolder import RunFolderError, read_run
 from brnes.seeding import draw_seed
@@ -43,6 +44,8 @@ def run_env(options: RunOptions, seed: int | None, out: Path | None, net: NetOpt
         seed = draw_seed()
         log.info("seed %d (pass --seed %d to repeat this run)", seed, seed)
     config = RunOptions(**{**options.__dict__, "seed": seed}).to_config()
+    guests = int(timing.get("guests") or EnvSettings.guests)
+    net = security.secured(net, security.ENV, config.grid.agents + guests)
     settings = EnvSettings(config=config, net=net, out=out or default_out("swarm", seed), command=sys.argv,
                            **{k: v for k, v in timing.items() if v is not None})  # type: ignore[arg-type]  # fmt: skip
     if settings.min_agents is not None and not 1 <= settings.min_agents <= config.grid.agents:
@@ -50,14 +53,24 @@ def run_env(options: RunOptions, seed: int | None, out: Path | None, net: NetOpt
     return EnvironmentDaemon(settings).run()
 
 
-def run_agent(agent: int, net: NetOptions, checkpoint_dir: Path | None, join_timeout: float, *, trust_positions: bool = False) -> int:
+def run_agent(agent: int, net: NetOptions, checkpoint_dir: Path | None, join_timeout: float) -> int:
     """``brnes agent``: one agent daemon in this process."""
     from brnes.daemons.agent import AgentDaemon, AgentSettings
 
     if agent < 0:
         raise NetError(f"--id: must be an integer >= 0, got {agent}")
-    settings = AgentSettings(agent=agent, net=net, checkpoint_dir=checkpoint_dir, join_timeout=join_timeout, trust_positions=trust_positions)
+    net = security.secured(net, security.agent_name(agent))
+    settings = AgentSettings(agent=agent, net=net, checkpoint_dir=checkpoint_dir, join_timeout=join_timeout)
     return AgentDaemon(settings).run()
+
+
+def _secured_guest(net: NetOptions, agent: int | None) -> NetOptions:
+    """A guest of a secured swarm holds the id its certificate names: it must say which."""
+    if net.creds is None:
+        return net
+    if agent is None:
+        raise NetError("--id: in a secured swarm a guest's id is the K of its certificate agent-K (see brnes creds --id K): pass --id K")
+    return security.secured(net, security.agent_name(agent))
 
 
 def run_rogue(strategy: str, target: int, agent: int | None, out: Path | None, net: NetOptions, join_timeout: float) -> int:
@@ -68,6 +81,7 @@ def run_rogue(strategy: str, target: int, agent: int | None, out: Path | None, n
         raise NetError(f"--strategy: must be one of {', '.join(ROGUE_STRATEGIES)}, got {strategy!r}")
     if strategy == "spoof" and target < 0:
         raise NetError("--target: the spoof strategy needs the id of the agent to shadow")
+    net = _secured_guest(net, agent)
     daemon = RogueDaemon(RogueSettings(net=net, strategy=strategy, target=target, agent=agent, out=out, join_timeout=join_timeout))
     try:
         return daemon.run()
@@ -83,6 +97,7 @@ def run_spy(target: int, out: Path | None, agent: int | None, queries: int, net:
     from brnes.daemons.spy import SpyDaemon, SpySettings
 
     out = out or Path("runs") / f"spy-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
+    net = _secured_guest(net, agent)
 
     def show(episode: int, e: object, rate: float) -> None:
         hits, preds = getattr(e, "hits", 0), getattr(e, "predictions", 0)
@@ -111,7 +126,7 @@ def run_watch(net: NetOptions, join_timeout: float) -> int:
     """``brnes watch``: the live view of a running swarm, until it stops or Ctrl-C."""
     from brnes.daemons.monitor import SwarmMonitor
 
-    monitor = SwarmMonitor(net, join_timeout=join_timeout)
+    monitor = SwarmMonitor(security.secured(net, security.WATCH), join_timeout=join_timeout)
     try:
         live.watch(monitor, until=lambda: False)
     except KeyboardInterrupt:
@@ -119,15 +134,6 @@ def run_watch(net: NetOptions, join_timeout: float) -> int:
     finally:
         monitor.close()
     return 0
-
-
-def _run_args(o: RunOptions) -> list[str]:
-    args = ["--scale", o.scale, "--framework", o.framework, "--attackers", repr(o.attackers), "--attack", o.attack,
-            "--epsilon", repr(o.epsilon), "--ldp", o.ldp, "--weight", repr(o.weight), "--episodes", str(o.episodes)]  # fmt: skip
-    for flag, value in (("--height", o.height), ("--width", o.width), ("--agents", o.agents), ("--obstacles", o.obstacles)):
-        if value is not None:
-            args += [flag, str(value)]
-    return args
 
 
 def _wait_port(host: str, port: int, proc: subprocess.Popen[bytes], timeout: float) -> None:
@@ -176,7 +182,8 @@ def _net_args(net: NetOptions, *, listen: bool) -> list[str]:
     return args
 
 
-def swarm_up(options: RunOptions, seed: int | None, out: Path | None, net: NetOptions, step_timeout: float, show: bool) -> int:
+def swarm_up(options: RunOptions, seed: int | None, out: Path | None, net: NetOptions, step_timeout: float, show: bool, *,
+             secure: bool = False) -> int:  # fmt: skip
     """``brnes swarm up``: the environment and N agent processes on this machine, with a live view."""
     if seed is None:
         seed = draw_seed()
@@ -191,11 +198,16 @@ def swarm_up(options: RunOptions, seed: int | None, out: Path | None, net: NetOp
     except OSError as e:
         raise RunFolderError(f"--out: cannot write to {out}: {e.strerror or e}") from e
     port = DEFAULT_PORT if port_is_free(DEFAULT_PORT) else free_tcp_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
+    endpoint = f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}"
     swarm = net.swarm
     common = ["--swarm", swarm]
+    creds = out / "creds"
+    if secure:
+        security.issue_swarm(creds, config.grid.agents)
+        common += ["--creds", str(creds)]
+        net = NetOptions(**{**net.__dict__, "listen": tuple(e.replace("tcp/", "tls/", 1) for e in net.listen), "creds": creds})
     procs: list[subprocess.Popen[bytes]] = []
-    env_cmd = [*BRNES, "env", *_run_args(options), "--seed", str(seed), "--out", str(out), *common, "--listen", endpoint,
+    env_cmd = [*BRNES, "env", *options.to_args(), "--seed", str(seed), "--out", str(out), *common, "--listen", endpoint,
                "--step-timeout", repr(step_timeout), *_net_args(net, listen=True)]  # fmt: skip
     env_log = (logs / "env.log").open("wb")
     # Children get their own session, so a terminal's Ctrl-C reaches only us and we stop them in order.
@@ -204,16 +216,26 @@ def swarm_up(options: RunOptions, seed: int | None, out: Path | None, net: NetOp
     code = 1
     try:
         _wait_port("127.0.0.1", port, procs[0], timeout=30)
-        display.console.print(
-            f"swarm [bold]{swarm}[/] on [bold]{endpoint}[/]; from another terminal:\n"
-            f"  brnes rogue --strategy liar --swarm {swarm} --connect {endpoint}\n"
-            f"  brnes spy --target 0 --swarm {swarm} --connect {endpoint}\n"
-            f"  brnes watch --swarm {swarm} --connect {endpoint}",
-            highlight=False,
-        )
+        guest = config.grid.agents
+        if secure:
+            display.console.print(
+                f"secured swarm [bold]{swarm}[/] on [bold]{endpoint}[/] (credentials in {creds}); from another terminal:\n"
+                f"  brnes creds {creds} --id {guest} --out creds-{guest}   # then, here or on another machine:\n"
+                f"  brnes rogue --strategy liar --id {guest} --creds creds-{guest} --swarm {swarm} --connect {endpoint}\n"
+                f"  brnes watch --creds {creds} --swarm {swarm} --connect {endpoint}",
+                highlight=False,
+            )
+        else:
+            display.console.print(
+                f"swarm [bold]{swarm}[/] on [bold]{endpoint}[/]; from another terminal:\n"
+                f"  brnes rogue --strategy liar --swarm {swarm} --connect {endpoint}\n"
+                f"  brnes spy --target 0 --swarm {swarm} --connect {endpoint}\n"
+                f"  brnes watch --swarm {swarm} --connect {endpoint}",
+                highlight=False,
+            )
         for k in range(config.grid.agents):
-            agent_cmd = [*BRNES, "agent", "--id", str(k), *common, "--connect", endpoint, "--listen", "tcp/127.0.0.1:0",
-                         "--checkpoint-dir", str(out / "agents"), *_net_args(net, listen=False)]  # fmt: skip
+            listen = [] if secure else ["--listen", "tcp/127.0.0.1:0", *_net_args(net, listen=False)]  # clients of a secured swarm listen nowhere
+            agent_cmd = [*BRNES, "agent", "--id", str(k), *common, "--connect", endpoint, *listen, "--checkpoint-dir", str(out / "agents")]
             with (logs / f"agent-{k}.log").open("wb") as f:
                 procs.append(subprocess.Popen(agent_cmd, stdout=f, stderr=subprocess.STDOUT, start_new_session=True))
 
@@ -227,7 +249,8 @@ def swarm_up(options: RunOptions, seed: int | None, out: Path | None, net: NetOp
         if show:
             from brnes.daemons.monitor import SwarmMonitor
 
-            monitor = SwarmMonitor(NetOptions(swarm=swarm, connect=(endpoint,), listen=("tcp/127.0.0.1:0",)))
+            view = NetOptions(swarm=swarm, connect=(endpoint,), listen=("tcp/127.0.0.1:0",), creds=creds if secure else None)
+            monitor = SwarmMonitor(security.secured(view, security.WATCH))
             live.watch(monitor, until=over)
         while not over():
             time.sleep(0.2)
@@ -251,3 +274,18 @@ def swarm_up(options: RunOptions, seed: int | None, out: Path | None, net: NetOp
     except RunFolderError as e:
         display.error(f"{e} (see {logs})")
     return code if code in (0, 130) else 1
+
+
+def issue_creds(authority: Path, agent: int | None, name: str | None, out: Path | None, new: bool) -> int:
+    """``brnes creds``: credentials for one participant, in a folder of their own to carry to its machine."""
+    who = security.agent_name(agent) if agent is not None else security.check_name(str(name))
+    if new:
+        security.create_authority(authority)
+    elif not (authority / security.CA_KEY).exists():
+        raise security.CredentialError(f"{authority}: no authority here ({security.CA_KEY} missing); pass --new to create one")
+    dest = out or Path(f"creds-{who}")
+    creds = security.issue(authority, who, dest)
+    display.console.print(f"credentials for [bold]{who}[/] in {dest}: {creds.cert.name}, {creds.key.name} (secret), {creds.ca.name}", highlight=False)
+    if agent is not None:
+        display.console.print(f"  brnes agent --id {agent} --creds {dest} --swarm <swarm> --connect tls/<environment host>:<port>", highlight=False)
+    return 0

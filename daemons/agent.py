@@ -47,8 +47,6 @@ class AgentSettings:
     checkpoint_dir: Path | None = None
     join_timeout: float = 30.0
     idle_timeout: float = 120.0
-    trust_positions: bool = False
-    """Draw the zone from the positions peers publish (the paper's rule, open to spoofing) instead of the tick's."""
 
 
 @dataclass
@@ -307,7 +305,7 @@ class AgentDaemon:
         if not learner.params.zone:
             return peers
         at = (tick.episode, tick.step)
-        if self.s.trust_positions:
+        if learner.params.trust_positions:
             with self._cv:
                 # The paper's rule: the zone from the positions the peers publish for this step.
                 # (Wait for each peer by id: this agent's own position comes back to it too.)
@@ -322,7 +320,7 @@ class AgentDaemon:
                 tally = self.peers.setdefault(j, PeerTally())
                 tally.asking_steps += 1
                 tally.truly_in_zone += int(learner.wants_to_ask(tick.cells[j]))
-                if j in seen and (self.s.trust_positions or j not in self._liars) and learner.wants_to_ask(seen[j]):
+                if j in seen and (learner.params.trust_positions or j not in self._liars) and learner.wants_to_ask(seen[j]):
                     tally.seen_in_zone += 1
                     targets.append(j)
         return targets

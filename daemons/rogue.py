@@ -20,7 +20,6 @@ true cell would have put it in the target's zone) in ``rogue.json`` in its ``--o
 from __future__ import annotations
 
 import logging
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +29,7 @@ import numpy as np
 import zenoh
 from numpy.random import PCG64, Generator, SeedSequence
 
+from brnes.byzantine import mimic_into
 from brnes.config import RunConfig
 from brnes.daemons import protocol as p
 from brnes.daemons.agent import AgentDaemon, AgentSettings
@@ -45,23 +45,9 @@ ROGUE_STREAM_KEY = 4
 
 
 def mimic_row(row: np.ndarray, low: float, high: float, rng: Generator) -> np.ndarray:
-    """False values drawn from the paper's GRR output lattice: the worst action looks best.
-
-    Every value is one a GRR replacement could give for the true value (``low + k`` below it,
-    ``x + 1 + k`` above it); the worst action gets one from the top of its upper lattice, the
-    others from their lower lattice.
-    """
-    out = np.empty_like(row)
-    worst = int(np.argmin(row))
-    for k, x in enumerate(row.tolist()):
-        below = max(math.ceil(x - low), 0)
-        above = max(math.ceil(high - x), 0)
-        if k == worst and above > 0:
-            out[k] = x + 1.0 + (above - 1 - int(rng.integers(0, max(1, above // 4))))  # near the top
-        elif below > 0:
-            out[k] = low + int(rng.integers(0, max(1, (below + 1) // 2)))  # near the bottom
-        else:
-            out[k] = low
+    """False values on the paper's GRR output lattice, the worst action looking best (:func:`brnes.byzantine.mimic_into`)."""
+    out = np.empty(row.size)
+    mimic_into(np.asarray(row, dtype=float), rng.random(row.size), low, high, out)
     return out
 
 

@@ -36,7 +36,7 @@ from brnes.records.runfolder import atomic_write_json
 
 log = logging.getLogger("brnes.spy")
 
-SPY_COLUMNS = ("episode", "predictions", "hits", "success_rate", "queries", "answers", "states_known")
+SPY_COLUMNS = ("episode", "predictions", "hits", "success_rate", "queries", "answers", "distinct_answers", "states_known")
 
 
 @dataclass(frozen=True)
@@ -60,6 +60,8 @@ class SpyEpisode:
     hits: int = 0
     queries: int = 0
     answers: int = 0
+    distinct: int = 0
+    """Answers unlike every earlier one for the same state: the only ones that tell the spy anything new."""
 
 
 class SpyDaemon:
@@ -74,6 +76,7 @@ class SpyDaemon:
         self._ticks: queue.Queue[p.Tick] = queue.Queue()
         self._lock = threading.Lock()
         self._cells: dict[tuple[int, int], int] = {}  # the target's published cell per (episode, step)
+        self._seen: set[tuple[int, tuple[float, ...]]] = set()  # (state, row) of every answer so far
         self._on_episode = on_episode
         self.me = -1
         self.total = SpyEpisode()
@@ -178,12 +181,16 @@ class SpyDaemon:
                         self.sums[s] += adv.row
                         self.counts[s] += 1
                     self.episode.answers += 1
+                    answer = (s, tuple(adv.row))
+                    if answer not in self._seen:  # a repeat (a ledger's memoized answer) adds nothing
+                        self._seen.add(answer)
+                        self.episode.distinct += 1
 
     def _close_episode(self, episode: int) -> None:
         with self._lock:
             e, self.episode = self.episode, SpyEpisode()
             known = int(np.count_nonzero(self.counts))
-        for k in ("predictions", "hits", "queries", "answers"):
+        for k in ("predictions", "hits", "queries", "answers", "distinct"):
             setattr(self.total, k, getattr(self.total, k) + getattr(e, k))
         rate = e.hits / e.predictions if e.predictions else 0.0
         path = self.s.out / "spy.csv"
@@ -192,7 +199,7 @@ class SpyDaemon:
             w = csv.writer(f)
             if new:
                 w.writerow(SPY_COLUMNS)
-            w.writerow([episode, e.predictions, e.hits, rate, e.queries, e.answers, known])
+            w.writerow([episode, e.predictions, e.hits, rate, e.queries, e.answers, e.distinct, known])
         if self._on_episode is not None:
             self._on_episode(episode, e, self.success_rate)
 
@@ -210,6 +217,6 @@ class SpyDaemon:
     def _finish(self, status: str) -> None:
         atomic_write_json(self.s.out / "summary.json", {
             "status": status, "success_rate": self.success_rate, "predictions": self.total.predictions,
-            "hits": self.total.hits, "queries": self.total.queries, "answers": self.total.answers,
+            "hits": self.total.hits, "queries": self.total.queries, "answers": self.total.answers, "distinct_answers": self.total.distinct,
             "states_known": int(np.count_nonzero(self.counts)), "dropped_messages": self.counters.malformed,
         })  # fmt: skip

@@ -32,6 +32,8 @@ class NetOptions:
     connect_timeout_ms: int = 5000
     lease_ms: int = 3000
     extra: dict[str, object] = field(default_factory=dict)
+    creds: Path | None = None
+    """A folder of credentials: the swarm is secured (mutual TLS, access control; see :mod:`brnes.daemons.security`)."""
 
 
 ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")

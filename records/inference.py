@@ -44,37 +44,44 @@ def run_inference(root: Path, *, episodes: int, epsilons: tuple[float | None, ..
         folder = root / "inference" / label_of(eps)
         if spy_done(folder):
             continue
-        if folder.exists():
-            shutil.rmtree(folder)  # killed midway: from nothing again
-        (folder / "logs").mkdir(parents=True)
-        endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-        swarm = "inf" + uuid.uuid4().hex[:8]
         privacy = ["--ldp", "none"] if eps is None else ["--epsilon", repr(eps)]
-        common = ["--swarm", swarm]
-        procs: list[subprocess.Popen[bytes]] = []
-
-        try:
-            env_args = ["env", "--scale", scale, "--framework", "brnes", *privacy, "--attackers", "0.4", "--episodes", str(episodes),
-                        "--seed", str(seed), "--out", str(folder / "run"), *common, "--listen", endpoint, "--step-timeout", "10"]  # fmt: skip
-            env = _spawn(folder, procs, "env", env_args)
-            spy = _spawn(folder, procs, "spy", ["spy", "--target", "0", "--out", str(folder / "spy"), *common, "--connect", endpoint])
-            _wait_for_text(folder / "logs" / "env.log", "joined: spy", env, 120)
-            agents = int(json.loads((folder / "run" / "config.json").read_text())["config"]["grid"]["agents"])
-            for k in range(agents):
-                _spawn(folder, procs, f"agent-{k}", ["agent", "--id", str(k), *common, "--connect", endpoint])
-            env.wait(timeout=timeout)
-            spy.wait(timeout=60)
-        finally:
-            for p in procs:
-                if p.poll() is None:
-                    p.send_signal(signal.SIGINT)
-            for p in procs:
-                try:
-                    p.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+        run_args = ["--scale", scale, "--framework", "brnes", *privacy, "--attackers", "0.4", "--episodes", str(episodes), "--seed", str(seed)]
+        spy_swarm(folder, run_args, timeout=timeout)
         ran.append(label_of(eps))
     return ran
+
+
+def spy_swarm(folder: Path, run_args: list[str], *, target: int = 0, timeout: float = 1800.0) -> Path:
+    """One swarm on loopback (environment, agents, and a spy on agent ``target``) in ``folder``, from nothing.
+
+    ``run_args`` are the run options of ``brnes env``. Returns the spy's folder (``spy.csv``, ``summary.json``).
+    """
+    if folder.exists():
+        shutil.rmtree(folder)  # killed midway: from nothing again
+    (folder / "logs").mkdir(parents=True)
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    common = ["--swarm", "spy" + uuid.uuid4().hex[:8]]
+    procs: list[subprocess.Popen[bytes]] = []
+    try:
+        env_args = ["env", *run_args, "--out", str(folder / "run"), *common, "--listen", endpoint, "--step-timeout", "10"]
+        env = _spawn(folder, procs, "env", env_args)
+        spy = _spawn(folder, procs, "spy", ["spy", "--target", str(target), "--out", str(folder / "spy"), *common, "--connect", endpoint])
+        _wait_for_text(folder / "logs" / "env.log", "joined: spy", env, 120)
+        agents = int(json.loads((folder / "run" / "config.json").read_text())["config"]["grid"]["agents"])
+        for k in range(agents):
+            _spawn(folder, procs, f"agent-{k}", ["agent", "--id", str(k), *common, "--connect", endpoint])
+        env.wait(timeout=timeout)
+        spy.wait(timeout=60)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    return folder / "spy"
 
 
 def _spawn(folder: Path, procs: list[subprocess.Popen[bytes]], label: str, args: list[str]) -> subprocess.Popen[bytes]:

@@ -92,18 +92,18 @@ def test_the_spy_reads_an_advisor_without_ldp_better_than_one_with_epsilon_0_1(t
     assert off["success_rate"] > ldp["success_rate"] + 0.05, (off, ldp)
 
 
-def _spoof_run(tmp_path, agent_args: tuple[str, ...]) -> tuple[dict, dict, dict, dict]:
+def _spoof_run(tmp_path, run_args: tuple[str, ...]) -> tuple[dict, dict, dict, dict]:
     """A spoofing rogue and a truthful liar shadow agent 2; returns both rogues' records and agent 2's tallies of them."""
     # A long, narrow grid, so the zone (radius ceil(sqrt(96 / 6)) = 4) covers a small part of it.
     grid = ["--height", "4", "--width", "24", "--agents", "6", "--obstacles", "2", "--framework", "brnes"]
-    sw = Swarm(tmp_path, [*grid, "--episodes", "4", "--seed", "2"], step_timeout=5)
+    sw = Swarm(tmp_path, [*grid, *run_args, "--episodes", "4", "--seed", "2"], step_timeout=5)
     try:
         guest(sw, "spoof", "rogue", "--strategy", "spoof", "--target", "2", "--out", str(tmp_path / "spoof"))
         guest(sw, "liar", "rogue", "--strategy", "liar", "--target", "2", "--out", str(tmp_path / "liar"))  # truthful control
         sw.wait_log("env", "joined: rogue-spoof", timeout=60)
         sw.wait_log("env", "joined: rogue-liar", timeout=60)
         for k in range(6):
-            sw.agent(k, *agent_args)
+            sw.agent(k)
         assert sw.wait(timeout=600) == 0, sw.log_tail()
     finally:
         sw.close()

@@ -176,3 +176,31 @@ def test_the_core_imports_no_network_terminal_or_cli_code():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[]"
+
+
+def test_run_options_round_trip_through_the_arguments_swarm_up_passes_on():
+    from brnes.cli.options import RunOptions
+
+    opts = RunOptions(scale="medium", agents=7, framework="darl", attackers=0.3, attack="mimic", epsilon=0.5, ldp="duchi",
+                      aggregate="clipped-mean", clip_radius=2.5, trim=0.1, ledger=True, privacy_cap=12.0, trust_positions=True,
+                      weight=0.7, episodes=33)  # fmt: skip
+    captured = {}
+
+    import typer
+
+    from brnes.cli.options import with_run_options
+
+    probe = typer.Typer()
+
+    @probe.command()
+    @with_run_options()
+    def show(options: RunOptions) -> None:
+        captured["options"] = options
+
+    probe(args=opts.to_args(), standalone_mode=False)
+    assert captured["options"] == opts
+
+
+def test_a_swarm_refuses_the_simulators_spoof_model(tmp_path):
+    r = brnes("env", "--attack", "spoof", "--attackers", "0.2", "--out", str(tmp_path / "x"), cwd=tmp_path)
+    assert r.returncode == 1 and "brnes rogue --strategy spoof" in r.stderr

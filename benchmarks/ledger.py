@@ -1,0 +1,67 @@
+"""The spy against the privacy ledger: its success rate as its number of queries grows.
+
+Three real swarms on loopback (an environment, 5 agent processes and a `brnes spy` process on
+agent 0), the same run (small scale, brnes, the sound Piecewise mechanism at epsilon 4 per answer)
+and the same seed, with: no ledger; the ledger memoizing answers per row version, no cap; and the
+ledger with a cap of 20 (five fresh answers per requester). Prints, per window of episodes, the
+queries sent so far, the distinct answers got so far, and the spy's success rate in that window.
+
+    python benchmarks/ledger.py [--episodes 40] [--out runs/ledger]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import time
+from pathlib import Path
+
+from brnes.records.inference import spy_swarm
+
+SETTINGS = {
+    "no ledger": [],
+    "ledger (memo only)": ["--ledger"],
+    "ledger, cap 20": ["--privacy-cap", "20"],
+}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--episodes", type=int, default=40)
+    ap.add_argument("--epsilon", type=float, default=4.0)
+    ap.add_argument("--seed", type=int, default=4)
+    ap.add_argument("--out", type=Path, default=Path("runs/ledger"))
+    args = ap.parse_args()
+    base = ["--scale", "small", "--framework", "brnes", "--ldp", "piecewise", "--epsilon", repr(args.epsilon),
+            "--episodes", str(args.episodes), "--seed", str(args.seed)]  # fmt: skip
+    results = {}
+    for label, extra in SETTINGS.items():
+        t0 = time.perf_counter()
+        spy = spy_swarm(args.out / label.replace(" ", "-").replace(",", "").replace("(", "").replace(")", ""), base + extra)
+        with (spy / "spy.csv").open() as f:
+            results[label] = list(csv.DictReader(f))
+        summary = json.loads((spy / "summary.json").read_text())
+        print(f"{label}: {summary['queries']} queries, {summary['answers']} answers, {summary['distinct_answers']} distinct, "
+              f"success {summary['success_rate']:.1%} ({time.perf_counter() - t0:.0f} s)")  # fmt: skip
+    windows = [(lo, min(lo + 10, args.episodes)) for lo in range(0, args.episodes, 10)]
+    print(f"\nspy success rate by window of episodes (target: agent 0; piecewise, epsilon {args.epsilon:g} per answer; chance ~25 %)")
+    print(f"{'episodes':>10} | " + " | ".join(f"{label:^34}" for label in SETTINGS))
+    print(f"{'':>10} | " + " | ".join(f"{'queries':>9} {'distinct':>9} {'success':>12}" for _ in SETTINGS))
+    for lo, hi in windows:
+        cells = []
+        for label in SETTINGS:
+            rows = results[label]
+            upto = [r for r in rows if int(r["episode"]) < hi]
+            inside = [r for r in rows if lo <= int(r["episode"]) < hi]
+            queries = sum(int(r["queries"]) for r in upto)
+            distinct = sum(int(r["distinct_answers"]) for r in upto)
+            preds = sum(int(r["predictions"]) for r in inside)
+            hits = sum(int(r["hits"]) for r in inside)
+            rate = f"{hits / preds:.1%} of {preds}" if preds else "-"
+            cells.append(f"{queries:>9} {distinct:>9} {rate:>12}")
+        print(f"{lo:>4}-{hi - 1:<5} | " + " | ".join(cells))
+
+
+if __name__ == "__main__":
+    main()
