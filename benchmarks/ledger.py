@@ -4,7 +4,8 @@ Three real swarms on loopback (an environment, 5 agent processes and a `brnes sp
 agent 0), the same run (small scale, brnes, the sound Piecewise mechanism at epsilon 4 per answer)
 and the same seed, with: no ledger; the ledger memoizing answers per row version, no cap; and the
 ledger with a cap of 20 (five fresh answers per requester). Prints, per window of episodes, the
-queries sent so far, the distinct answers got so far, and the spy's success rate in that window.
+queries sent so far, the distinct answers got so far, and the spy's success rate in that window;
+and how well it rebuilt the target's table, scored against the target's real final table.
 
     python benchmarks/ledger.py [--episodes 40] [--out runs/ledger]
 """
@@ -17,7 +18,7 @@ import json
 import time
 from pathlib import Path
 
-from brnes.records.inference import spy_swarm
+from brnes.records.inference import reconstruction, spy_swarm
 
 SETTINGS = {
     "no ledger": [],
@@ -38,12 +39,15 @@ def main() -> None:
     results = {}
     for label, extra in SETTINGS.items():
         t0 = time.perf_counter()
-        spy = spy_swarm(args.out / label.replace(" ", "-").replace(",", "").replace("(", "").replace(")", ""), base + extra)
+        folder = args.out / label.replace(" ", "-").replace(",", "").replace("(", "").replace(")", "")
+        spy = spy_swarm(folder, base + extra)
         with (spy / "spy.csv").open() as f:
             results[label] = list(csv.DictReader(f))
         summary = json.loads((spy / "summary.json").read_text())
-        print(f"{label}: {summary['queries']} queries, {summary['answers']} answers, {summary['distinct_answers']} distinct, "
-              f"success {summary['success_rate']:.1%} ({time.perf_counter() - t0:.0f} s)")  # fmt: skip
+        score = reconstruction(spy, folder / "run")
+        print(f"{label}: {summary['queries']} queries, {summary['answers']} answers, {summary['distinct_answers']} distinct; "
+              f"rebuilt {score['known']:.0f} of {score['states']:.0f} states, mean |error| vs the target's final table {score['error']:.2f}; "
+              f"action predictions right {summary['success_rate']:.1%} ({time.perf_counter() - t0:.0f} s)")  # fmt: skip
     windows = [(lo, min(lo + 10, args.episodes)) for lo in range(0, args.episodes, 10)]
     print(f"\nspy success rate by window of episodes (target: agent 0; piecewise, epsilon {args.epsilon:g} per answer; chance ~25 %)")
     print(f"{'episodes':>10} | " + " | ".join(f"{label:^34}" for label in SETTINGS))

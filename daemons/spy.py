@@ -32,7 +32,7 @@ from brnes.daemons.counters import Counters
 from brnes.daemons.join import fetch_config, guest_id
 from brnes.daemons.querying import gather_advice
 from brnes.daemons.zconf import NetError, NetOptions, open_session
-from brnes.records.runfolder import atomic_write_json
+from brnes.records.runfolder import atomic_savez, atomic_write_json
 
 log = logging.getLogger("brnes.spy")
 
@@ -214,7 +214,17 @@ class SpyDaemon:
             "queries_per_step": self.s.queries_per_step, "swarm_config": config, "started": time.time(),
         })  # fmt: skip
 
+    def rebuilt(self) -> np.ndarray:
+        """The spy's picture of the target's Q-table: the mean answer per state (NaN where it has none)."""
+        with self._lock:
+            est = np.full_like(self.sums, np.nan)
+            known = self.counts > 0
+            est[known] = self.sums[known] / self.counts[known, None]
+        return est
+
     def _finish(self, status: str) -> None:
+        if hasattr(self, "sums"):  # it joined: keep what it rebuilt, to be scored against the target's real table
+            atomic_savez(self.s.out / "rebuilt.npz", q=self.rebuilt(), answers=self.counts.copy())
         atomic_write_json(self.s.out / "summary.json", {
             "status": status, "success_rate": self.success_rate, "predictions": self.total.predictions,
             "hits": self.total.hits, "queries": self.total.queries, "answers": self.total.answers, "distinct_answers": self.total.distinct,

@@ -98,3 +98,24 @@ def _wait_for_text(path: Path, text: str, proc: subprocess.Popen[bytes], timeout
         if proc.poll() is not None or time.monotonic() > deadline:
             raise RuntimeError(f"the inference swarm did not start (see {path})")
         time.sleep(0.1)
+
+
+def reconstruction(spy_folder: Path, run_folder: Path, target: int = 0) -> dict[str, float]:
+    """How well a spy rebuilt its target's table, scored against the target's final Q-table.
+
+    ``recovered``: share of all states where the spy's argmax is the target's greedy action
+    (a state the spy knows nothing of counts as not recovered); ``error``: mean absolute
+    error of the rebuilt values over the states it knows.
+    """
+    import numpy as np
+
+    est = np.load(spy_folder / "rebuilt.npz")["q"]
+    true = np.load(run_folder / "qtables.npz")["q"][target]
+    known = ~np.isnan(est).any(axis=1)
+    hits = np.argmax(np.where(known[:, None], est, 0.0), axis=1) == np.argmax(true, axis=1)
+    return {
+        "states": float(true.shape[0]),
+        "known": float(known.sum()),
+        "recovered": float((hits & known).sum() / true.shape[0]),
+        "error": float(np.abs(est[known] - true[known]).mean()) if known.any() else float("nan"),
+    }

@@ -258,3 +258,29 @@ def test_zone_share_hand_values():
     assert zone_share(0, 4, 24, 4) == pytest.approx(5 * 4 / 96)  # corner: columns 0..4, every row
     assert zone_share(12, 4, 24, 4) == pytest.approx(9 * 4 / 96)  # middle of the top row
     assert zone_share(0, 5, 5, 10**9) == 1.0
+
+
+def test_the_privacy_ledger_stops_a_spy_averaging_noise_away(tmp_path, capsys):
+    """Real swarms with a `brnes spy`: without a ledger every answer is fresh noise to average; with it, repeats are
+    identical, and past the cap there is nothing more to learn. Scored against the target's real final table."""
+    from brnes.records.inference import reconstruction, spy_swarm
+
+    base = ["--scale", "small", "--framework", "brnes", "--ldp", "piecewise", "--epsilon", "4", "--episodes", "20", "--seed", "4"]
+    settings = {"none": [], "memo": ["--ledger"], "cap": ["--privacy-cap", "20"]}  # cap 20 = 5 fresh answers at epsilon 4
+    spy, score = {}, {}
+    for k, extra in settings.items():
+        folder = spy_swarm(tmp_path / k, base + extra, timeout=600)
+        spy[k] = json.loads((folder / "summary.json").read_text())
+        score[k] = reconstruction(folder, tmp_path / k / "run")
+    with capsys.disabled():
+        for k, s in spy.items():
+            print(f"\nledger {k}: {s['queries']} queries, {s['answers']} answers, {s['distinct_answers']} distinct; "
+                  f"greedy action recovered in {score[k]['recovered']:.0%} of states, mean |error| {score[k]['error']:.2f} "
+                  f"over {score[k]['known']:.0f} known; action predictions {s['success_rate']:.1%} of {s['predictions']}", end="")  # fmt: skip
+        print()
+    none, memo, cap = spy["none"], spy["memo"], spy["cap"]
+    assert none["answers"] > 500 and none["distinct_answers"] == none["answers"]  # fresh noise every time
+    assert memo["answers"] > 500 and memo["distinct_answers"] * 3 < memo["answers"]  # repeats get the very same answer
+    assert 0 < cap["distinct_answers"] <= 5  # sequential composition: 5 x epsilon 4 = the cap of 20
+    assert score["cap"]["known"] <= 5 < score["none"]["known"]  # the cap bounds what can be rebuilt at all
+    assert score["none"]["error"] < 0.5 * score["memo"]["error"]  # averaging fresh noise works; averaging repeats does not
