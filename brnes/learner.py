@@ -82,9 +82,28 @@ class PrivacyLedger:
         """Epsilon spent on ``requester`` so far."""
         return float(self._spent[requester][0]) if requester in self._spent else 0.0
 
-    def state(self) -> dict[str, Any]:
-        """Plain copy for a checkpoint."""
-        return {"spent": {k: float(v[0]) for k, v in self._spent.items()}}
+    def state(self) -> dict[str, np.ndarray]:
+        """Arrays for a checkpoint: requester ids, epsilon spent, and the memoized versions and answers."""
+        ids = sorted(self._spent)
+        return {
+            "requesters": np.array(ids, dtype=np.int64),
+            "spent": np.array([self._spent[k][0] for k in ids], dtype=float),
+            "versions": np.array([self._versions[k] for k in ids], dtype=np.int64).reshape(len(ids), self.cells),
+            "answers": np.array([self._answers[k] for k in ids], dtype=float).reshape(len(ids), self.cells, qlearning.N_ACTIONS),
+        }
+
+    def load(self, state: dict[str, np.ndarray]) -> None:
+        """Take over :meth:`state`'s arrays (checked)."""
+        ids = np.asarray(state["requesters"], dtype=np.int64)
+        n = ids.size
+        shapes = {"spent": (n,), "versions": (n, self.cells), "answers": (n, self.cells, qlearning.N_ACTIONS)}
+        for name, shape in shapes.items():
+            if np.asarray(state[name]).shape != shape:
+                raise ValueError(f"its ledger's {name} has shape {np.asarray(state[name]).shape}, expected {shape}")
+        for k, requester in enumerate(ids.tolist()):
+            self._spent[requester] = np.array([float(state["spent"][k])])
+            self._versions[requester] = np.array(state["versions"][k], dtype=np.int64)
+            self._answers[requester] = np.array(state["answers"][k], dtype=float)
 
 
 class Learner:
@@ -253,14 +272,43 @@ class Learner:
     # -- checkpoints -------------------------------------------------------------------
 
     def checkpoint(self) -> dict[str, Any]:
-        """Everything needed to resume this agent exactly (arrays and plain values)."""
+        """Everything needed to resume this agent exactly, at an episode boundary (arrays and plain values)."""
         self.settle()
         return {
             "agent": self.agent,
             "episode": self.episode,
             "q": self.q.copy(),
             "visits": self.visits.copy(),
+            "version": self.version.copy(),
             "ask_budget": self.ask_budget,
             "give_budget": self.give_budget,
             "stream": self.stream.state(),
+            "guest_noise": self._guest_noise.bit_generator.state,
+            "ledger": self.ledger.state(),
         }
+
+    def restore(self, checkpoint: dict[str, Any]) -> None:
+        """Resume from :meth:`checkpoint` (of this agent, this run): the next episode continues where it left off.
+
+        Raises ``ValueError`` naming what does not fit, never leaving a half-restored learner.
+        """
+        if int(checkpoint["agent"]) != self.agent:
+            raise ValueError(f"it is agent {checkpoint['agent']}'s, not agent {self.agent}'s")
+        for name, like in (("q", self.q), ("visits", self.visits), ("version", self.version)):
+            arr = np.asarray(checkpoint[name])
+            if arr.shape != like.shape:
+                raise ValueError(f"its {name} has shape {arr.shape}, this run needs {like.shape}")
+            if name == "q" and not np.isfinite(arr).all():
+                raise ValueError("its Q-table holds a non-finite value")
+        ledger = PrivacyLedger(self.q.shape[0])
+        ledger.load(checkpoint["ledger"])
+        self.stream.restore(checkpoint["stream"])
+        self._guest_noise.bit_generator.state = checkpoint["guest_noise"]
+        self.q = np.array(checkpoint["q"], dtype=float)
+        self.visits = np.array(checkpoint["visits"], dtype=np.int64)
+        self.version = np.array(checkpoint["version"], dtype=np.int64)
+        self.ask_budget = int(checkpoint["ask_budget"])
+        self.give_budget = int(checkpoint["give_budget"])
+        self.ledger = ledger
+        self.episode = int(checkpoint["episode"])
+        self._given_now = 0

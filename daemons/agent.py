@@ -13,7 +13,6 @@ At every episode end it reports its figures to the environment and writes a chec
 
 from __future__ import annotations
 
-import json
 import logging
 import queue
 import threading
@@ -21,7 +20,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import zenoh
@@ -33,7 +31,7 @@ from brnes.daemons.join import Joined, fetch_config, guest_id
 from brnes.daemons.querying import gather_advice
 from brnes.daemons.zconf import NetError, NetOptions, open_session
 from brnes.learner import Learner
-from brnes.records.runfolder import atomic_savez
+from brnes.records.checkpoint import CheckpointError, checkpoint_path, load_checkpoint, save_checkpoint
 
 log = logging.getLogger("brnes.agent")
 
@@ -216,6 +214,7 @@ class AgentDaemon:
             self.run_id, config, self.guests, self.lim = joined.run, joined.config, joined.guests, joined.limits
             self._check_id(session, joined)
             self.learner = self._factory(config, self.me)
+            self._resume()
             self._joining(session)
             keep = [
                 session.declare_subscriber(self.keys.tick, self._on_tick),
@@ -232,6 +231,21 @@ class AgentDaemon:
             finally:
                 del keep
         return 0
+
+    def _resume(self) -> None:
+        """Take up the last checkpoint of this agent in this run, if there is one (a restart after a crash)."""
+        assert self.learner is not None
+        if self.s.checkpoint_dir is None or self.learner.guest:
+            return
+        path = checkpoint_path(self.s.checkpoint_dir, self.me)
+        if not path.exists():
+            return
+        saved = load_checkpoint(path, run_id=self.run_id, agent=self.me)
+        try:
+            self.learner.restore(saved)
+        except ValueError as e:
+            raise CheckpointError(f"checkpoint {path} does not fit this run: {e}") from e
+        log.info("agent %d resumed from its checkpoint after episode %d (%d visits learned)", self.me, saved["episode"], int(saved["visits"].sum()))
 
     def _follow(self, session: zenoh.Session) -> None:
         learner = self.learner
@@ -369,19 +383,4 @@ class AgentDaemon:
             checkpoint = learner.checkpoint()
         self._report_pub.put(report.encode())
         if self.s.checkpoint_dir is not None:
-            write_checkpoint(self.s.checkpoint_dir / f"agent-{self.me}.npz", checkpoint, self.run_id)
-
-
-def write_checkpoint(path: Path, checkpoint: dict[str, Any], run_id: str) -> None:
-    """Write an agent checkpoint atomically (temporary file, then rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    stream = checkpoint["stream"]
-    meta = {
-        "run": run_id,
-        "agent": checkpoint["agent"],
-        "episode": checkpoint["episode"],
-        "ask_budget": checkpoint["ask_budget"],
-        "give_budget": checkpoint["give_budget"],
-        "bit_generator": stream["bit_generator"],
-    }
-    atomic_savez(path, q=checkpoint["q"], visits=checkpoint["visits"], pending=stream["pending"], meta=np.array(json.dumps(meta)))
+            save_checkpoint(checkpoint_path(self.s.checkpoint_dir, self.me), checkpoint, self.run_id)

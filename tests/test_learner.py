@@ -19,8 +19,12 @@ def run_learners(cfg, episodes):
     """Drive one Learner per agent as the swarm does, in one process, with no network."""
     world = GridWorld(cfg.grid, *env_generators(cfg.seed))
     agents = [Learner(cfg, i) for i in range(cfg.grid.agents)]
+    return drive(cfg, world, agents, range(episodes))
+
+
+def drive(cfg, world, agents, episodes):
     rows = []
-    for episode in range(episodes):
+    for episode in episodes:
         for a in agents:
             a.begin_episode(episode)
         world.reset()
@@ -71,3 +75,33 @@ def test_learners_equal_the_simulator_with_sound_ldp_robust_aggregation_and_the_
     assert rows == expected
     assert np.array_equal(q, sim.state.q)
     assert sum(r[4] for e in rows for r in e) > 0
+
+
+def test_a_learner_restored_from_its_checkpoint_continues_exactly():
+    """Checkpoint every learner after 60 episodes, rebuild them from the checkpoints alone, go on: as if never stopped."""
+    cfg = RunConfig(
+        grid=run_config("small").grid, sharing=SharingConfig(framework="brnes", ldp="laplace", ledger=True), episodes=100, seed=9
+    )
+    straight_rows, straight_q = run_learners(cfg, 100)
+
+    world = GridWorld(cfg.grid, *env_generators(cfg.seed))
+    agents = [Learner(cfg, i) for i in range(cfg.grid.agents)]
+    first, _ = drive(cfg, world, agents, range(60))
+    saved = [a.checkpoint() for a in agents]
+    fresh = [Learner(cfg, i) for i in range(cfg.grid.agents)]
+    for a, c in zip(fresh, saved, strict=True):
+        a.restore(c)
+    assert all(np.array_equal(a.q, c["q"]) and np.array_equal(a.visits, c["visits"]) for a, c in zip(fresh, saved, strict=True))
+    rest, q = drive(cfg, world, fresh, range(60, 100))
+    assert first + rest == straight_rows
+    assert np.array_equal(q, straight_q)
+
+
+def test_a_checkpoint_of_another_agent_or_shape_is_refused():
+    cfg = run_config("small", episodes=5)
+    c = Learner(cfg, 1).checkpoint()
+    with pytest.raises(ValueError, match="agent 1's, not agent 2's"):
+        Learner(cfg, 2).restore(c)
+    c["q"] = c["q"][:10]
+    with pytest.raises(ValueError, match="shape"):
+        Learner(cfg, 1).restore(c)
