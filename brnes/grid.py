@@ -154,7 +154,8 @@ class GridWorld:
 
     def __init__(self, config: GridConfig, layout_rng: Generator, obstacle_rng: Generator) -> None:
         self.config = config
-        self._layout_rng = layout_rng
+        self.layout_rng = layout_rng
+        """Draws each episode's starts and freeways (its state is part of a resumable environment's)."""
         self.obstacle_stream = UniformStream(obstacle_rng, config.cells)
         self.params = GridParams(
             goal=config.goal_state,
@@ -179,7 +180,7 @@ class GridWorld:
     def reset(self) -> np.ndarray:
         """Start an episode: place freeways, agents and obstacles; return the positions."""
         cfg = self.config
-        rng = self._layout_rng
+        rng = self.layout_rng
         st = self.state
         not_goal = np.delete(np.arange(cfg.cells), cfg.goal_state)
         st.freeway_cells = rng.choice(not_goal, size=cfg.freeways, replace=False).astype(np.int64)

@@ -74,6 +74,9 @@ def env(
     ] = None,
     step_timeout: Annotated[float, typer.Option("--step-timeout", help="Per-step deadline, seconds.", rich_help_panel=TIMING)] = 2.0,
     join_timeout: Annotated[float, typer.Option("--join-timeout", help="How long to wait for agents, seconds.", rich_help_panel=TIMING)] = 120.0,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Go on with the run in --out from its last complete episode (its own config; run options are ignored).")
+    ] = False,
 ) -> None:
     """Run the environment daemon: it holds the run's config and steps the shared grid."""
     from brnes.cli.swarm import run_env
@@ -85,7 +88,10 @@ def env(
         raise OptionError("--step-timeout and --join-timeout: must be > 0")
     if not 0 <= guests <= 1000:
         raise OptionError(f"--guests: must be an integer in [0, 1000], got {guests}")
-    raise typer.Exit(run_env(options, seed, out, nopts, min_agents=min_agents, step_timeout=step_timeout, join_timeout=join_timeout, guests=guests))
+    if resume and out is None:
+        raise OptionError("--resume: needs --out, the run folder to go on with")
+    timing = {"min_agents": min_agents, "step_timeout": step_timeout, "join_timeout": join_timeout, "guests": guests}
+    raise typer.Exit(run_env(options, seed, out, nopts, resume=resume, **timing))
 
 
 @app.command()
@@ -215,17 +221,21 @@ def swarm_up(
     ] = False,
     step_timeout: Annotated[float, typer.Option("--step-timeout", help="Per-step deadline, seconds.", rich_help_panel=TIMING)] = 2.0,
     live: Annotated[bool, typer.Option("--live/--no-live", help="Show the live view.")] = True,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Go on with the interrupted run in --out (its own config; each agent from its checkpoint).")
+    ] = False,
 ) -> None:
     """Spawn the environment and one process per agent on this machine, with a live view."""
     from brnes.cli.swarm import swarm_up as up
 
+    net.stop_like_ctrl_c()
     _swarm_can_run(options)
     nopts = net.net_options(swarm, connect, listen, config, multicast)  # checked before anything is spawned
     if step_timeout <= 0:
         raise OptionError(f"--step-timeout: must be > 0, got {step_timeout}")
     if secure and connect:
         raise OptionError("--connect: a secured swarm's environment is its router; every process connects to it alone")
-    raise typer.Exit(up(options, seed, out, nopts, step_timeout, live, secure=secure))
+    raise typer.Exit(up(options, seed, out, nopts, step_timeout, live, secure=secure, resume=resume))
 
 
 @app.command("creds")

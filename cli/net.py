@@ -59,10 +59,17 @@ def _loopback(endpoint: str) -> bool:
 def setup_daemon_process(name: str) -> None:
     """Plain log lines on stderr, and SIGTERM handled like Ctrl-C, so daemons always close cleanly."""
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format=f"%(asctime)s {name} %(levelname)s %(message)s")
+    stop_like_ctrl_c()
+
+
+def stop_like_ctrl_c() -> None:
+    """SIGTERM (and SIGINT, even in a background job, which a shell starts with it ignored) raise KeyboardInterrupt.
+
+    So ``kill`` reaches the same clean stop as Ctrl-C: children stopped, the run folder written.
+    """
 
     def stop(signum: int, frame: FrameType | None) -> None:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, stop)
-    # A shell starts background jobs with SIGINT ignored; a daemon must still stop on it.
     signal.signal(signal.SIGINT, signal.default_int_handler)

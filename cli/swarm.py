@@ -36,17 +36,21 @@ def port_is_free(port: int, host: str = "127.0.0.1") -> bool:
 BRNES = [sys.executable, "-m", "brnes.cli.app"]
 
 
-def run_env(options: RunOptions, seed: int | None, out: Path | None, net: NetOptions, **timing: float | int | None) -> int:
-    """``brnes env``: the environment daemon in this process."""
+def run_env(options: RunOptions, seed: int | None, out: Path | None, net: NetOptions, *, resume: bool = False, **timing: float | int | None) -> int:
+    """``brnes env``: the environment daemon in this process (``resume``: go on with the run in ``out``)."""
     from brnes.daemons.environment import EnvironmentDaemon, EnvSettings
 
-    if seed is None:
-        seed = draw_seed()
-        log.info("seed %d (pass --seed %d to repeat this run)", seed, seed)
-    config = RunOptions(**{**options.__dict__, "seed": seed}).to_config()
+    if resume:
+        assert out is not None
+        config = read_run(out).config  # the run's own config, seed included
+    else:
+        if seed is None:
+            seed = draw_seed()
+            log.info("seed %d (pass --seed %d to repeat this run)", seed, seed)
+        config = RunOptions(**{**options.__dict__, "seed": seed}).to_config()
     guests = int(timing.get("guests") or EnvSettings.guests)
     net = security.secured(net, security.ENV, config.grid.agents + guests)
-    settings = EnvSettings(config=config, net=net, out=out or default_out("swarm", seed), command=sys.argv,
+    settings = EnvSettings(config=config, net=net, out=out or default_out("swarm", config.seed), command=sys.argv, resume=resume,
                            **{k: v for k, v in timing.items() if v is not None})  # type: ignore[arg-type]  # fmt: skip
     if settings.min_agents is not None and not 1 <= settings.min_agents <= config.grid.agents:
         raise NetError(f"--min-agents: must be in [1, {config.grid.agents}], got {settings.min_agents}")
@@ -149,18 +153,17 @@ def _wait_port(host: str, port: int, proc: subprocess.Popen[bytes], timeout: flo
     raise NetError(f"the environment did not listen on {host}:{port} within {timeout:g} s")
 
 
-def stop_children(procs: list[subprocess.Popen[bytes]], grace: float = 5.0) -> None:
-    """SIGINT the environment first (it writes the run folder), then the agents; kill what is left after ``grace``."""
+def stop_children(procs: list[subprocess.Popen[bytes]], grace: float = 4.0) -> None:
+    """SIGINT every child at once (the environment writes the run folder, agents their checkpoints); kill what is left after ``grace``."""
     deadline = time.monotonic() + grace
-    for sig_targets in (procs[:1], procs[1:]):
-        for proc in sig_targets:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-        for proc in sig_targets:
-            try:
-                proc.wait(timeout=max(0.1, deadline - time.monotonic() - 0.5))
-            except subprocess.TimeoutExpired:
-                pass
+    for proc in procs:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+    for proc in procs:
+        try:
+            proc.wait(timeout=max(0.05, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            pass
     for proc in procs:
         if proc.poll() is None:
             proc.kill()
@@ -183,15 +186,28 @@ def _net_args(net: NetOptions, *, listen: bool) -> list[str]:
 
 
 def swarm_up(options: RunOptions, seed: int | None, out: Path | None, net: NetOptions, step_timeout: float, show: bool, *,
-             secure: bool = False) -> int:  # fmt: skip
-    """``brnes swarm up``: the environment and N agent processes on this machine, with a live view."""
-    if seed is None:
-        seed = draw_seed()
-        display.console.print(f"seed: [bold]{seed}[/] (pass --seed {seed} to repeat this run)", highlight=False)
-    config = RunOptions(**{**options.__dict__, "seed": seed}).to_config()
-    out = out or default_out("swarm", seed)
-    if (out / "config.json").exists():
-        raise RunFolderError(f"--out: {out} already holds a run; choose another folder")
+             secure: bool = False, resume: bool = False) -> int:  # fmt: skip
+    """``brnes swarm up``: the environment and N agent processes on this machine, with a live view.
+
+    ``resume``: go on with the run in ``out`` (the environment from its last complete episode,
+    each agent from its checkpoint), with the run's own config.
+    """
+    if resume:
+        if out is None:
+            raise RunFolderError("--resume: needs --out, the run folder to go on with")
+        run = read_run(out)
+        if run.complete:
+            raise RunFolderError(f"--resume: the run in {out} is complete; nothing to resume")
+        config, seed = run.config, run.config.seed
+        secure = (out / "creds" / "ca.pem").exists()
+    else:
+        if out is not None and (out / "config.json").exists():
+            raise RunFolderError(f"--out: {out} already holds a run; choose another folder, or pass --resume to go on with it")
+        if seed is None:
+            seed = draw_seed()
+            display.console.print(f"seed: [bold]{seed}[/] (pass --seed {seed} to repeat this run)", highlight=False)
+        config = RunOptions(**{**options.__dict__, "seed": seed}).to_config()
+        out = out or default_out("swarm", seed)
     logs = out / "logs"
     try:
         logs.mkdir(parents=True, exist_ok=True)
@@ -202,14 +218,16 @@ def swarm_up(options: RunOptions, seed: int | None, out: Path | None, net: NetOp
     swarm = net.swarm
     common = ["--swarm", swarm]
     creds = out / "creds"
-    if secure:
+    if secure and not resume:
         security.issue_swarm(creds, config.grid.agents)
+    if secure:
         common += ["--creds", str(creds)]
         net = NetOptions(**{**net.__dict__, "listen": tuple(e.replace("tcp/", "tls/", 1) for e in net.listen), "creds": creds})
     procs: list[subprocess.Popen[bytes]] = []
-    env_cmd = [*BRNES, "env", *options.to_args(), "--seed", str(seed), "--out", str(out), *common, "--listen", endpoint,
+    run_args = ["--resume"] if resume else [*options.to_args(), "--seed", str(seed)]
+    env_cmd = [*BRNES, "env", *run_args, "--out", str(out), *common, "--listen", endpoint,
                "--step-timeout", repr(step_timeout), *_net_args(net, listen=True)]  # fmt: skip
-    env_log = (logs / "env.log").open("wb")
+    env_log = (logs / "env.log").open("ab")
     # Children get their own session, so a terminal's Ctrl-C reaches only us and we stop them in order.
     procs.append(subprocess.Popen(env_cmd, stdout=env_log, stderr=subprocess.STDOUT, start_new_session=True))
     monitor = None
@@ -236,7 +254,7 @@ def swarm_up(options: RunOptions, seed: int | None, out: Path | None, net: NetOp
         for k in range(config.grid.agents):
             listen = [] if secure else ["--listen", "tcp/127.0.0.1:0", *_net_args(net, listen=False)]  # clients of a secured swarm listen nowhere
             agent_cmd = [*BRNES, "agent", "--id", str(k), *common, "--connect", endpoint, *listen, "--checkpoint-dir", str(out / "agents")]
-            with (logs / f"agent-{k}.log").open("wb") as f:
+            with (logs / f"agent-{k}.log").open("ab") as f:
                 procs.append(subprocess.Popen(agent_cmd, stdout=f, stderr=subprocess.STDOUT, start_new_session=True))
 
         def over() -> bool:

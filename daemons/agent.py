@@ -87,6 +87,7 @@ class AgentDaemon:
         self._tick: p.Tick | None = None
         self._last_tick: tuple[int, int, int] = (-1, -1, -1)
         self.peers: dict[int, PeerTally] = {}
+        self._env_gone_at: float | None = None  # when the environment's token vanished (it crashed or was cut off)
         self._liars: set[int] = set()  # peers caught lying about their position this episode: not asked again in it
 
     # -- joining ---------------------------------------------------------------------------
@@ -132,6 +133,15 @@ class AgentDaemon:
                 return
             self._last_tick = tick.order
         self._ticks.put(tick)
+
+    def _on_env_alive(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self._env_gone_at = time.monotonic()
+            log.warning("agent %d: the environment of swarm %r is gone; waiting for it to come back (up to %g s)",
+                        self.me, self.keys.swarm, self.s.idle_timeout)  # fmt: skip
+        elif self._env_gone_at is not None:
+            log.info("agent %d: the environment is back after %.1f s", self.me, time.monotonic() - self._env_gone_at)
+            self._env_gone_at = None
 
     def _on_position(self, sample: zenoh.Sample) -> None:
         assert self.lim is not None
@@ -220,6 +230,7 @@ class AgentDaemon:
                 session.declare_subscriber(self.keys.tick, self._on_tick),
                 session.declare_subscriber(self.keys.position(), self._on_position),
                 session.declare_queryable(self.keys.advice(self.me), self._on_query),
+                session.liveliness().declare_subscriber(self.keys.env_alive, self._on_env_alive),
             ]
             self._pos_pub = session.declare_publisher(self.keys.position(self.me), congestion_control=zenoh.CongestionControl.BLOCK)
             self._act_pub = session.declare_publisher(self.keys.action(self.me), congestion_control=zenoh.CongestionControl.BLOCK)
@@ -251,10 +262,7 @@ class AgentDaemon:
         learner = self.learner
         assert learner is not None
         while True:
-            try:
-                tick = self._ticks.get(timeout=self.s.idle_timeout)
-            except queue.Empty:
-                raise NetError(f"the environment of swarm {self.keys.swarm!r} sent nothing for {self.s.idle_timeout:g} s") from None
+            tick = self._next_tick()
             self._deadline_s = tick.deadline_ms / 1000.0
             if tick.phase == p.PHASE_STOP:
                 log.info("agent %d: the environment says stop", self.me)
@@ -280,6 +288,19 @@ class AgentDaemon:
                 self._end_episode(tick)
                 continue
             self._step(session, tick)
+
+    def _next_tick(self) -> p.Tick:
+        """The next tick; while the environment is away, a status line every 10 s, and an error after the idle timeout."""
+        quiet_since = time.monotonic()
+        while True:
+            try:
+                return self._ticks.get(timeout=10.0)
+            except queue.Empty:
+                waited = time.monotonic() - quiet_since
+                if waited >= self.s.idle_timeout:
+                    raise NetError(f"the environment of swarm {self.keys.swarm!r} sent nothing for {self.s.idle_timeout:g} s") from None
+                if self._env_gone_at is not None:
+                    log.warning("agent %d: still waiting for the environment (%.0f s of %g)", self.me, waited, self.s.idle_timeout)
 
     def _learn_from(self, tick: p.Tick) -> None:
         assert self.learner is not None

@@ -14,6 +14,7 @@ and the run goes on. Every such event goes to ``events.jsonl`` in the run folder
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import queue
@@ -34,7 +35,8 @@ from brnes.daemons.counters import Counters
 from brnes.daemons.zconf import NetError, NetOptions, open_session
 from brnes.grid import NO_ACTION, GridWorld, grid_step
 from brnes.metrics import EpisodeMetrics, RunTotals
-from brnes.records.runfolder import STATUS_COMPLETE, STATUS_FAILED, STATUS_INTERRUPTED, RunFolder
+from brnes.records.checkpoint import load_env_state, save_env_state
+from brnes.records.runfolder import STATUS_COMPLETE, STATUS_FAILED, STATUS_INTERRUPTED, RunFolder, RunFolderError
 from brnes.seeding import env_generators, guest_generator
 from brnes.simulator import choose_byzantine, roles_of
 
@@ -56,6 +58,8 @@ class EnvSettings:
     report_timeout: float = 10.0
     guests: int = 4
     """Bodies kept for adversaries that join (``brnes rogue``), ids ``N .. N + guests - 1``."""
+    resume: bool = False
+    """Go on with the run in ``out`` from its last complete episode (after a crash), instead of starting one."""
 
 
 class EnvironmentDaemon:
@@ -83,6 +87,8 @@ class EnvironmentDaemon:
         self._reports: queue.Queue[p.Report] = queue.Queue()
         self._events_file: Any = None
         self.totals = RunTotals()
+        self.epoch = 0
+        self.first_episode = 0
 
     # -- inbound ---------------------------------------------------------------------------
 
@@ -174,7 +180,10 @@ class EnvironmentDaemon:
 
     def run(self) -> int:
         """Run every episode; return the exit code (0 complete, 130 interrupted)."""
-        folder = RunFolder.create(self.s.out, self.cfg, self.s.command, extra={"mode": "swarm", "swarm": self.keys.swarm})
+        if self.s.resume:
+            folder = self._reopen()
+        else:
+            folder = RunFolder.create(self.s.out, self.cfg, self.s.command, extra={"mode": "swarm", "swarm": self.keys.swarm})
         self._events_file = (self.s.out / "events.jsonl").open("a")
         status = STATUS_FAILED
         final_tables: dict[int, p.Report] = {}
@@ -210,7 +219,7 @@ class EnvironmentDaemon:
         need = self.s.min_agents or self.cfg.grid.agents
         self._wait_for_agents(need, self.s.join_timeout)
         final: dict[int, p.Report] = {}
-        for episode in range(self.cfg.episodes):
+        for episode in range(self.first_episode, self.cfg.episodes):
             members = self._members()
             if not members:
                 self._wait_for_agents(1, self.s.join_timeout)
@@ -218,7 +227,39 @@ class EnvironmentDaemon:
             m, final = self._episode(episode, members)
             folder.append([m])
             self.totals.add(m)
+            self._save_state(folder, episode + 1)
         return STATUS_COMPLETE, final
+
+    # -- surviving a crash -------------------------------------------------------------------
+
+    def _save_state(self, folder: RunFolder, episodes_done: int) -> None:
+        """After each complete episode: enough to resume the run exactly from the next one."""
+        obstacles = self.world.obstacle_stream.state()
+        save_env_state(self.s.out, {
+            "run": self.run_id, "epoch": self.epoch, "episodes_done": episodes_done, "csv_bytes": folder.csv_bytes,
+            "layout": self.world.layout_rng.bit_generator.state, "obstacles": obstacles["bit_generator"],
+            "guests": self.guests.rng.bit_generator.state, "totals": dataclasses.asdict(self.totals),
+            "config": self.cfg.to_dict(), "swarm": self.keys.swarm, "guest_slots": self.s.guests,
+        }, obstacles["pending"])  # fmt: skip
+
+    def _reopen(self) -> RunFolder:
+        """Take the run in ``out`` up again: same run id, the next epoch, from its last complete episode."""
+        state, pending = load_env_state(self.s.out)
+        if state["config"] != self.cfg.to_dict():
+            raise RunFolderError(f"--resume: {self.s.out} holds a run of another config (resume with the folder's own config)")
+        if state["guest_slots"] != self.s.guests:
+            raise RunFolderError(f"--resume: the run had --guests {state['guest_slots']}, not {self.s.guests}")
+        folder = RunFolder.reopen(self.s.out, int(state["csv_bytes"]))
+        self.run_id = str(state["run"])
+        self.epoch = int(state["epoch"]) + 1
+        self.first_episode = int(state["episodes_done"])
+        self.world.layout_rng.bit_generator.state = state["layout"]
+        self.world.obstacle_stream.restore({"bit_generator": state["obstacles"], "pending": pending})
+        self.guests.rng.bit_generator.state = state["guests"]
+        self.totals = RunTotals(**state["totals"])
+        log.info("resuming run %s at episode %d (restart %d)", self.run_id, self.first_episode, self.epoch)
+        self._event("resumed", run=self.run_id, episode=self.first_episode, epoch=self.epoch)
+        return folder
 
     def _members(self) -> list[int]:
         """Who plays the next episode: live agents, and live guests that asked for a body."""
@@ -359,7 +400,7 @@ class EnvironmentDaemon:
             run=self.run_id, episode=episode, step=step, phase=phase, members=members,
             cells=st.positions.tolist() + self.guests.positions.tolist(), done=self._done(),
             obstacles=np.flatnonzero(st.obstacle_mask).tolist(), freeways=st.freeway_cells.tolist(),
-            last=last, final=final, deadline_ms=int(self.s.step_timeout * 1000),
+            last=last, final=final, deadline_ms=int(self.s.step_timeout * 1000), epoch=self.epoch,
         )  # fmt: skip
 
     def _publish(self, tick: p.Tick) -> None:

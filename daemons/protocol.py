@@ -224,11 +224,16 @@ class Tick:
     last: Outcome | None
     final: bool
     deadline_ms: int
+    epoch: int = 0
+    """How often the environment has been restarted on this run (it resumes from its last complete episode)."""
 
     @property
-    def order(self) -> tuple[int, int, int]:
-        """Where the tick falls in the run: ticks of one run only ever move forward in this order."""
-        return (self.episode, _PHASE_RANK[self.phase], self.step)
+    def order(self) -> tuple[int, int, int, int]:
+        """Where the tick falls in the run: ticks of one run only ever move forward in this order.
+
+        A restarted environment replays from an episode start, so its epoch leads.
+        """
+        return (self.epoch, self.episode, _PHASE_RANK[self.phase], self.step)
 
     def encode(self) -> bytes:
         """Wire form."""
@@ -236,7 +241,7 @@ class Tick:
         return encode(
             "tick", run=self.run, episode=self.episode, step=self.step, phase=self.phase, members=self.members, cells=self.cells,
             done=self.done, obstacles=self.obstacles, freeways=self.freeways, last=last, final=self.final,
-            deadline_ms=self.deadline_ms,
+            deadline_ms=self.deadline_ms, epoch=self.epoch,
         )  # fmt: skip
 
     @classmethod
@@ -270,6 +275,7 @@ class Tick:
             last=last,
             final=_bool(m, "final"),
             deadline_ms=_int(m, "deadline_ms", 1, 3_600_000),
+            epoch=_int(m, "epoch", 0, 1_000_000) if "epoch" in m else 0,
         )
 
 

@@ -81,3 +81,27 @@ def load_checkpoint(path: Path, *, run_id: str, agent: int) -> dict[str, Any]:
         }  # fmt: skip
     except (KeyError, TypeError, ValueError) as e:
         raise CheckpointError(f"checkpoint {path}: its metadata is incomplete ({e})") from e
+
+
+ENV_STATE = "env-state.npz"
+
+
+def save_env_state(folder: Path, state: dict[str, Any], pending: np.ndarray) -> None:
+    """The environment's state after a complete episode (run id, epoch, counts, generator states), atomically."""
+    atomic_savez(folder / ENV_STATE, pending=pending, meta=np.array(json.dumps({"format": CHECKPOINT_VERSION, **state})))
+
+
+def load_env_state(folder: Path) -> tuple[dict[str, Any], np.ndarray]:
+    """What :func:`save_env_state` wrote in ``folder``; a clear error when it is missing or damaged."""
+    path = folder / ENV_STATE
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            pending = data["pending"]
+            meta = json.loads(str(data["meta"]))
+    except FileNotFoundError:
+        raise CheckpointError(f"--resume: {folder} has no {ENV_STATE}: no episode of it was completed by a swarm environment") from None
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as e:
+        raise CheckpointError(f"--resume: {path} is corrupt or truncated ({type(e).__name__}: {e})") from e
+    if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_VERSION:
+        raise CheckpointError(f"--resume: {path} is not a BRNES environment state of format {CHECKPOINT_VERSION}")
+    return meta, pending

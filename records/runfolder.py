@@ -131,6 +131,33 @@ class RunFolder:
         f.flush()
         return folder
 
+    @classmethod
+    def reopen(cls, path: Path, csv_bytes: int) -> RunFolder:
+        """Open a run folder again to go on appending, cut back to ``csv_bytes`` of ``episodes.csv``.
+
+        What lies past that point (an episode half written when the writer died) goes, so
+        a resumed run has no gap and no duplicate.
+        """
+        path = Path(path)
+        csv_path = path / "episodes.csv"
+        try:
+            size = csv_path.stat().st_size
+            if size < csv_bytes:
+                raise RunFolderError(f"--resume: {csv_path} is shorter ({size} bytes) than when its last episode was recorded ({csv_bytes})")
+            f = csv_path.open("r+", newline="")
+            f.truncate(csv_bytes)
+            f.seek(csv_bytes)
+        except OSError as e:
+            raise RunFolderError(f"--resume: cannot reopen {csv_path}: {e.strerror or e}") from e
+        meta = {"status": STATUS_RUNNING, "resumed": _now()}
+        atomic_write_json(path / "summary.json", meta)
+        return cls(path, f)
+
+    @property
+    def csv_bytes(self) -> int:
+        """Bytes of ``episodes.csv`` written so far (flushed)."""
+        return self._csv_file.tell()
+
     def append(self, metrics: Iterable[EpisodeMetrics]) -> None:
         """Append episodes to ``episodes.csv`` and flush, so a crash keeps them."""
         for m in metrics:

@@ -34,14 +34,18 @@ def honest_sg_by_episode(rows: list[dict[str, str]]) -> dict[int, float]:
     return {e: float(np.mean(v)) for e, v in by.items()}
 
 
-def rogue_effect(tmp: Path, framework: str, seed: int, episodes: int, inject_after: int) -> tuple[float, float, list[int]]:
-    """Honest mean SG while a liar rogue plays, with and without it (the same seed, so the baseline is the simulator)."""
+def rogue_effect(tmp: Path, framework: str, seed: int, episodes: int) -> tuple[float, float, list[int]]:
+    """Honest mean SG while a liar rogue plays, with and without it (the same seed, so the baseline is the simulator).
+
+    The rogue joins before the agents, so it plays every episode and the run does not depend on
+    when it happened to join (its answers come from its own seeded streams).
+    """
     sw = Swarm(tmp, [*SMALL, "--framework", framework, "--episodes", str(episodes), "--seed", str(seed)], step_timeout=5)
     try:
+        guest(sw, "rogue", "rogue", "--strategy", "liar", "--out", str(tmp / "rogue"))
+        sw.wait_log("env", "joined: rogue-liar", timeout=60)
         for k in range(5):
             sw.agent(k)
-        sw.wait_episodes(inject_after, timeout=120)
-        guest(sw, "rogue", "rogue", "--strategy", "liar", "--out", str(tmp / "rogue"))
         assert sw.wait(timeout=600) == 0, sw.log_tail()
     finally:
         sw.close()
@@ -54,16 +58,20 @@ def rogue_effect(tmp: Path, framework: str, seed: int, episodes: int, inject_aft
     return float(np.mean([with_rogue[e] for e in played])), float(np.mean([baseline[e] for e in played])), played
 
 
-def test_a_liar_hurts_adhoctd_far_more_than_brnes(tmp_path, capsys):
+def test_a_liar_rogue_process_hurts_the_honest_agents_of_a_swarm(tmp_path, capsys):
+    # From the first episode, so the figures do not depend on when the rogue happened to join. (Injected
+    # after episode 25 instead, an earlier version of this test saw AdhocTD hurt more than BRNES; with the
+    # timing taken out, at this small scale the liar hurts BRNES with the paper's GRR more, as the
+    # simulator agrees over seeds: see docs/defences.md for the medium scale.)
     figures = {}
     for framework in ("adhoctd", "brnes"):
-        attacked, clean, played = rogue_effect(tmp_path / framework, framework, seed=4, episodes=80, inject_after=25)
+        attacked, clean, played = rogue_effect(tmp_path / framework, framework, seed=4, episodes=80)
         figures[framework] = (attacked, clean, attacked - clean, len(played))
     with capsys.disabled():
         for fw, (a, c, d, n) in figures.items():
-            print(f"\n{fw}: honest SG {a:.1f} with the liar vs {c:.1f} without, +{d:.1f} over {n} episodes")
-    assert min(n for *_, n in figures.values()) >= 10  # the rogue really played a good part of each run
-    assert figures["adhoctd"][2] > 2 * max(figures["brnes"][2], 0.5), figures
+            print(f"\n{fw}: honest SG {a:.1f} with the liar vs {c:.1f} without, {d:+.1f} over {n} episodes")
+    assert min(n for *_, n in figures.values()) >= 75  # it played (nearly) every episode
+    assert all(d > 2.0 for _, _, d, _ in figures.values()), figures  # false advice costs honest agents steps, in both
 
 
 def spy_success(tmp: Path, framework: str, epsilon: str) -> dict[str, float]:

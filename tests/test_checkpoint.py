@@ -56,7 +56,7 @@ def test_a_checkpoint_of_another_run_or_agent_is_refused(tmp_path):
 
 
 def test_a_crash_mid_write_leaves_the_previous_checkpoint_whole(tmp_path, monkeypatch):
-    cfg, learner, path = saved(tmp_path)
+    _, learner, path = saved(tmp_path)
     before = path.read_bytes()
 
     def crash(*args, **kwargs):

@@ -79,9 +79,7 @@ def test_learners_equal_the_simulator_with_sound_ldp_robust_aggregation_and_the_
 
 def test_a_learner_restored_from_its_checkpoint_continues_exactly():
     """Checkpoint every learner after 60 episodes, rebuild them from the checkpoints alone, go on: as if never stopped."""
-    cfg = RunConfig(
-        grid=run_config("small").grid, sharing=SharingConfig(framework="brnes", ldp="laplace", ledger=True), episodes=100, seed=9
-    )
+    cfg = RunConfig(grid=run_config("small").grid, sharing=SharingConfig(framework="brnes", ldp="laplace", ledger=True), episodes=100, seed=9)
     straight_rows, straight_q = run_learners(cfg, 100)
 
     world = GridWorld(cfg.grid, *env_generators(cfg.seed))
