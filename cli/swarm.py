@@ -15,7 +15,7 @@ from brnes.cli.options import RunOptions
 from brnes.cli.sim import default_out
 from brnes.daemons import security
 from brnes.daemons.zconf import NetError, NetOptions, free_tcp_port, open_session
-from brnes.records.runfolder import RunFolderError, read_run
+from brnes.records.runfolder import RunFolderError, check_writable, read_run
 from brnes.seeding import draw_seed
 
 log = logging.getLogger("brnes.cli")
@@ -63,6 +63,8 @@ def run_agent(agent: int, net: NetOptions, checkpoint_dir: Path | None, join_tim
 
     if agent < 0:
         raise NetError(f"--id: must be an integer >= 0, got {agent}")
+    if checkpoint_dir is not None:
+        check_writable(checkpoint_dir, "--checkpoint-dir")  # before joining: a checkpoint that cannot be written loses learning
     net = security.secured(net, security.agent_name(agent))
     settings = AgentSettings(agent=agent, net=net, checkpoint_dir=checkpoint_dir, join_timeout=join_timeout)
     return AgentDaemon(settings).run()

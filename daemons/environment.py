@@ -185,6 +185,8 @@ class EnvironmentDaemon:
         else:
             folder = RunFolder.create(self.s.out, self.cfg, self.s.command, extra={"mode": "swarm", "swarm": self.keys.swarm})
         self._events_file = (self.s.out / "events.jsonl").open("a")
+        if self.s.resume:
+            self._event("resumed", run=self.run_id, episode=self.first_episode, epoch=self.epoch)
         status = STATUS_FAILED
         final_tables: dict[int, p.Report] = {}
         try:
@@ -258,7 +260,6 @@ class EnvironmentDaemon:
         self.guests.rng.bit_generator.state = state["guests"]
         self.totals = RunTotals(**state["totals"])
         log.info("resuming run %s at episode %d (restart %d)", self.run_id, self.first_episode, self.epoch)
-        self._event("resumed", run=self.run_id, episode=self.first_episode, epoch=self.epoch)
         return folder
 
     def _members(self) -> list[int]:

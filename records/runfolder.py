@@ -21,6 +21,7 @@ import datetime as _dt
 import json
 import os
 import platform
+import shutil
 import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -90,6 +91,26 @@ def _now() -> str:
     return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
 
 
+def expected_bytes(config: RunConfig) -> int:
+    """A generous estimate of what a run writes: episode rows, final tables and heatmaps, logs."""
+    g = config.grid
+    return config.episodes * g.agents * 200 + g.agents * g.cells * 64 + (1 << 20)
+
+
+def check_writable(path: Path, option: str, *, need: int = 1 << 20) -> None:
+    """Fail now, not an hour into a run, if ``path`` cannot be created and written or lacks ``need`` bytes of room."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".write-probe"
+        probe.write_bytes(b"0" * 4096)
+        probe.unlink()
+        free = shutil.disk_usage(path).free
+    except OSError as e:
+        raise RunFolderError(f"{option}: cannot write to {path}: {e.strerror or e}") from e
+    if free < need:
+        raise RunFolderError(f"{option}: only {free / 1e6:.2f} MB free on {path}; this run needs about {need / 1e6:.1f} MB")
+
+
 class RunFolder:
     """Writes one run's folder; open it with :meth:`create`, close it with :meth:`finish`."""
 
@@ -107,13 +128,7 @@ class RunFolder:
         path = Path(path)
         if (path / "config.json").exists():
             raise RunFolderError(f"--out: {path} already holds a run; choose another folder")
-        try:
-            path.mkdir(parents=True, exist_ok=True)
-            probe = path / ".write-probe"
-            probe.write_bytes(b"0" * 4096)
-            probe.unlink()
-        except OSError as e:
-            raise RunFolderError(f"--out: cannot write to {path}: {e.strerror or e}") from e
+        check_writable(path, "--out", need=expected_bytes(config))
         meta: dict[str, Any] = {
             "config": config.to_dict(),
             "seed": config.seed,
