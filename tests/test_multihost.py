@@ -39,3 +39,45 @@ def test_three_hosts_over_tcp_equal_the_simulator(tmp_path):
     sim = Simulator(cfg)
     sim.run()
     assert np.array_equal(run.qtables()["q"], sim.state.q)
+
+
+@pytest.mark.skipif(WHY_NOT is not None, reason=f"network namespaces unusable here: {WHY_NOT}")
+def test_a_host_cut_off_for_seconds_rejoins_without_a_restart(tmp_path, capsys):
+    import json
+    import time
+
+    # A 10x10 grid with 5 agents: episodes long enough that the run is still going when the link comes back.
+    episodes = 30
+    run_args = ["--scale", "medium", "--agents", "5", "--framework", "brnes", "--episodes", str(episodes), "--seed", "4"]
+    with NetBed(hosts=3) as bed:
+        endpoint = f"tcp/{bed.addresses[0]}:7447"
+        sw = Swarm(tmp_path, run_args, step_timeout=3, endpoint=endpoint, env_ns=bed.hosts[0], name=f"pt{bed.tag}")
+        try:
+            for k in range(5):
+                host = 1 if k != 3 else 2  # agent 3 alone on host 2
+                sw.agent(k, connect=endpoint, listen=f"tcp/{bed.addresses[host]}:0", ns=bed.hosts[host])
+            sw.wait_episodes(2, timeout=180)
+            bed.link(2, up=False)
+            cut_at = sw.episodes_done()
+            time.sleep(6)  # past the 3 s liveliness lease
+            bed.link(2, up=True)
+            assert sw.wait(timeout=600) == 0, sw.log_tail()
+            for k in range(5):
+                assert sw.agents[k].wait(timeout=30) == 0, sw.log_tail()  # nobody was restarted, nobody failed
+        finally:
+            sw.close()
+        tag = bed.tag
+    assert namespaces_left(tag) == []
+    run = read_run(tmp_path / "run")
+    events = [json.loads(line) for line in (tmp_path / "run" / "events.jsonl").read_text().splitlines()]
+    gone = [e for e in events if e["event"] in ("gone", "left", "missed") and e.get("agent") == 3]
+    back = [e for e in events if e["event"] == "alive" and e.get("agent") == 3]
+    played = sorted({int(r["episode"]) for r in run.episodes if r["agent"] == "3"})
+    missed = sorted(set(range(episodes)) - set(played))
+    with capsys.disabled():
+        print(f"\npartition: host 2 cut after {cut_at} episodes for 6 s; agent 3: {len(gone)} gone/left/missed events, "
+              f"{len(back)} alive events, away for episodes {missed}, played {len(played)} of {episodes}")  # fmt: skip
+    assert run.complete
+    assert gone and len(back) >= 2  # recorded: it went, and it came back
+    assert missed and played[-1] == episodes - 1  # it missed some episodes, then played to the end
+    assert all(int(r["agent"]) != 3 or int(r["episode"]) not in missed for r in run.episodes)
