@@ -125,7 +125,7 @@ def wait_rows(out: Path, n: int, timeout: float) -> None:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
-def test_swarm_up_stops_every_child_within_5_s_and_can_resume(tmp_path, sig):
+def test_swarm_up_stops_every_child_within_5_s_and_can_resume(tmp_path, sig, capsys):
     out = tmp_path / "run"
     up = swarm_up(out)
     wait_rows(out, 5 * 10, timeout=120)
@@ -136,6 +136,8 @@ def test_swarm_up_stops_every_child_within_5_s_and_can_resume(tmp_path, sig):
         time.sleep(0.05)
     stopped = time.monotonic() - t0
     assert processes_with(str(out)) == [], "orphans left behind"
+    with capsys.disabled():
+        print(f"\n{signal.Signals(sig).name}: swarm up and its 6 children gone in {stopped:.2f} s")
     assert stopped < 5.0, f"took {stopped:.1f} s"
     assert up.returncode == 130
     run = read_run(out)
@@ -176,3 +178,19 @@ def test_a_full_or_read_only_output_folder_is_a_clear_error_at_start(tmp_path, f
         assert r.returncode == 1 and "--checkpoint-dir" in r.stderr, r.stderr
     finally:
         subprocess.run(["umount", str(mnt)], capture_output=True, timeout=20)
+
+
+def test_an_agent_with_a_corrupt_checkpoint_stops_with_a_clear_error(tmp_path):
+    sw = Swarm(tmp_path, [*SMALL, "--episodes", "5", "--seed", "4"], step_timeout=5)
+    try:
+        sw.wait_log("env", "waiting for", timeout=60)
+        ck = tmp_path / "agents"
+        ck.mkdir()
+        (ck / "agent-0.npz").write_bytes(b"PK\x03\x04 half a zip file")  # what a crash mid-write would leave without the rename
+        proc = sw.agent(0)
+        assert proc.wait(timeout=60) == 1
+        log = (sw.logs / "agent-0.log").read_text()
+        assert "agent-0.npz is corrupt or truncated" in log and "Traceback" not in log
+        assert (ck / "agent-0.npz").read_bytes().startswith(b"PK\x03\x04 half")  # left as it was, for the user to look at
+    finally:
+        sw.close()
