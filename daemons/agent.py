@@ -402,6 +402,7 @@ class AgentDaemon:
                 peers={j: t.as_list() for j, t in sorted(self.peers.items())},
             )  # fmt: skip
             checkpoint = learner.checkpoint()
-        self._report_pub.put(report.encode())
+        # The checkpoint first: once the environment has recorded an episode, this agent's checkpoint of it is on disk.
         if self.s.checkpoint_dir is not None:
             save_checkpoint(checkpoint_path(self.s.checkpoint_dir, self.me), checkpoint, self.run_id)
+        self._report_pub.put(report.encode())

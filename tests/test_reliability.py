@@ -73,7 +73,9 @@ def test_an_agent_killed_mid_episode_comes_back_from_its_checkpoint(tmp_path, ca
               f"({int(saved['visits'].sum())} visits); away for episodes {missing[0]}..{missing[-1]}; "
               f"back with {int(final['visits'][2].sum())} visits at the end")  # fmt: skip
     assert run.complete and missing and played[-1] == 59  # it missed some episodes, then played to the end
-    assert saved["episode"] >= 7
+    # Agents write their checkpoint before they report, so every episode the environment recorded before
+    # the kill is in it (the one running at the kill, and at most the next, are not).
+    assert saved["episode"] >= killed_at - 2
     # Nothing learned before the checkpoint was lost: every visit count only grew from it, by the later episodes' steps.
     assert np.all(final["visits"][2] >= saved["visits"])
     # (The episode it was killed in is lost to it, as is its row's tail: it learned from the next one it played.)
