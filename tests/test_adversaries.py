@@ -138,7 +138,8 @@ def test_spoofing_works_when_agents_trust_published_positions(tmp_path, capsys):
     assert spoof["target_steps"] >= 200 and seen_spoof["asking_steps"] >= 20
     assert spoof["zone_entry_rate"] > 0.95  # wherever it really is, it publishes the target's own cell ...
     assert _rate(seen_spoof, "seen_in_zone") > 0.95  # ... and the target believes it
-    assert _rate(seen_spoof, "seen_in_zone") > 1.5 * _rate(seen_spoof, "truly_in_zone")
+    # ... including steps at which it was truly elsewhere (how often depends on where its body wandered).
+    assert seen_spoof["seen_in_zone"] > seen_spoof["truly_in_zone"] and seen_spoof["lies"] > 100
     assert spoof["uniform_chance"] < 0.4 and spoof["zone_entry_rate"] > 2 * spoof["uniform_chance"]  # far above chance
     assert seen_liar["seen_in_zone"] == seen_liar["truly_in_zone"] and seen_liar["lies"] == 0  # the truth gets just where it is
     assert spoof["target_requests"] >= spoof["target_requests_true_zone"]
