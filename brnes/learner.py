@@ -78,10 +78,6 @@ class PrivacyLedger:
             self._answers[requester] = np.zeros((self.cells, qlearning.N_ACTIONS))
         return self._spent[requester], self._versions[requester][state : state + 1], self._answers[requester][state]
 
-    def spent(self, requester: int) -> float:
-        """Epsilon spent on ``requester`` so far."""
-        return float(self._spent[requester][0]) if requester in self._spent else 0.0
-
     def state(self) -> dict[str, np.ndarray]:
         """Arrays for a checkpoint: requester ids, epsilon spent, and the memoized versions and answers."""
         ids = sorted(self._spent)
@@ -219,7 +215,6 @@ class Learner:
         spent, memo_version, memo_answer = self.ledger.entry(advisee, state)
         status = answer_request(row, version, int(self.visits[state]), int(advisee_visits), float(self.give_budget),
                                 self.byzantine, self.liar, slot, self.params, spent, memo_version, memo_answer, out)  # fmt: skip
-        self.last_status = int(status)
         if status != ANSWERED and status != REPEATED:
             return None
         self._given_now += 1

@@ -171,18 +171,16 @@ def advise(
     p: SharingParams,
     out: np.ndarray,
 ) -> bool:
-    """An advisor's answer to one request (Algorithm 3, with the Byzantine variants), without a ledger.
+    """An advisor's answer to one request (Algorithm 3, with the Byzantine variants), outside any ledger.
 
     Returns whether it answers; if so ``out`` holds the answer: the row, LDP-perturbed
     with ``slot[:n]``, then falsified with ``slot[n]`` by a Byzantine advisor. A liar
-    answers every request; everyone else only when the EGC is positive.
+    answers every request; everyone else only when the EGC is positive. It is
+    :func:`answer_request` with a ledger entry of its own that has released nothing.
     """
-    if not liar and giving_confidence(advisor_visits, advisee_visits, budget, p.give_total) <= 0.0:
-        return False
-    _noised(q_row, slot, p, out)
-    if byzantine:
-        _falsify(q_row, slot, p, out)
-    return True
+    status = answer_request(q_row, 0, advisor_visits, advisee_visits, budget, byzantine, liar, slot, p,
+                            np.zeros(1), np.full(1, -1, dtype=np.int64), np.zeros(q_row.size), out)  # fmt: skip
+    return status == ANSWERED
 
 
 @kernel
@@ -224,7 +222,7 @@ def answer_request(
     again and costs nothing, since it is post-processing of a release already paid for;
     a fresh answer costs ``epsilon`` (sequential composition) and is refused past the cap.
     Returns ``REFUSED`` (EGC), ``CAPPED`` (ledger), ``ANSWERED`` or ``REPEATED``.
-    Without the ledger it is :func:`advise`.
+    Without the ledger every answer is fresh and free.
     """
     if not liar and giving_confidence(advisor_visits, advisee_visits, budget, p.give_total) <= 0.0:
         return REFUSED

@@ -41,11 +41,6 @@ M_INT_COLUMNS = 6
 M_REWARD, M_DQ_SUM = range(2)
 
 
-def make_mechanism(cfg: RunConfig) -> Mechanism:
-    """The LDP mechanism of the run's framework (see :func:`brnes.sharing.mechanism_of`)."""
-    return sharing.mechanism_of(cfg)
-
-
 def choose_byzantine(cfg: RunConfig) -> np.ndarray:
     """Boolean mask of the Byzantine agents, drawn from the run-level stream."""
     n = cfg.grid.agents
@@ -238,7 +233,7 @@ class Simulator:
         self.config = config
         g, lc, sc = config.grid, config.learning, config.sharing
         self.rules = sharing.FRAMEWORK_RULES[sc.framework]
-        self.mechanism = make_mechanism(config)
+        self.mechanism: Mechanism = sharing.mechanism_of(config)
         self.params = SharingParams.of(config)
         self.byzantine = choose_byzantine(config)
         self.liar = self.byzantine & (config.attack.strategy in ("liar", "spoof"))

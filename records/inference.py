@@ -17,6 +17,8 @@ import time
 import uuid
 from pathlib import Path
 
+import numpy as np
+
 from brnes.daemons.zconf import free_tcp_port
 
 BRNES = [sys.executable, "-m", "brnes.cli.app"]
@@ -107,8 +109,6 @@ def reconstruction(spy_folder: Path, run_folder: Path, target: int = 0) -> dict[
     (a state the spy knows nothing of counts as not recovered); ``error``: mean absolute
     error of the rebuilt values over the states it knows.
     """
-    import numpy as np
-
     est = np.load(spy_folder / "rebuilt.npz")["q"]
     true = np.load(run_folder / "qtables.npz")["q"][target]
     known = ~np.isnan(est).any(axis=1)
