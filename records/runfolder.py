@@ -101,9 +101,10 @@ def check_writable(path: Path, option: str, *, need: int = 1 << 20) -> None:
     """Fail now, not an hour into a run, if ``path`` cannot be created and written or lacks ``need`` bytes of room."""
     try:
         path.mkdir(parents=True, exist_ok=True)
-        probe = path / ".write-probe"
-        probe.write_bytes(b"0" * 4096)
-        probe.unlink()
+        # A probe of its own: several agents may check one checkpoint folder at the same moment.
+        with tempfile.NamedTemporaryFile(dir=path, prefix=".write-probe-") as probe:
+            probe.write(b"0" * 4096)
+            probe.flush()
         free = shutil.disk_usage(path).free
     except OSError as e:
         raise RunFolderError(f"{option}: cannot write to {path}: {e.strerror or e}") from e
