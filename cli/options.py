@@ -16,7 +16,7 @@ from typing import Annotated, Any
 import typer
 
 from brnes.config import AGGREGATORS, ATTACK_STRATEGIES, FRAMEWORKS, LDP_MECHANISMS, SCALES, AttackConfig, RunConfig, SharingConfig, scale_grid
-from brnes.errors import ConfigError
+from brnes.errors import ConfigError, OptionError
 
 RUN = "Run options"
 
@@ -80,10 +80,6 @@ OPTION_OF_FIELD = {
     "episodes": "--episodes",
     "seed": "--seed",
 }
-
-
-class OptionError(Exception):
-    """A run option is invalid; the message names the option and the allowed values."""
 
 
 @dataclass(frozen=True)
