@@ -38,7 +38,7 @@ BRNES = [sys.executable, "-m", "brnes.cli.app"]
 
 def run_env(options: RunOptions, seed: int | None, out: Path | None, net: NetOptions, *, resume: bool = False, **timing: float | int | None) -> int:
     """``brnes env``: the environment daemon in this process (``resume``: go on with the run in ``out``)."""
-    from brnes.daemons.environment import EnvironmentDaemon, EnvSettings
+    from brnes.daemons.environment import EnvSettings, main
 
     if resume:
         assert out is not None
@@ -54,12 +54,12 @@ def run_env(options: RunOptions, seed: int | None, out: Path | None, net: NetOpt
                            **{k: v for k, v in timing.items() if v is not None})  # type: ignore[arg-type]  # fmt: skip
     if settings.min_agents is not None and not 1 <= settings.min_agents <= config.grid.agents:
         raise NetError(f"--min-agents: must be in [1, {config.grid.agents}], got {settings.min_agents}")
-    return EnvironmentDaemon(settings).run()
+    return main(settings)
 
 
 def run_agent(agent: int, net: NetOptions, checkpoint_dir: Path | None, join_timeout: float) -> int:
     """``brnes agent``: one agent daemon in this process."""
-    from brnes.daemons.agent import AgentDaemon, AgentSettings
+    from brnes.daemons.agent import AgentSettings, main
 
     if agent < 0:
         raise NetError(f"--id: must be an integer >= 0, got {agent}")
@@ -67,7 +67,7 @@ def run_agent(agent: int, net: NetOptions, checkpoint_dir: Path | None, join_tim
         check_writable(checkpoint_dir, "--checkpoint-dir")  # before joining: a checkpoint that cannot be written loses learning
     net = security.secured(net, security.agent_name(agent))
     settings = AgentSettings(agent=agent, net=net, checkpoint_dir=checkpoint_dir, join_timeout=join_timeout)
-    return AgentDaemon(settings).run()
+    return main(settings)
 
 
 def _secured_guest(net: NetOptions, agent: int | None) -> NetOptions:
@@ -81,26 +81,20 @@ def _secured_guest(net: NetOptions, agent: int | None) -> NetOptions:
 
 def run_rogue(strategy: str, target: int, agent: int | None, out: Path | None, net: NetOptions, join_timeout: float) -> int:
     """``brnes rogue``: a Byzantine advisor process that joins a running swarm."""
-    from brnes.daemons.rogue import ROGUE_STRATEGIES, RogueDaemon, RogueSettings
+    from brnes.daemons.rogue import ROGUE_STRATEGIES, RogueSettings, main
 
     if strategy not in ROGUE_STRATEGIES:
         raise NetError(f"--strategy: must be one of {', '.join(ROGUE_STRATEGIES)}, got {strategy!r}")
     if strategy == "spoof" and target < 0:
         raise NetError("--target: the spoof strategy needs the id of the agent to shadow")
     net = _secured_guest(net, agent)
-    daemon = RogueDaemon(RogueSettings(net=net, strategy=strategy, target=target, agent=agent, out=out, join_timeout=join_timeout))
-    try:
-        return daemon.run()
-    except KeyboardInterrupt:
-        log.info("rogue leaving")
-        return 130
-    finally:
-        daemon.write_record()
+    return main(RogueSettings(net=net, strategy=strategy, target=target, agent=agent, out=out, join_timeout=join_timeout))
 
 
 def run_spy(target: int, out: Path | None, agent: int | None, queries: int, net: NetOptions, join_timeout: float) -> int:
     """``brnes spy``: an inference attacker that joins a running swarm; live success rate."""
-    from brnes.daemons.spy import SpyDaemon, SpySettings
+    from brnes.daemons.spy import SpySettings, main
+    from brnes.records.guest import read_guest_summary
 
     out = out or Path("runs") / f"spy-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
     net = _secured_guest(net, agent)
@@ -109,9 +103,9 @@ def run_spy(target: int, out: Path | None, agent: int | None, queries: int, net:
         hits, preds = getattr(e, "hits", 0), getattr(e, "predictions", 0)
         display.console.print(f"spy: episode {episode}: {hits}/{preds} predicted right; success rate so far {rate:.1%}", highlight=False)
 
-    daemon = SpyDaemon(SpySettings(net=net, target=target, out=out, agent=agent, queries_per_step=queries, join_timeout=join_timeout), show)
-    code = daemon.run()
-    display.console.print(f"spy: success rate {daemon.success_rate:.1%} over {daemon.total.predictions} predictions; see {out}")
+    code = main(SpySettings(net=net, target=target, out=out, agent=agent, queries_per_step=queries, join_timeout=join_timeout), show)
+    summary = read_guest_summary(out)
+    display.console.print(f"spy: success rate {summary['success_rate']:.1%} over {summary['predictions']} predictions; see {out}")
     return code
 
 
@@ -130,16 +124,9 @@ def run_router(net: NetOptions) -> int:
 
 def run_watch(net: NetOptions, join_timeout: float) -> int:
     """``brnes watch``: the live view of a running swarm, until it stops or Ctrl-C."""
-    from brnes.daemons.monitor import SwarmMonitor
+    from brnes.daemons.monitor import WatchSettings, main
 
-    monitor = SwarmMonitor(security.secured(net, security.WATCH), join_timeout=join_timeout)
-    try:
-        live.watch(monitor, until=lambda: False)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        monitor.close()
-    return 0
+    return main(WatchSettings(security.secured(net, security.WATCH), join_timeout), lambda monitor: live.watch(monitor, until=lambda: False))
 
 
 def _wait_port(host: str, port: int, proc: subprocess.Popen[bytes], timeout: float) -> None:

@@ -1,14 +1,23 @@
 """The agent daemon: one learning agent as its own process, a Zenoh peer.
 
-It learns the run's config from the environment, then follows the ticks. Each step it
-observes its cell, publishes its position, and, when its EHC says so, asks the agents in
-its neighbour zone (their published positions) for advice, all at once with a deadline;
-it merges what comes back, acts, and publishes its action. Its queryable answers other
-agents' requests with its LDP-noised row, applying the EGC and its budget itself. All the
-learning is :class:`brnes.learner.Learner`, which calls the simulator's own kernels.
+:func:`main` runs an honest agent in the shape of zenoh-python's examples: one session,
+then start (learn the run's config from the environment, settle the id, declare every
+publisher, subscriber, queryable and token in one place), run (follow the ticks), stop
+(undeclare, close). Each step the agent observes its cell, publishes its position, and, when
+its EHC says so, asks the agents in its neighbour zone (their published positions) for
+advice, all at once with a deadline; it merges what comes back, acts, and publishes its
+action. Its queryable answers other agents' requests with its LDP-noised row, applying the
+EGC and its budget itself. All the learning is :class:`brnes.learner.Learner`, which calls
+the simulator's own kernels.
 
 At every episode end it reports its figures to the environment and writes a checkpoint
 (Q-table, visit counts, budgets, stream state) atomically.
+
+What kind of agent it is comes in a :class:`Role`: where its id comes from (:class:`OwnId`
+for an honest agent, :class:`GuestSlot` for an adversary the environment gives a slot), its
+learner, which cell it publishes (the truth, or a shadowed peer's), and an observer that
+keeps a guest's statistics. ``brnes rogue`` (:mod:`brnes.daemons.rogue`) is this daemon
+given a rogue's role.
 """
 
 from __future__ import annotations
@@ -18,18 +27,23 @@ import queue
 import threading
 import time
 from collections.abc import Callable
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 import zenoh
 
 from brnes.config import RunConfig
 from brnes.daemons import protocol as p
-from brnes.daemons.counters import Counters
-from brnes.daemons.join import Joined, fetch_config, guest_id
+from brnes.daemons.counters import REPLAYED, STALE, Counters
+from brnes.daemons.inbound import Inbound
+from brnes.daemons.join import IdSource, Joined, OwnId, fetch_config
+from brnes.daemons.lifecycle import stop_signals
 from brnes.daemons.querying import gather_advice
 from brnes.daemons.zconf import NetError, NetOptions, open_session
+from brnes.errors import SettingsError
 from brnes.learner import Learner
 from brnes.records.checkpoint import CheckpointError, checkpoint_path, load_checkpoint, save_checkpoint
 
@@ -45,6 +59,12 @@ class AgentSettings:
     checkpoint_dir: Path | None = None
     join_timeout: float = 30.0
     idle_timeout: float = 120.0
+
+    def __post_init__(self) -> None:
+        if self.agent < 0:
+            raise SettingsError(f"must be an integer >= 0, got {self.agent}", field="agent")
+        if self.join_timeout <= 0:
+            raise SettingsError(f"must be > 0, got {self.join_timeout:g}", field="join_timeout")
 
 
 @dataclass
@@ -65,71 +85,155 @@ class PeerTally:
         return [self.asking_steps, self.seen_in_zone, self.truly_in_zone, self.lies]
 
 
-class AgentDaemon:
-    """``main(settings)`` around a Zenoh session: join, follow the ticks, leave."""
+# -- what kind of agent: its id (brnes.daemons.join), its learner, what it publishes, who keeps its statistics --
 
-    def __init__(self, settings: AgentSettings, learner_factory: Callable[[RunConfig, int], Learner] = Learner) -> None:
-        self.s = settings
-        self.me = settings.agent
-        """This agent's id (a guest learns its id only when it joins)."""
-        self.keys = p.Keys(settings.net.swarm)
+
+class AgentObserver(Protocol):
+    """Sees what an agent does, for a guest's record; every call must be quick (``asked`` runs in a Zenoh callback)."""
+
+    def stepped(self, tick: p.Tick, published: int, shadow_cell: int) -> None:
+        """A step it plays began: it published ``published``; the shadowed peer's cell, as that peer published it."""
+        ...
+
+    def asked(self, ask: p.Ask, tick: p.Tick | None) -> None:
+        """A valid request for the current step (``tick``) arrived and is being answered."""
+        ...
+
+    def episode_ended(self, tick: p.Tick, learner: Learner) -> None:
+        """An episode it played ended and was reported (``learner.metrics`` are the episode's)."""
+        ...
+
+    def close(self) -> None:
+        """The agent is leaving: write the last of the record."""
+        ...
+
+
+TRUE_CELL = "truth"
+"""Publish the cell the agent is on."""
+SHADOW_CELL = "shadow"
+"""Publish the cell the shadowed peer says it is on (a spoofer), whatever the agent's own."""
+
+
+@dataclass(frozen=True)
+class Role:
+    """What kind of agent a daemon runs: the honest one by default."""
+
+    ids: IdSource
+    learner: Callable[[RunConfig, int], Learner] = Learner
+    publish: str = TRUE_CELL
+    """Which cell it tells its peers it is on: :data:`TRUE_CELL` or :data:`SHADOW_CELL`."""
+    shadow: int = -1
+    """The peer whose published position it reads each step before publishing its own (``-1``: none)."""
+    observer: Callable[[Joined, int, Learner], AgentObserver] | None = None
+    """Builds the observer once the id and the learner are known."""
+
+
+def honest(agent: int) -> Role:
+    """The role of the run's agent ``agent``."""
+    return Role(ids=OwnId(agent))
+
+
+# -- the process --------------------------------------------------------------------------------
+
+
+def main(settings: AgentSettings) -> int:
+    """``brnes agent``: one honest agent until the environment says stop; the exit code (0, or 130 if interrupted)."""
+    return serve(honest(settings.agent), settings.net, checkpoint_dir=settings.checkpoint_dir,
+                 join_timeout=settings.join_timeout, idle_timeout=settings.idle_timeout)  # fmt: skip
+
+
+def serve(role: Role, net: NetOptions, *, checkpoint_dir: Path | None = None, join_timeout: float = 30.0, idle_timeout: float = 120.0) -> int:
+    """An agent of ``role`` in this process: one session; start, run, stop. SIGTERM stops it like Ctrl-C."""
+    with stop_signals(), open_session(net) as session:
+        agent = AgentDaemon.start(session, p.Keys(net.swarm), role, checkpoint_dir=checkpoint_dir,
+                                  join_timeout=join_timeout, idle_timeout=idle_timeout)  # fmt: skip
+        try:
+            agent.run()
+        except KeyboardInterrupt:
+            log.info("agent %d interrupted: leaving swarm %r", agent.me, agent.keys.swarm)
+            return 130
+        finally:
+            agent.stop()
+    return 0
+
+
+class AgentDaemon:
+    """One agent in a swarm, on an open session: :meth:`start` joins, :meth:`run` follows the ticks, :meth:`stop` leaves."""
+
+    @classmethod
+    def start(cls, session: zenoh.Session, keys: p.Keys, role: Role, *, checkpoint_dir: Path | None = None,
+              join_timeout: float = 30.0, idle_timeout: float = 120.0) -> AgentDaemon:  # fmt: skip
+        """Learn the run's config, settle the id, build the learner (resumed from its checkpoint, if any), declare everything."""
+        joined = fetch_config(session, keys, join_timeout)
+        me = role.ids.acquire(session, keys, joined)
+        learner = role.learner(joined.config, me)
+        return cls(session, keys, role, joined, me, learner, checkpoint_dir=checkpoint_dir, idle_timeout=idle_timeout)
+
+    def __init__(self, session: zenoh.Session, keys: p.Keys, role: Role, joined: Joined, me: int, learner: Learner, *,
+                 checkpoint_dir: Path | None = None, idle_timeout: float = 120.0) -> None:  # fmt: skip
+        self.session = session
+        self.keys = keys
+        self.role = role
+        self.me = me
+        self.learner = learner
+        self.run_id = joined.run
+        self.lim = joined.limits
+        self.guests = joined.guests
+        self.checkpoint_dir = checkpoint_dir
+        self.idle_timeout = idle_timeout
         self.counters = Counters()
-        self._factory = learner_factory
+        self.inbound = Inbound(keys, self.lim, self.run_id, self.counters)
+        self.peers: dict[int, PeerTally] = {}
+        self.observer = role.observer(joined, me, learner) if role.observer is not None else None
         self._ticks: queue.Queue[p.Tick] = queue.Queue()
         self._cv = threading.Condition()  # guards the learner and the step it is at
         self._at: tuple[int, int] = (-1, -1)  # (episode, step) the learner has observed
         self._positions: dict[tuple[int, int], dict[int, int]] = {}
-        self.learner: Learner | None = None
-        self.run_id = ""
-        self.lim: p.Limits | None = None
-        self.guests = 0
         self._deadline_s = 2.0
         self._tick: p.Tick | None = None
-        self._last_tick: tuple[int, int, int] = (-1, -1, -1)
-        self.peers: dict[int, PeerTally] = {}
+        self._last_tick: tuple[int, int, int, int] = (-1, -1, -1, -1)
         self._env_gone_at: float | None = None  # when the environment's token vanished (it crashed or was cut off)
         self._liars: set[int] = set()  # peers caught lying about their position this episode: not asked again in it
+        self._resume()
 
-    # -- joining ---------------------------------------------------------------------------
+        # Every handle of the daemon, declared here and only here (undeclared in reverse by stop()); the token last.
+        self._handles = ExitStack()
+        declare = self._handles.enter_context
+        block = zenoh.CongestionControl.BLOCK
+        self._hello = role.ids.hello(self.run_id, me)
+        self._hello_pub = declare(session.declare_publisher(keys.hello(me), congestion_control=block)) if self._hello else None
+        self._pos_pub = declare(session.declare_publisher(keys.position(me), congestion_control=block))
+        self._act_pub = declare(session.declare_publisher(keys.action(me), congestion_control=block))
+        self._report_pub = declare(session.declare_publisher(keys.report(me), congestion_control=block))
+        declare(session.declare_subscriber(keys.tick, self._on_tick))
+        declare(session.declare_subscriber(keys.position(), self._on_position))
+        declare(session.declare_queryable(keys.advice(me), self._on_query))
+        declare(session.liveliness().declare_subscriber(keys.env_alive, self._on_env_alive))
+        self._say_hello()  # a guest says what it is just before its token appears
+        declare(session.liveliness().declare_token(keys.agent_alive(me)))
+        log.info("agent %d joined swarm %r (run %s) as %s", me, keys.swarm, self.run_id, learner.role)
 
-    def _check_id(self, session: zenoh.Session, joined: Joined) -> None:
-        """An honest agent's id is one of the run's ``0..N-1`` that nobody holds: the environment says which."""
-        n = joined.config.grid.agents
-        if not 0 <= self.me < n:
-            raise NetError(f"--id: {self.me} is outside 0..{n - 1} for swarm {self.keys.swarm!r}")
+    def stop(self) -> None:
+        """Leave: the token first (the environment drops this body at once), then every other handle; the observer's last word."""
         try:
-            guest_id(session, self.keys, self.me, "agent")
-        except NetError as e:
-            raise NetError(f"--id: {e}") from e
+            self._handles.close()
+        finally:
+            if self.observer is not None:
+                self.observer.close()
 
-    def _joining(self, session: zenoh.Session) -> None:
-        """Hook run just before the agent's token appears (a guest says what it is here)."""
+    def _say_hello(self) -> None:
+        if self._hello_pub is not None and self._hello is not None:
+            self._hello_pub.put(self._hello.encode())
 
-    def _not_member(self, tick: p.Tick) -> None:
-        """Hook: an episode started without this agent (it joined late, or the environment missed its hello)."""
-
-    def _published_cell(self, tick: p.Tick) -> int:
-        """The cell this agent tells its peers it is on: the truth, for an honest agent."""
-        return tick.cells[self.me]
-
-    def _asked(self, ask: p.Ask) -> None:
-        """Hook: a valid request for the current step arrived (adversaries keep statistics here)."""
-
-    # -- inbound ---------------------------------------------------------------------------
+    # -- inbound (Zenoh's threads: never block here for long) ------------------------------
 
     def _on_tick(self, sample: zenoh.Sample) -> None:
-        assert self.lim is not None
-        try:
-            tick = p.Tick.decode(sample.payload.to_bytes(), self.lim)
-        except p.ProtocolError as e:
-            self.counters.bad("tick", str(e))
-            return
-        if tick.run != self.run_id:
-            self.counters.wrong_run += 1
+        tick = self.inbound.sample("tick", p.Tick.decode, sample)
+        if tick is None:
             return
         with self._cv:
             if tick.order <= self._last_tick:  # a replay (or a duplicate): ticks only move forward
-                self.counters.replayed += 1
+                self.counters.drop(REPLAYED, "tick")
                 return
             self._last_tick = tick.order
         self._ticks.put(tick)
@@ -138,23 +242,14 @@ class AgentDaemon:
         if sample.kind == zenoh.SampleKind.DELETE:
             self._env_gone_at = time.monotonic()
             log.warning("agent %d: the environment of swarm %r is gone; waiting for it to come back (up to %g s)",
-                        self.me, self.keys.swarm, self.s.idle_timeout)  # fmt: skip
+                        self.me, self.keys.swarm, self.idle_timeout)  # fmt: skip
         elif self._env_gone_at is not None:
             log.info("agent %d: the environment is back after %.1f s", self.me, time.monotonic() - self._env_gone_at)
             self._env_gone_at = None
 
     def _on_position(self, sample: zenoh.Sample) -> None:
-        assert self.lim is not None
-        try:
-            pos = p.Position.decode(sample.payload.to_bytes(), self.lim)
-        except p.ProtocolError as e:
-            self.counters.bad("pos", str(e))
-            return
-        if pos.run != self.run_id:
-            self.counters.wrong_run += 1
-            return
-        if self.keys.agent_of(str(sample.key_expr)) != pos.agent:
-            self.counters.spoofed += 1
+        pos = self.inbound.sample("pos", p.Position.decode, sample)
+        if pos is None:
             return
         with self._cv:
             at = (pos.episode, pos.step)
@@ -164,7 +259,7 @@ class AgentDaemon:
                     self._check_claim(pos.agent, pos.cell)
                 self._cv.notify_all()
             else:
-                self.counters.stale += 1
+                self.counters.drop(STALE, "pos")
 
     def _check_claim(self, peer: int, cell: int) -> None:
         """Compare a peer's published cell with the environment's tick for the current step (under the lock)."""
@@ -177,30 +272,23 @@ class AgentDaemon:
             log.warning("agent %d: peer %d claims cell %d, the tick has %d; ignoring it this episode", self.me, peer, cell, tick.cells[peer])
 
     def _on_query(self, query: zenoh.Query) -> None:
-        try:
-            data = query.payload.to_bytes() if query.payload is not None else b""
-            reply = self._answer(data)
-            if reply is not None:
-                query.reply(query.key_expr, reply)
-        except Exception as e:  # never let a request take the daemon down
-            self.counters.bad("ask", f"{type(e).__name__}: {e}")
-        finally:
-            query.drop()
+        with query:  # finalized on the way out, so the asker never waits for its timeout
+            try:
+                data = query.payload.to_bytes() if query.payload is not None else b""
+                reply = self._answer(data)
+                if reply is not None:
+                    query.reply(query.key_expr, reply)
+            except Exception as e:  # never let a request take the daemon down
+                self.counters.bad("ask", f"{type(e).__name__}: {e}")
 
     def _answer(self, data: bytes) -> bytes | None:
-        assert self.lim is not None and self.learner is not None
         try:
             head = p.decode(data, "ping")
             return p.encode("pong", run=self.run_id, id=self.me) if head else None
         except p.ProtocolError:
             pass
-        try:
-            ask = p.Ask.decode(data, self.lim)
-        except p.ProtocolError as e:
-            self.counters.bad("ask", str(e))
-            return None
-        if ask.run != self.run_id:
-            self.counters.wrong_run += 1
+        ask = self.inbound.read("ask", p.Ask.decode, data)  # on this agent's own key: the key names the advisor, not the asker
+        if ask is None:
             return None
         want = (ask.episode, ask.step)
         row = None
@@ -208,47 +296,21 @@ class AgentDaemon:
             # A request can arrive before this agent has seen the tick of that step: wait for it.
             self._cv.wait_for(lambda: self._at >= want, timeout=self._deadline_s)
             if self._at == want:
-                self._asked(ask)
+                if self.observer is not None:
+                    self.observer.asked(ask, self._tick)
                 out = self.learner.answer(ask.advisee, ask.state, ask.visits)
                 row = None if out is None else out.tolist()
             else:
-                self.counters.stale += 1
+                self.counters.drop(STALE, "ask")
         return p.Advice(run=self.run_id, advisor=self.me, episode=ask.episode, step=ask.step, row=row).encode()
 
     # -- the run ---------------------------------------------------------------------------
 
-    def run(self) -> int:
-        """Join the swarm and follow the environment until it says stop; return the exit code."""
-        with open_session(self.s.net) as session:
-            joined = fetch_config(session, self.keys, self.s.join_timeout)
-            self.run_id, config, self.guests, self.lim = joined.run, joined.config, joined.guests, joined.limits
-            self._check_id(session, joined)
-            self.learner = self._factory(config, self.me)
-            self._resume()
-            self._joining(session)
-            keep = [
-                session.declare_subscriber(self.keys.tick, self._on_tick),
-                session.declare_subscriber(self.keys.position(), self._on_position),
-                session.declare_queryable(self.keys.advice(self.me), self._on_query),
-                session.liveliness().declare_subscriber(self.keys.env_alive, self._on_env_alive),
-            ]
-            self._pos_pub = session.declare_publisher(self.keys.position(self.me), congestion_control=zenoh.CongestionControl.BLOCK)
-            self._act_pub = session.declare_publisher(self.keys.action(self.me), congestion_control=zenoh.CongestionControl.BLOCK)
-            self._report_pub = session.declare_publisher(self.keys.report(self.me), congestion_control=zenoh.CongestionControl.BLOCK)
-            keep.append(session.liveliness().declare_token(self.keys.agent_alive(self.me)))
-            log.info("agent %d joined swarm %r (run %s) as %s", self.me, self.keys.swarm, self.run_id, self.learner.role)
-            try:
-                self._follow(session)
-            finally:
-                del keep
-        return 0
-
     def _resume(self) -> None:
         """Take up the last checkpoint of this agent in this run, if there is one (a restart after a crash)."""
-        assert self.learner is not None
-        if self.s.checkpoint_dir is None or self.learner.guest:
+        if self.checkpoint_dir is None or self.learner.guest:
             return
-        path = checkpoint_path(self.s.checkpoint_dir, self.me)
+        path = checkpoint_path(self.checkpoint_dir, self.me)
         if not path.exists():
             return
         saved = load_checkpoint(path, run_id=self.run_id, agent=self.me)
@@ -258,9 +320,9 @@ class AgentDaemon:
             raise CheckpointError(f"checkpoint {path} does not fit this run: {e}") from e
         log.info("agent %d resumed from its checkpoint after episode %d (%d visits learned)", self.me, saved["episode"], int(saved["visits"].sum()))
 
-    def _follow(self, session: zenoh.Session) -> None:
+    def run(self) -> None:
+        """Follow the environment's ticks until it says stop."""
         learner = self.learner
-        assert learner is not None
         while True:
             tick = self._next_tick()
             self._deadline_s = tick.deadline_ms / 1000.0
@@ -269,7 +331,7 @@ class AgentDaemon:
                 return
             if self.me not in tick.members:
                 if tick.phase == p.PHASE_START:
-                    self._not_member(tick)
+                    self._say_hello()  # an episode without it: the environment may have missed its hello
                 continue  # not playing this episode (joined late): wait for the next one
             if tick.phase == p.PHASE_START:
                 with self._cv:
@@ -277,7 +339,7 @@ class AgentDaemon:
                     self._at = (tick.episode, -1)
                     self._positions.clear()
                     self._liars.clear()
-                self._wait_for_mesh(session, tick)
+                self._wait_for_mesh(tick)
                 self._act_pub.put(p.Act(self.run_id, self.me, tick.episode, -1, -1).encode())
                 continue
             if tick.episode != learner.episode:
@@ -287,7 +349,7 @@ class AgentDaemon:
             if tick.phase == p.PHASE_END:
                 self._end_episode(tick)
                 continue
-            self._step(session, tick)
+            self._step(tick)
 
     def _next_tick(self) -> p.Tick:
         """The next tick; while the environment is away, a status line every 10 s, and an error after the idle timeout."""
@@ -297,22 +359,20 @@ class AgentDaemon:
                 return self._ticks.get(timeout=10.0)
             except queue.Empty:
                 waited = time.monotonic() - quiet_since
-                if waited >= self.s.idle_timeout:
-                    raise NetError(f"the environment of swarm {self.keys.swarm!r} sent nothing for {self.s.idle_timeout:g} s") from None
+                if waited >= self.idle_timeout:
+                    raise NetError(f"the environment of swarm {self.keys.swarm!r} sent nothing for {self.idle_timeout:g} s") from None
                 if self._env_gone_at is not None:
-                    log.warning("agent %d: still waiting for the environment (%.0f s of %g)", self.me, waited, self.s.idle_timeout)
+                    log.warning("agent %d: still waiting for the environment (%.0f s of %g)", self.me, waited, self.idle_timeout)
 
     def _learn_from(self, tick: p.Tick) -> None:
-        assert self.learner is not None
         last, me = tick.last, self.me
         if last is None or not last.acted[me]:
             self.learner.forfeit()  # no step yet, or the action missed the deadline: it never counted
         else:
             self.learner.learn(last.rewards[me], tick.cells[me], last.reached[me])
 
-    def _step(self, session: zenoh.Session, tick: p.Tick) -> None:
+    def _step(self, tick: p.Tick) -> None:
         learner, me = self.learner, self.me
-        assert learner is not None
         with self._cv:
             asking = learner.observe(tick.step, tick.cells[me], tick.done[me])
             self._at = (tick.episode, tick.step)
@@ -326,7 +386,7 @@ class AgentDaemon:
             deadline = time.monotonic() + self._deadline_s / 2
             peers = [j for j in tick.members if j != me]
             targets = self._zone(peers, tick, deadline)
-            answers = self._ask(session, targets, tick, deadline)
+            answers = self._ask(targets, tick, deadline)
             with self._cv:
                 learner.merge(len(targets), answers)
         with self._cv:
@@ -334,9 +394,23 @@ class AgentDaemon:
         if action >= 0:
             self._act_pub.put(p.Act(self.run_id, me, tick.episode, tick.step, action).encode())
 
+    def _published_cell(self, tick: p.Tick) -> int:
+        """The cell this agent tells its peers it is on: the truth, or (a spoofer) where its shadow says it is."""
+        true_cell, shadow = tick.cells[self.me], self.role.shadow
+        if shadow < 0:
+            return true_cell
+        at = (tick.episode, tick.step)
+        with self._cv:
+            # The shadow's own published position for this step (else its cell in the tick).
+            self._cv.wait_for(lambda: shadow in self._positions.get(at, {}), timeout=self._deadline_s / 4)
+            seen = self._positions.get(at, {}).get(shadow, tick.cells[shadow])
+        cell = seen if self.role.publish == SHADOW_CELL else true_cell
+        if self.observer is not None:
+            self.observer.stepped(tick, cell, seen)
+        return cell
+
     def _zone(self, peers: list[int], tick: p.Tick, deadline: float) -> list[int]:
         learner = self.learner
-        assert learner is not None
         if not learner.params.zone:
             return peers
         at = (tick.episode, tick.step)
@@ -360,26 +434,23 @@ class AgentDaemon:
                     targets.append(j)
         return targets
 
-    def _ask(self, session: zenoh.Session, targets: list[int], tick: p.Tick, deadline: float) -> dict[int, np.ndarray]:
-        learner = self.learner
-        assert learner is not None and self.lim is not None
+    def _ask(self, targets: list[int], tick: p.Tick, deadline: float) -> dict[int, np.ndarray]:
         if not targets:
             return {}
-        state, visits = learner.request
+        state, visits = self.learner.request
         ask = p.Ask(self.run_id, self.me, tick.episode, tick.step, state, visits).encode()
         timeout = max(0.05, deadline - time.monotonic())
-        replies = gather_advice(session, [(j, self.keys.advice(j), ask) for j in targets], timeout, self.lim,
-                                lambda why: self.counters.bad("advice", why))  # fmt: skip
+        replies = gather_advice(self.session, [(j, self.keys.advice(j), ask) for j in targets], timeout, self.inbound)
         now = (tick.episode, tick.step)
-        return {j: np.array(a.row) for j, a in replies if a.advisor == j and a.run == self.run_id and (a.episode, a.step) == now and a.row}
+        return {j: np.array(a.row) for j, a in replies if a.advisor == j and (a.episode, a.step) == now and a.row}
 
-    def _wait_for_mesh(self, session: zenoh.Session, tick: p.Tick) -> None:
+    def _wait_for_mesh(self, tick: p.Tick) -> None:
         """Wait until every other member answers a ping: peers link directly, not through the environment."""
         others = {j for j in tick.members if j != self.me}
         deadline = time.monotonic() + 15.0
         ping = p.encode("ping", run=self.run_id, id=self.me)
         while others and time.monotonic() < deadline:
-            pending = [(j, session.get(self.keys.advice(j), payload=ping, timeout=0.5)) for j in sorted(others)]
+            pending = [(j, self.session.get(self.keys.advice(j), payload=ping, timeout=0.5)) for j in sorted(others)]
             for j, replies in pending:
                 if any(r.ok is not None for r in replies):
                     others.discard(j)
@@ -390,7 +461,6 @@ class AgentDaemon:
 
     def _end_episode(self, tick: p.Tick) -> None:
         learner = self.learner
-        assert learner is not None
         with self._cv:
             learner.settle()
             metrics = learner.metrics.as_dict()
@@ -403,6 +473,8 @@ class AgentDaemon:
             )  # fmt: skip
             checkpoint = learner.checkpoint()
         # The checkpoint first: once the environment has recorded an episode, this agent's checkpoint of it is on disk.
-        if self.s.checkpoint_dir is not None:
-            save_checkpoint(checkpoint_path(self.s.checkpoint_dir, self.me), checkpoint, self.run_id)
+        if self.checkpoint_dir is not None:
+            save_checkpoint(checkpoint_path(self.checkpoint_dir, self.me), checkpoint, self.run_id)
         self._report_pub.put(report.encode())
+        if self.observer is not None:
+            self.observer.episode_ended(tick, learner)

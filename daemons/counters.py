@@ -4,8 +4,24 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from typing import Any
 
 log = logging.getLogger("brnes.net")
+
+MALFORMED = "malformed"
+"""Not a valid message of its kind (size, msgpack, version, type, a field's type or range)."""
+WRONG_RUN = "wrong_run"
+"""A valid message of another run (an old swarm of the same name, a restarted one)."""
+STALE = "stale"
+"""A valid message for a step that is over (late), or one nobody waits for."""
+SPOOFED = "spoofed"
+"""A payload whose id is not the one its key (the sender's) carries, or an id that may not say what it says."""
+REPLAYED = "replayed"
+"""A message seen before (ticks only move forward)."""
+REASONS = (MALFORMED, WRONG_RUN, STALE, SPOOFED, REPLAYED)
+
+_LOG_FIRST = 5
+"""How many drops of each reason and kind are logged one by one (then every 1000th)."""
 
 
 @dataclass
@@ -18,16 +34,32 @@ class Counters:
     spoofed: int = 0
     replayed: int = 0
     by_kind: dict[str, int] = field(default_factory=dict)
+    """Malformed messages per kind (``tick``, ``pos``, ``ask``, ...)."""
+    _seen: dict[tuple[str, str], int] = field(default_factory=dict, repr=False)
 
     @property
     def total(self) -> int:
         """Every message dropped, whatever the reason."""
         return self.malformed + self.wrong_run + self.stale + self.spoofed + self.replayed
 
+    def drop(self, reason: str, kind: str, why: str = "") -> None:
+        """Count one dropped ``kind`` message for ``reason`` (one of :data:`REASONS`); log the first few of each.
+
+        Late messages are normal under load, so stale ones are logged only at debug level.
+        """
+        setattr(self, reason, getattr(self, reason) + 1)
+        if reason == MALFORMED:
+            self.by_kind[kind] = self.by_kind.get(kind, 0) + 1
+        n = self._seen.get((reason, kind), 0) + 1
+        self._seen[(reason, kind)] = n
+        if n <= _LOG_FIRST or n % 1000 == 0:
+            level = logging.DEBUG if reason == STALE else logging.WARNING
+            log.log(level, "dropped a %s %s message (%d so far)%s", reason.replace("_", "-"), kind, n, f": {why}" if why else "")
+
     def bad(self, kind: str, why: str) -> None:
-        """Count one dropped message and log the first few of each kind."""
-        self.malformed += 1
-        n = self.by_kind.get(kind, 0) + 1
-        self.by_kind[kind] = n
-        if n <= 5 or n % 1000 == 0:
-            log.warning("dropped a malformed %s message (%d so far): %s", kind, n, why)
+        """Count one malformed ``kind`` message."""
+        self.drop(MALFORMED, kind, why)
+
+    def as_dict(self) -> dict[str, Any]:
+        """For ``summary.json``: the count per reason, and the malformed ones per kind."""
+        return {**{reason: getattr(self, reason) for reason in REASONS}, "by_kind": dict(self.by_kind)}

@@ -9,19 +9,26 @@ with an ``end`` tick that every member answers with its figures.
 
 Membership follows Zenoh liveliness: an agent whose token appears joins at the next
 episode start; one whose token disappears is dropped at once (its body leaves the grid)
-and the run goes on. Every such event goes to ``events.jsonl`` in the run folder.
+and the run goes on. Every such event goes to ``events.jsonl`` in the run folder
+(:class:`brnes.records.events.EventLog`).
+
+:func:`main` is the process: open the run record (before any network, so a folder that
+cannot be written fails at once), then one session: start (declare every handle), run
+(every episode), stop (the stop tick, undeclare); the run record is finished whatever
+happened, with the status ``complete``, ``interrupted`` or ``failed``. SIGTERM stops it
+like Ctrl-C.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import queue
 import threading
 import time
 import uuid
 from collections.abc import Callable
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,11 +38,17 @@ import zenoh
 
 from brnes.config import RunConfig
 from brnes.daemons import protocol as p
-from brnes.daemons.counters import Counters
+from brnes.daemons.counters import SPOOFED, STALE, Counters
+from brnes.daemons.inbound import Inbound
+from brnes.daemons.lifecycle import stop_signals
 from brnes.daemons.zconf import NetError, NetOptions, open_session
+from brnes.errors import SettingsError
 from brnes.grid import NO_ACTION, GridWorld, grid_step
 from brnes.metrics import EpisodeMetrics, RunTotals
+from brnes.records import events as ev
 from brnes.records.checkpoint import load_env_state, save_env_state
+from brnes.records.events import EventLog
+from brnes.records.layout import RunLayout
 from brnes.records.runfolder import STATUS_COMPLETE, STATUS_FAILED, STATUS_INTERRUPTED, RunFolder, RunFolderError
 from brnes.seeding import env_generators, guest_generator
 from brnes.simulator import choose_byzantine, roles_of
@@ -61,15 +74,47 @@ class EnvSettings:
     resume: bool = False
     """Go on with the run in ``out`` from its last complete episode (after a crash), instead of starting one."""
 
+    def __post_init__(self) -> None:
+        n = self.config.grid.agents
+        if self.min_agents is not None and not 1 <= self.min_agents <= n:
+            raise SettingsError(f"must be in [1, {n}], got {self.min_agents}", field="min_agents")
+        for name in ("step_timeout", "join_timeout", "ready_timeout", "report_timeout"):
+            if not getattr(self, name) > 0:
+                raise SettingsError(f"must be > 0, got {getattr(self, name):g}", field=name)
+        if not 0 <= self.guests <= 1000:
+            raise SettingsError(f"must be an integer in [0, 1000], got {self.guests}", field="guests")
+
+
+def main(settings: EnvSettings, on_event: Callable[[dict[str, Any]], None] | None = None) -> int:
+    """``brnes env``: run every episode; the exit code (0 complete, 130 interrupted; an error is raised)."""
+    env = EnvironmentDaemon(settings, on_event)
+    with stop_signals():
+        folder = env.open_record()
+        status, final = STATUS_FAILED, dict[int, p.Report]()
+        try:
+            with open_session(settings.net) as session:
+                env.start(session)
+                try:
+                    status, final = env.run(folder)
+                except KeyboardInterrupt:
+                    status = STATUS_INTERRUPTED
+                    log.warning("interrupted: telling the agents to stop")
+                finally:
+                    env.stop()
+        finally:
+            env.finish(folder, status, final)
+    return {STATUS_COMPLETE: 0, STATUS_INTERRUPTED: 130}.get(status, 1)
+
 
 class EnvironmentDaemon:
-    """``main(settings)`` around a Zenoh session: start, run, stop (STYLE.md 5)."""
+    """The environment of one run: :meth:`open_record`, then on a session :meth:`start`, :meth:`run`, :meth:`stop`; :meth:`finish`."""
 
     def __init__(self, settings: EnvSettings, on_event: Callable[[dict[str, Any]], None] | None = None) -> None:
         self.s = settings
         cfg = settings.config
         self.cfg = cfg
         self.keys = p.Keys(settings.net.swarm)
+        self.layout = RunLayout(settings.out)
         self.lim = p.Limits.of(cfg, settings.guests)
         self.run_id = uuid.uuid4().hex[:12]
         self.roles = roles_of(cfg, choose_byzantine(cfg)) + ["guest"] * settings.guests
@@ -80,12 +125,15 @@ class EnvironmentDaemon:
         self._agent_dropped: dict[int, int] = {}  # what each agent says it dropped, as of its last report
         self._peer_tallies: dict[int, dict[int, list[int]]] = {}  # what each agent saw of its peers, as of its last report
         self.counters = Counters()
+        self.inbound = Inbound(self.keys, self.lim, self.run_id, self.counters)
         self._on_event = on_event
         self._alive: set[int] = set()
         self._alive_cv = threading.Condition()
         self._acts: queue.Queue[p.Act] = queue.Queue()
         self._reports: queue.Queue[p.Report] = queue.Queue()
-        self._events_file: Any = None
+        self.events: EventLog | None = None
+        self._tick_pub: zenoh.Publisher | None = None
+        self._handles = ExitStack()
         self.totals = RunTotals()
         self.epoch = 0
         self.first_episode = 0
@@ -102,31 +150,12 @@ class EnvironmentDaemon:
             else:
                 self._alive.discard(agent)
             self._alive_cv.notify_all()
-        self._event("alive" if sample.kind == zenoh.SampleKind.PUT else "gone", agent=agent)
-
-    def _inbound(self, kind: str, decode: Callable[[bytes], Any], sink: Callable[[Any], None]) -> Callable[[zenoh.Sample], None]:
-        def handle(sample: zenoh.Sample) -> None:
-            try:
-                msg = decode(sample.payload.to_bytes())
-            except p.ProtocolError as e:
-                self.counters.bad(kind, str(e))
-                return
-            if msg.run != self.run_id:
-                self.counters.wrong_run += 1
-                return
-            if self.keys.agent_of(str(sample.key_expr)) != msg.agent:
-                self.counters.spoofed += 1  # an id in the payload that is not the sender's key
-                return
-            sink(msg)
-
-        return handle
+        self._event(ev.ALIVE if sample.kind == zenoh.SampleKind.PUT else ev.GONE, agent=agent)
 
     def _on_config_query(self, query: zenoh.Query) -> None:
-        try:
+        with query:  # finalized on the way out, so the asker never waits for its timeout
             reply = p.ConfigReply(self.run_id, self.cfg.to_dict(), self.roles[: self.cfg.grid.agents], self.s.guests)
             query.reply(query.key_expr, reply.encode())
-        finally:
-            query.drop()
 
     def _on_join_query(self, query: zenoh.Query) -> None:
         """Hand out an id: an agent's own (if nobody holds it), or a guest slot (the one wanted, else the lowest free).
@@ -134,19 +163,16 @@ class EnvironmentDaemon:
         The environment sees every liveliness token, a newcomer not yet (peers link to it only
         after gossip), so ids are settled here; an id granted is reserved until its token shows.
         """
-        try:
-            kind, wanted = p.decode_join(query.payload.to_bytes() if query.payload is not None else b"")
-        except p.ProtocolError as e:
-            self.counters.bad("join", str(e))
-            query.drop()
-            return
-        try:
+        with query:
+            try:
+                kind, wanted = p.decode_join(query.payload.to_bytes() if query.payload is not None else b"")
+            except p.ProtocolError as e:
+                self.counters.bad("join", str(e))
+                return
             grant, why = self._grant(kind, wanted)
             query.reply(query.key_expr, p.encode_joined(grant, why))
             if grant >= 0 and kind != "agent":
-                self._event("guest-id", agent=grant, kind=kind)
-        finally:
-            query.drop()
+                self._event(ev.GUEST_ID, agent=grant, kind=kind)
 
     def _grant(self, kind: str, wanted: int) -> tuple[int, str]:
         n, now = self.cfg.grid.agents, time.monotonic()
@@ -163,61 +189,61 @@ class EnvironmentDaemon:
             else:
                 grant = next((k for k in slots if k not in taken), -1)
                 if grant < 0:
-                    return -1, f"all {self.s.guests} guest slots are taken (the environment's --guests sets how many)"
+                    return -1, f"all {self.s.guests} guest slots are taken (the environment's guests setting says how many)"
             self._reserved[grant] = now + 30.0
         return grant, ""
 
     def _on_hello(self, hello: p.Hello) -> None:
         if hello.agent < self.cfg.grid.agents:
-            self.counters.spoofed += 1  # only guest ids may describe themselves
+            self.counters.drop(SPOOFED, "hello", f"agent {hello.agent} is not a guest")  # only guest ids may describe themselves
             return
         self._hellos[hello.agent] = hello
         self.roles[hello.agent] = hello.role
-        self._event("guest", agent=hello.agent, kind=hello.kind, strategy=hello.strategy, target=hello.target, body=hello.body)
+        self._event(ev.GUEST, agent=hello.agent, kind=hello.kind, strategy=hello.strategy, target=hello.target, body=hello.body)
         log.info("guest %d joined: %s (target %d)", hello.agent, hello.role, hello.target)
 
     # -- the run ---------------------------------------------------------------------------
 
-    def run(self) -> int:
-        """Run every episode; return the exit code (0 complete, 130 interrupted)."""
+    def open_record(self) -> RunFolder:
+        """The run folder, new or (``resume``) taken up again, and its event log; before any network."""
         if self.s.resume:
             folder = self._reopen()
         else:
             folder = RunFolder.create(self.s.out, self.cfg, self.s.command, extra={"mode": "swarm", "swarm": self.keys.swarm})
-        self._events_file = (self.s.out / "events.jsonl").open("a")
+        self.events = EventLog(self.layout.events)
         if self.s.resume:
-            self._event("resumed", run=self.run_id, episode=self.first_episode, epoch=self.epoch)
-        status = STATUS_FAILED
-        final_tables: dict[int, p.Report] = {}
-        try:
-            with open_session(self.s.net) as session:
-                self._declare(session)
-                try:
-                    status, final_tables = self._episodes(folder)
-                except KeyboardInterrupt:
-                    status = STATUS_INTERRUPTED
-                    log.warning("interrupted: telling the agents to stop")
-                finally:
-                    self._publish(self._tick(self.cfg.episodes, 0, p.PHASE_STOP, [], None))
-        finally:
-            self._finish(folder, status, final_tables)
-        return {STATUS_COMPLETE: 0, STATUS_INTERRUPTED: 130}.get(status, 1)
+            self._event(ev.RESUMED, run=self.run_id, episode=self.first_episode, epoch=self.epoch)
+        return folder
 
-    def _declare(self, session: zenoh.Session) -> None:
-        self._tick_pub = session.declare_publisher(self.keys.tick, congestion_control=zenoh.CongestionControl.BLOCK)
-        self._decl = [
-            session.declare_queryable(self.keys.config, self._on_config_query),
-            session.declare_queryable(self.keys.join, self._on_join_query),
-            session.declare_subscriber(self.keys.action(), self._inbound("act", lambda b: p.Act.decode(b, self.lim), self._acts.put)),
-            session.declare_subscriber(self.keys.report(), self._inbound("report", lambda b: p.Report.decode(b, self.lim), self._reports.put)),
-            session.declare_subscriber(self.keys.hello(), self._inbound("hello", lambda b: p.Hello.decode(b, self.lim), self._on_hello)),
-            session.liveliness().declare_subscriber(self.keys.agent_alive(), self._on_liveliness, history=True),
-            session.liveliness().declare_token(self.keys.env_alive),
-        ]
+    def start(self, session: zenoh.Session) -> None:
+        """Declare every handle of the environment, here and only here; the token last, then ``env-up``."""
+        declare, keys, inbound = self._handles.enter_context, self.keys, self.inbound
+        self._tick_pub = declare(session.declare_publisher(keys.tick, congestion_control=zenoh.CongestionControl.BLOCK))
+        declare(session.declare_queryable(keys.config, self._on_config_query))
+        declare(session.declare_queryable(keys.join, self._on_join_query))
+        declare(session.declare_subscriber(keys.action(), inbound.subscriber("act", p.Act.decode, self._acts.put)))
+        declare(session.declare_subscriber(keys.report(), inbound.subscriber("report", p.Report.decode, self._reports.put)))
+        declare(session.declare_subscriber(keys.hello(), inbound.subscriber("hello", p.Hello.decode, self._on_hello)))
+        declare(session.liveliness().declare_subscriber(keys.agent_alive(), self._on_liveliness, history=True))
+        declare(session.liveliness().declare_token(keys.env_alive))
         log.info("environment of swarm %r up (run %s), waiting for agents", self.keys.swarm, self.run_id)
-        self._event("env-up", run=self.run_id)
+        self._event(ev.ENV_UP, run=self.run_id)
 
-    def _episodes(self, folder: RunFolder) -> tuple[str, dict[int, p.Report]]:
+    def stop(self) -> None:
+        """Tell everyone to stop (the stop tick), then undeclare every handle."""
+        try:
+            if self._tick_pub is not None:
+                self._publish(self._tick(self.cfg.episodes, 0, p.PHASE_STOP, [], None))
+        finally:
+            self._handles.close()
+            self._tick_pub = None
+
+    def finish(self, folder: RunFolder, status: str, final: dict[int, p.Report]) -> None:
+        """Write the end of the run record (tables, summary with ``status``) and close the event log."""
+        self._finish(folder, status, final)
+
+    def run(self, folder: RunFolder) -> tuple[str, dict[int, p.Report]]:
+        """Every episode of the run (from the first not yet recorded); the status, and the final tables by agent."""
         need = self.s.min_agents or self.cfg.grid.agents
         self._wait_for_agents(need, self.s.join_timeout)
         final: dict[int, p.Report] = {}
@@ -248,11 +274,12 @@ class EnvironmentDaemon:
         """Take the run in ``out`` up again: same run id, the next epoch, from its last complete episode."""
         state, pending = load_env_state(self.s.out)
         if state["config"] != self.cfg.to_dict():
-            raise RunFolderError(f"--resume: {self.s.out} holds a run of another config (resume with the folder's own config)")
+            raise RunFolderError(f"{self.s.out} holds a run of another config (resume with the folder's own config)", field="resume")
         if state["guest_slots"] != self.s.guests:
-            raise RunFolderError(f"--resume: the run had --guests {state['guest_slots']}, not {self.s.guests}")
+            raise RunFolderError(f"the run had {state['guest_slots']} guest slots, not {self.s.guests}", field="guests")
         folder = RunFolder.reopen(self.s.out, int(state["csv_bytes"]))
         self.run_id = str(state["run"])
+        self.inbound.run = self.run_id  # the same run goes on: its agents' messages carry its id
         self.epoch = int(state["epoch"]) + 1
         self.first_episode = int(state["episodes_done"])
         self.world.layout_rng.bit_generator.state = state["layout"]
@@ -280,9 +307,10 @@ class EnvironmentDaemon:
             while len([i for i in self._alive if i < n]) < need:
                 left = deadline - time.monotonic()
                 if left <= 0:
+                    joined = len([i for i in self._alive if i < n])
                     raise NetError(
-                        f"only {len([i for i in self._alive if i < n])} of {need} agents joined swarm {self.keys.swarm!r} within {timeout:g} s "
-                        "(start them with `brnes agent --id K --connect ...`, or pass --min-agents)"
+                        f"only {joined} of {need} agents joined swarm {self.keys.swarm!r} within {timeout:g} s "
+                        "(start the missing ones with `brnes agent`, or let the run start with fewer)"
                     )
                 self._alive_cv.wait(min(left, 0.5))
 
@@ -293,13 +321,13 @@ class EnvironmentDaemon:
         playing = set(members)
         st.done[[i for i in range(n) if i not in playing]] = True  # absent agents have no body this episode
         self.guests.reset([i - n for i in members if i >= n])
-        self._event("episode", episode=episode, members=members)
+        self._event(ev.EPISODE, episode=episode, members=members)
 
         # Start: every member answers "ready" once it can reach every other member.
         self._publish(self._tick(episode, 0, p.PHASE_START, members, None))
         ready = self._collect_acts(episode, -1, set(members), time.monotonic() + self.s.ready_timeout)
         for agent in sorted(playing - set(ready)):
-            self._drop(agent, episode, 0, "not-ready")
+            self._drop(agent, episode, 0, ev.NOT_READY)
             playing.discard(agent)
         started = set(playing)
         m = EpisodeMetrics.empty(episode, list(self.roles))
@@ -318,7 +346,7 @@ class EnvironmentDaemon:
                 actions[agent] = action
             for agent in acting - set(acts):
                 m.deadline_misses[agent] += 1
-                self._event("missed", episode=episode, step=step, agent=agent)
+                self._event(ev.MISSED, episode=episode, step=step, agent=agent)
             # Guests move first, on the same obstacles; the grid then moves the agents and re-places the obstacles.
             g_rewards, g_reached = self.guests.step(actions[n:])
             _, rewards, reached = world.step(actions[:n])
@@ -329,7 +357,7 @@ class EnvironmentDaemon:
             last = p.Outcome(rewards=rewards.tolist(), reached=reached.tolist(), acted=acted)
             alive = self._alive_ids()
             for agent in sorted(playing - alive):  # gone: drop it, the run goes on
-                self._drop(agent, episode, world.steps, "left")
+                self._drop(agent, episode, world.steps, ev.LEFT)
                 playing.discard(agent)
         final = episode == self.cfg.episodes - 1
         self._publish(self._tick(episode, world.steps, p.PHASE_END, sorted(playing), last, final=final))
@@ -340,7 +368,7 @@ class EnvironmentDaemon:
             r = reports.get(i)
             if r is None:
                 if i in playing:
-                    self._event("no-report", episode=episode, agent=i)
+                    self._event(ev.NO_REPORT, episode=episode, agent=i)
                 m.steps[i], m.reward[i] = steps[i], reward[i]
                 continue
             fig = r.metrics
@@ -354,7 +382,8 @@ class EnvironmentDaemon:
 
     def _done(self) -> list[bool]:
         """Done flags of every body: agents, then guest slots."""
-        return self.world.state.done.tolist() + self.guests.done.tolist()
+        done: list[bool] = self.world.state.done.tolist() + self.guests.done.tolist()
+        return done
 
     def _drop(self, agent: int, episode: int, step: int, why: str) -> None:
         n = self.cfg.grid.agents
@@ -366,18 +395,20 @@ class EnvironmentDaemon:
         log.warning("agent %d %s in episode %d; the run goes on without it", agent, why, episode)
 
     def _collect_acts(self, episode: int, step: int, expected: set[int], deadline: float) -> dict[int, int]:
-        acts = self._collect(self._acts, lambda a: a.episode == episode and a.step == step, expected, deadline)
+        acts = self._collect(self._acts, "act", lambda a: a.episode == episode and a.step == step, expected, deadline)
         return {agent: act.action for agent, act in acts.items()}
 
     def _collect_reports(self, episode: int, expected: set[int], deadline: float) -> dict[int, p.Report]:
-        reports = self._collect(self._reports, lambda r: r.episode == episode, expected, deadline)
+        reports = self._collect(self._reports, "report", lambda r: r.episode == episode, expected, deadline)
         for agent, r in reports.items():
             self._agent_dropped[agent] = r.dropped
             if r.peers is not None:
                 self._peer_tallies[agent] = r.peers
         return reports
 
-    def _collect(self, inbox: queue.Queue[Any], current: Callable[[Any], bool], expected: set[int], deadline: float) -> dict[int, Any]:
+    def _collect(
+        self, inbox: queue.Queue[Any], kind: str, current: Callable[[Any], bool], expected: set[int], deadline: float
+    ) -> dict[int, Any]:
         """One message per expected agent that is ``current``, until all came or ``deadline``; others are stale."""
         got: dict[int, Any] = {}
         while not expected <= set(got):
@@ -392,7 +423,7 @@ class EnvironmentDaemon:
             if current(msg) and msg.agent in expected:
                 got[msg.agent] = msg
             else:
-                self.counters.stale += 1
+                self.counters.drop(STALE, kind)
         return got
 
     def _tick(self, episode: int, step: int, phase: str, members: list[int], last: p.Outcome | None, *, final: bool = False) -> p.Tick:
@@ -405,13 +436,13 @@ class EnvironmentDaemon:
         )  # fmt: skip
 
     def _publish(self, tick: p.Tick) -> None:
+        assert self._tick_pub is not None, "publish after start()"
         self._tick_pub.put(tick.encode())
 
     def _event(self, event: str, **fields: Any) -> None:
-        record = {"time": round(time.time(), 3), "event": event, **fields}
-        if self._events_file is not None:
-            self._events_file.write(json.dumps(record) + "\n")
-            self._events_file.flush()
+        if self.events is None:
+            return  # before the run record is open: nothing to record yet
+        record = self.events.write(event, **fields)
         if self._on_event is not None:
             self._on_event(record)
 
@@ -435,8 +466,8 @@ class EnvironmentDaemon:
                    "guests": {str(i): {"kind": h.kind, "strategy": h.strategy, "target": h.target, "body": h.body}
                               for i, h in sorted(self._hellos.items())}},
         )  # fmt: skip
-        if self._events_file is not None:
-            self._events_file.close()
+        if self.events is not None:
+            self.events.close()
 
 
 PEER_TALLY_FIELDS = ("asking_steps", "seen_in_zone", "truly_in_zone", "lies")

@@ -1,20 +1,27 @@
 """A passive observer of a swarm: the latest tick, each agent's last report, who is alive.
 
-``brnes watch`` and the live view of ``brnes swarm up`` read a :class:`SwarmView` that this
-keeps up to date; it only subscribes and never publishes (besides asking for the config).
+``brnes watch`` (:func:`main`) and the live view of ``brnes swarm up`` read a :class:`SwarmView`
+that a :class:`SwarmMonitor` keeps up to date; it only subscribes and never publishes (besides
+asking for the config). A monitor is a context manager: it opens its session and subscribes
+when made, and undeclares everything and closes the session on the way out.
 """
 
 from __future__ import annotations
 
 import threading
-import time
+from collections.abc import Callable
+from contextlib import ExitStack
 from dataclasses import dataclass, field
+from types import TracebackType
 
 import zenoh
 
 from brnes.config import RunConfig
 from brnes.daemons import protocol as p
+from brnes.daemons.counters import Counters
+from brnes.daemons.inbound import Inbound
 from brnes.daemons.join import fetch_config
+from brnes.daemons.lifecycle import stop_signals
 from brnes.daemons.zconf import NetOptions, open_session
 
 
@@ -30,54 +37,54 @@ class SwarmView:
     reports: dict[int, p.Report] = field(default_factory=dict)
     episodes_done: int = 0
     stopped: bool = False
-    updated: float = 0.0
 
 
 class SwarmMonitor:
-    """Subscribes to a swarm's ticks, reports and liveliness; read :attr:`view` under :attr:`lock`."""
+    """Subscribes to a swarm's ticks, reports and liveliness; read :attr:`view` under :attr:`lock`.
+
+    Messages that fail the inbound checks (:class:`brnes.daemons.inbound.Inbound`) are dropped
+    and counted in :attr:`counters`.
+    """
 
     def __init__(self, net: NetOptions, join_timeout: float = 15.0) -> None:
         self.keys = p.Keys(net.swarm)
         self.lock = threading.Lock()
-        self._session = open_session(net)
+        self.counters = Counters()
+        # The session and every handle, in one stack: close() undeclares them in reverse, the session last.
+        self._handles = ExitStack()
         try:
-            joined = fetch_config(self._session, self.keys, join_timeout)
+            session = self._handles.enter_context(open_session(net))
+            joined = fetch_config(session, self.keys, join_timeout)
+            self.guests = joined.guests
+            self.lim = joined.limits
+            self.inbound = Inbound(self.keys, self.lim, joined.run, self.counters)
+            self.view = SwarmView(config=joined.config, run=joined.run, roles=joined.roles + ["guest"] * joined.guests)
+            declare = self._handles.enter_context
+            declare(session.declare_subscriber(self.keys.tick, self.inbound.subscriber("tick", p.Tick.decode, self._on_tick)))
+            declare(session.declare_subscriber(self.keys.report(), self.inbound.subscriber("report", p.Report.decode, self._on_report)))
+            declare(session.liveliness().declare_subscriber(self.keys.agent_alive(), self._on_alive, history=True))
         except BaseException:
-            self._session.close()
+            self._handles.close()
             raise
-        self.guests = joined.guests
-        self.lim = joined.limits
-        self.view = SwarmView(config=joined.config, run=joined.run, roles=joined.roles + ["guest"] * joined.guests)
-        self._keep = [
-            self._session.declare_subscriber(self.keys.tick, self._on_tick),
-            self._session.declare_subscriber(self.keys.report(), self._on_report),
-            self._session.liveliness().declare_subscriber(self.keys.agent_alive(), self._on_alive, history=True),
-        ]
 
-    def _on_tick(self, sample: zenoh.Sample) -> None:
-        try:
-            tick = p.Tick.decode(sample.payload.to_bytes(), self.lim)
-        except p.ProtocolError:
-            return
+    def __enter__(self) -> SwarmMonitor:
+        return self
+
+    def __exit__(self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None) -> None:
+        self.close()
+
+    def _on_tick(self, tick: p.Tick) -> None:
         with self.lock:
-            if tick.run != self.view.run:
-                return
             if tick.phase == p.PHASE_STOP:
                 self.view.stopped = True  # keep showing the last real tick
             else:
                 self.view.tick = tick
             if tick.phase == p.PHASE_END:
                 self.view.episodes_done = tick.episode + 1
-            self.view.updated = time.monotonic()
 
-    def _on_report(self, sample: zenoh.Sample) -> None:
-        try:
-            r = p.Report.decode(sample.payload.to_bytes(), self.lim)
-        except p.ProtocolError:
-            return
+    def _on_report(self, report: p.Report) -> None:
         with self.lock:
-            if r.run == self.view.run:
-                self.view.reports[r.agent] = r
+            self.view.reports[report.agent] = report
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         agent = self.keys.agent_of(str(sample.key_expr))
@@ -90,6 +97,23 @@ class SwarmMonitor:
                 self.view.alive.discard(agent)
 
     def close(self) -> None:
-        """Undeclare everything and close the session."""
-        self._keep.clear()
-        self._session.close()
+        """Undeclare everything and close the session (once; later calls do nothing)."""
+        self._handles.close()
+
+
+@dataclass(frozen=True)
+class WatchSettings:
+    """Everything ``brnes watch`` needs."""
+
+    net: NetOptions
+    join_timeout: float = 15.0
+
+
+def main(settings: WatchSettings, show: Callable[[SwarmMonitor], None]) -> int:
+    """``brnes watch``: a monitor on the swarm, shown by ``show`` until it returns (the swarm stopped), Ctrl-C or SIGTERM."""
+    with stop_signals(), SwarmMonitor(settings.net, settings.join_timeout) as monitor:
+        try:
+            show(monitor)
+        except KeyboardInterrupt:
+            pass
+    return 0

@@ -16,6 +16,8 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from brnes.errors import SettingsError
+
 PROTOCOL_VERSION = 1
 MAX_MESSAGE_BYTES = 64 * 1024
 """Largest message accepted, except reports that carry final tables."""
@@ -37,9 +39,9 @@ class ProtocolError(ValueError):
 
 
 def check_swarm_name(name: str) -> str:
-    """Return ``name`` if it can be a swarm name (letters, digits, ``_`` and ``-``)."""
+    """Return ``name`` if it can be a swarm name (letters, digits, ``_`` and ``-``); else a :class:`SettingsError`."""
     if not SWARM_NAME.match(name):
-        raise ValueError(f"--swarm: {name!r} is not a valid swarm name (1-64 letters, digits, '_' or '-')")
+        raise SettingsError(f"{name!r} is not a valid swarm name (1-64 letters, digits, '_' or '-')", field="swarm")
     return name
 
 

@@ -2,23 +2,23 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Hashable
+from collections.abc import Hashable
 from typing import TypeVar
 
 import zenoh
 
 from brnes.daemons import protocol as p
+from brnes.daemons.inbound import Inbound
 
 T = TypeVar("T", bound=Hashable)
 
 
-def gather_advice(
-    session: zenoh.Session, requests: list[tuple[T, str, bytes]], timeout: float, lim: p.Limits, on_bad: Callable[[str], None]
-) -> list[tuple[T, p.Advice]]:
+def gather_advice(session: zenoh.Session, requests: list[tuple[T, str, bytes]], timeout: float, inbound: Inbound) -> list[tuple[T, p.Advice]]:
     """Send every ``(tag, key, payload)`` request at once, then collect the valid ``advice`` replies by tag.
 
     All gets go out before any reply is awaited, so the wait is the slowest advisor's, not
-    the sum; malformed replies go to ``on_bad`` and are dropped.
+    the sum; every reply goes through ``inbound`` (malformed, other runs' and replies whose id
+    is not the replier's key's are counted and dropped).
     """
     pending = [(tag, session.get(key, payload=payload, timeout=timeout)) for tag, key, payload in requests]
     out: list[tuple[T, p.Advice]] = []
@@ -26,8 +26,7 @@ def gather_advice(
         for reply in replies:
             if reply.ok is None:
                 continue
-            try:
-                out.append((tag, p.Advice.decode(reply.ok.payload.to_bytes(), lim)))
-            except p.ProtocolError as e:
-                on_bad(str(e))
+            advice = inbound.read("advice", p.Advice.decode, reply.ok.payload.to_bytes(), str(reply.ok.key_expr))
+            if advice is not None:
+                out.append((tag, advice))
     return out

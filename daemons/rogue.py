@@ -13,8 +13,11 @@ learns) but answers advice requests with false Q-values. Strategies:
 * ``mimic``: values on the lattice the paper's GRR outputs (so they look like LDP noise),
   chosen to push the advisee towards the action the rogue itself rates worst.
 
-It keeps statistics of the requests it got (from the target in particular, and whether its
-true cell would have put it in the target's zone) in ``rogue.json`` in its ``--out`` folder.
+A rogue is the agent daemon (:mod:`brnes.daemons.agent`) given a rogue's :class:`~brnes.daemons.agent.Role`:
+a guest slot the environment grants, a :class:`RogueLearner`, for ``spoof`` its target's cell
+as its published one, and a :class:`RogueTally` that keeps statistics of the requests it got
+(from the target in particular, and whether its true cell would have put it in the target's
+zone) in ``rogue.json`` in its ``out`` folder (:class:`brnes.records.guest.RogueRecord`).
 """
 
 from __future__ import annotations
@@ -26,16 +29,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import zenoh
 from numpy.random import PCG64, Generator, SeedSequence
 
 from brnes.byzantine import mimic_into
 from brnes.config import RunConfig
 from brnes.daemons import protocol as p
-from brnes.daemons.agent import AgentDaemon, AgentSettings
-from brnes.daemons.join import Joined, guest_id
+from brnes.daemons.agent import SHADOW_CELL, TRUE_CELL, Role, serve
+from brnes.daemons.join import GuestSlot, Joined
+from brnes.daemons.zconf import NetOptions
+from brnes.errors import SettingsError
 from brnes.learner import Learner
-from brnes.records.runfolder import atomic_write_json
+from brnes.records.guest import RogueRecord
 from brnes.sharing import in_zone
 
 log = logging.getLogger("brnes.rogue")
@@ -76,16 +80,34 @@ class RogueLearner(Learner):
         return mimic_row(self.q[state], self.params.low, self.params.high, self._mimic)
 
 
+def rogue_learner(config: RunConfig, agent: int, strategy: str) -> Learner:
+    """The learner of a rogue of ``strategy`` in guest slot ``agent``: its answers are false."""
+    return RogueLearner(config, agent, strategy)
+
+
 @dataclass(frozen=True)
 class RogueSettings:
     """Everything ``brnes rogue`` needs."""
 
-    net: Any
+    net: NetOptions
     strategy: str = "liar"
     target: int = -1
+    """The agent it shadows (``spoof``) and whose requests it tallies (``-1``: none)."""
     agent: int | None = None
+    """The guest id it wants (``None``: the lowest free one)."""
     out: Path | None = None
+    """Its record folder (``rogue.json``); ``None``: no record."""
     join_timeout: float = 30.0
+
+    def __post_init__(self) -> None:
+        if self.strategy not in ROGUE_STRATEGIES:
+            raise SettingsError(f"must be one of {', '.join(ROGUE_STRATEGIES)}, got {self.strategy!r}", field="strategy")
+        if self.strategy == "spoof" and self.target < 0:
+            raise SettingsError("spoof needs the id of an agent to shadow", field="target")
+        if self.target < -1:
+            raise SettingsError(f"must be an agent id, or -1 for none, got {self.target}", field="target")
+        if self.join_timeout <= 0:
+            raise SettingsError(f"must be > 0, got {self.join_timeout:g}", field="join_timeout")
 
 
 @dataclass
@@ -120,78 +142,69 @@ class RogueStats:
         }
 
 
-class RogueDaemon(AgentDaemon):
-    """An :class:`AgentDaemon` in a guest slot, with a :class:`RogueLearner` and, for ``spoof``, a false position."""
+class RogueTally:
+    """A rogue's observer (:class:`brnes.daemons.agent.AgentObserver`): its :class:`RogueStats`, kept in ``rogue.json``."""
 
-    def __init__(self, rs: RogueSettings) -> None:
-        if rs.strategy not in ROGUE_STRATEGIES:
-            raise ValueError(f"--strategy: must be one of {', '.join(ROGUE_STRATEGIES)}, got {rs.strategy!r}")
-        super().__init__(AgentSettings(agent=-1, net=rs.net, join_timeout=rs.join_timeout), self._make_learner)
-        self.rs = rs
+    def __init__(self, settings: RogueSettings, record: RogueRecord, joined: Joined, me: int, learner: Learner) -> None:
+        self.s = settings
+        self.record = record
+        self.run = joined.run
+        self.me = me
+        self.learner = learner
         self.stats = RogueStats()
         self.started = time.time()
+        log.info("rogue %d (%s) joining swarm %r, target %d", me, settings.strategy, settings.net.swarm, settings.target)
 
-    def _make_learner(self, config: RunConfig, agent: int) -> Learner:
-        return RogueLearner(config, agent, self.rs.strategy)
+    def stepped(self, tick: p.Tick, published: int, shadow_cell: int) -> None:
+        """Where the target is seen (``shadow_cell``), and whether the published and the true cell lie in its zone."""
+        if tick.done[self.s.target]:
+            return
+        true_cell, zone, height = tick.cells[self.me], self.learner.params, self.learner.config.grid.height
+        self.stats.target_steps += 1
+        self.stats.in_zone_published += int(not zone.zone or in_zone(shadow_cell, published, zone.width, zone.radius))
+        self.stats.in_zone_true += int(not zone.zone or in_zone(shadow_cell, true_cell, zone.width, zone.radius))
+        self.stats.zone_share_sum += zone_share(shadow_cell, height, zone.width, zone.radius if zone.zone else 10**9)
 
-    def _check_id(self, session: zenoh.Session, joined: Joined) -> None:
-        self.me = guest_id(session, self.keys, self.rs.agent, "rogue")
-        if self.rs.strategy == "spoof" and not 0 <= self.rs.target < joined.config.grid.agents:
-            raise ValueError(f"--target: spoof needs the id of an agent to shadow (0..{joined.config.grid.agents - 1})")
-
-    def _hello(self) -> p.Hello:
-        return p.Hello(self.run_id, self.me, "rogue", self.rs.strategy, self.rs.target, True)
-
-    def _joining(self, session: zenoh.Session) -> None:
-        self._hello_pub = session.declare_publisher(self.keys.hello(self.me), congestion_control=zenoh.CongestionControl.BLOCK)
-        self._hello_pub.put(self._hello().encode())
-        log.info("rogue %d (%s) joining swarm %r, target %d", self.me, self.rs.strategy, self.keys.swarm, self.rs.target)
-
-    def _not_member(self, tick: p.Tick) -> None:
-        self._hello_pub.put(self._hello().encode())  # the environment may have missed it: say it again
-
-    def _published_cell(self, tick: p.Tick) -> int:
-        true_cell, target = tick.cells[self.me], self.rs.target
-        if target < 0:
-            return true_cell
-        at = (tick.episode, tick.step)
-        with self._cv:
-            # The target's own published position for this step (else its cell in the tick).
-            self._cv.wait_for(lambda: target in self._positions.get(at, {}), timeout=self._deadline_s / 4)
-            seen = self._positions.get(at, {}).get(target, tick.cells[target])
-        cell = seen if self.rs.strategy == "spoof" else true_cell
-        if not tick.done[target] and self.learner is not None:
-            zone = self.learner.params
-            self.stats.target_steps += 1
-            self.stats.in_zone_published += int(not zone.zone or in_zone(seen, cell, zone.width, zone.radius))
-            self.stats.in_zone_true += int(not zone.zone or in_zone(seen, true_cell, zone.width, zone.radius))
-            self.stats.zone_share_sum += zone_share(seen, self.learner.config.grid.height, zone.width, zone.radius if zone.zone else 10**9)
-        return cell
-
-    def _asked(self, ask: p.Ask) -> None:
+    def asked(self, ask: p.Ask, tick: p.Tick | None) -> None:
+        """Count a request, and one from the target by whether the rogue truly stood in its zone."""
         self.stats.requests += 1
-        tick = self._tick  # the current step's (this runs under the daemon's lock, once the step is current)
-        if ask.advisee == self.rs.target and tick is not None:
+        if ask.advisee == self.s.target and tick is not None:
             self.stats.target_requests += 1
-            assert self.learner is not None
             params = self.learner.params
             truly = (not params.zone) or bool(in_zone(tick.cells[ask.advisee], tick.cells[self.me], params.width, params.radius))
             self.stats.target_requests_true_zone += int(truly)
 
-    def _end_episode(self, tick: p.Tick) -> None:
-        assert self.learner is not None
-        self.stats.answers += self.learner.metrics.advice_given
-        self.stats.steps_played += self.learner.metrics.steps
+    def episode_ended(self, tick: p.Tick, learner: Learner) -> None:
+        """The episode's answers and steps; ``rogue.json`` rewritten."""
+        self.stats.answers += learner.metrics.advice_given
+        self.stats.steps_played += learner.metrics.steps
         self.stats.episodes_played.append(tick.episode)
-        super()._end_episode(tick)
-        self.write_record()
+        self.close()
 
-    def write_record(self) -> None:
-        """``rogue.json`` in the ``--out`` folder (atomically)."""
-        if self.rs.out is None:
-            return
-        self.rs.out.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(self.rs.out / "rogue.json", {
-            "swarm": self.keys.swarm, "run": self.run_id, "id": self.me, "strategy": self.rs.strategy,
-            "target": self.rs.target, "joined": self.started, "updated": time.time(), **self.stats.as_dict(),
+    def close(self) -> None:
+        """Write ``rogue.json`` (atomically)."""
+        self.record.write({
+            "swarm": self.s.net.swarm, "run": self.run, "id": self.me, "strategy": self.s.strategy,
+            "target": self.s.target, "joined": self.started, **self.stats.as_dict(),
         })  # fmt: skip
+
+
+def rogue_role(settings: RogueSettings, record: RogueRecord) -> Role:
+    """A rogue of ``settings.strategy``: the agent daemon in a guest slot, with false answers and (spoof) a false position."""
+    spoof = settings.strategy == "spoof"
+    slot = GuestSlot("rogue", settings.strategy, settings.target, body=True, wanted=settings.agent,
+                     target_needed="spoof needs the id of an agent to shadow" if spoof else "")  # fmt: skip
+
+    def learner(config: RunConfig, agent: int) -> Learner:
+        return rogue_learner(config, agent, settings.strategy)
+
+    def tally(joined: Joined, me: int, learner: Learner) -> RogueTally:
+        return RogueTally(settings, record, joined, me, learner)
+
+    return Role(ids=slot, learner=learner, publish=SHADOW_CELL if spoof else TRUE_CELL, shadow=settings.target, observer=tally)
+
+
+def main(settings: RogueSettings) -> int:
+    """``brnes rogue``: join the swarm as a rogue and play until it stops; the exit code (0, or 130 if interrupted)."""
+    record = RogueRecord(settings.out)  # the folder is checked before joining
+    return serve(rogue_role(settings, record), settings.net, join_timeout=settings.join_timeout)

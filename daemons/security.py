@@ -385,12 +385,12 @@ def secure_settings(creds: Credentials, swarm: str, ids: int) -> dict[str, objec
     return settings
 
 
-def _tls_only(endpoints: tuple[str, ...], option: str) -> tuple[str, ...]:
+def _tls_only(endpoints: tuple[str, ...], field: str) -> tuple[str, ...]:
     if not endpoints:
-        raise CredentialError(f"{option}: a secured swarm needs a tls/<host>:<port> endpoint")
+        raise CredentialError("a secured swarm needs a tls/<host>:<port> endpoint", field=field)
     bad = [e for e in endpoints if not e.startswith("tls/")]
     if bad:
-        raise CredentialError(f"{option}: {', '.join(bad)} is not a TLS endpoint; a secured swarm speaks only tls/<host>:<port>")
+        raise CredentialError(f"{', '.join(bad)} is not a TLS endpoint; a secured swarm speaks only tls/<host>:<port>", field=field)
     return endpoints
 
 
@@ -404,8 +404,8 @@ def secure_options(opts: NetOptions, creds: Credentials, ids: int) -> NetOptions
     """
     extra = {**opts.extra, **secure_settings(creds, opts.swarm, ids)}
     if creds.name == ENV:
-        return replace(opts, mode="router", listen=_tls_only(opts.listen, "--listen"), extra=extra)
-    return replace(opts, mode="client", connect=_tls_only(opts.connect, "--connect"), listen=(), extra=extra)
+        return replace(opts, mode="router", listen=_tls_only(opts.listen, "listen"), extra=extra)
+    return replace(opts, mode="client", connect=_tls_only(opts.connect, "connect"), listen=(), extra=extra)
 
 
 def secured(opts: NetOptions, name: str, ids: int = 0) -> NetOptions:

@@ -1,42 +1,45 @@
 """``brnes spy``: an inference attacker as its own process, joining a running swarm.
 
 As the paper's threat model has it (section III-B), it poses as an advisee and queries one
-advisor (``--target``) about every state, over and over, to rebuild its Q-table; then, each
+advisor (its ``target``) about every state, over and over, to rebuild its Q-table; then, each
 step, it predicts the target's next action from the position the target publishes, as the
 argmax of the rebuilt row, and checks the prediction against the action the target
 publishes. It is told nothing the protocol does not tell anyone: it claims to have visited
 each state 0 times so that the target's EGC lets it answer, and it fights whatever LDP the
 swarm uses. It takes no body on the grid.
 
-Its run folder (``--out``) holds ``spy.csv`` (per episode: predictions, hits, success rate,
-queries sent, answers received) and ``summary.json``.
+:func:`main` is one session: start (join, take a guest slot, declare everything), run (until
+the swarm stops), stop; SIGTERM stops it like Ctrl-C. Its record folder (``out``, written by
+:class:`brnes.records.guest.SpyRecord`) holds ``config.json``, ``spy.csv`` (per episode:
+predictions, hits, success rate, queries sent, answers received), ``rebuilt.npz`` and
+``summary.json``, whose status says whether the run ended, was interrupted or failed.
 """
 
 from __future__ import annotations
 
-import csv
 import logging
 import queue
 import threading
-import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from contextlib import ExitStack
+from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import zenoh
 
 from brnes.daemons import protocol as p
 from brnes.daemons.counters import Counters
-from brnes.daemons.join import fetch_config, guest_id
+from brnes.daemons.inbound import Inbound
+from brnes.daemons.join import GuestSlot, Joined, fetch_config
+from brnes.daemons.lifecycle import stop_signals
 from brnes.daemons.querying import gather_advice
 from brnes.daemons.zconf import NetError, NetOptions, open_session
-from brnes.records.runfolder import atomic_savez, atomic_write_json
+from brnes.errors import SettingsError
+from brnes.records.guest import SpyRecord
+from brnes.records.runfolder import STATUS_COMPLETE, STATUS_FAILED, STATUS_INTERRUPTED
 
 log = logging.getLogger("brnes.spy")
-
-SPY_COLUMNS = ("episode", "predictions", "hits", "success_rate", "queries", "answers", "distinct_answers", "states_known")
 
 
 @dataclass(frozen=True)
@@ -45,11 +48,22 @@ class SpySettings:
 
     net: NetOptions
     target: int
+    """The agent whose Q-table it rebuilds and whose actions it predicts."""
     out: Path
+    """Its record folder."""
     agent: int | None = None
+    """The guest id it wants (``None``: the lowest free one)."""
     queries_per_step: int = 8
     join_timeout: float = 30.0
     idle_timeout: float = 120.0
+
+    def __post_init__(self) -> None:
+        if self.queries_per_step < 1:
+            raise SettingsError(f"must be >= 1, got {self.queries_per_step}", field="queries_per_step")
+        if self.target < 0:
+            raise SettingsError(f"must be an agent id (>= 0), got {self.target}", field="target")
+        if self.join_timeout <= 0:
+            raise SettingsError(f"must be > 0, got {self.join_timeout:g}", field="join_timeout")
 
 
 @dataclass
@@ -63,86 +77,109 @@ class SpyEpisode:
     distinct: int = 0
     """Answers unlike every earlier one for the same state: the only ones that tell the spy anything new."""
 
+    def add(self, other: SpyEpisode) -> None:
+        """Add ``other``'s counts to these."""
+        for f in fields(self):
+            setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
+
+    @property
+    def success_rate(self) -> float:
+        """Share of predictions that were right."""
+        return self.hits / self.predictions if self.predictions else 0.0
+
+
+EpisodeHook = Callable[[int, SpyEpisode, float], None]
+"""Called at each episode end with the episode, its tally and the success rate so far."""
+
+
+def main(settings: SpySettings, on_episode: EpisodeHook | None = None) -> int:
+    """``brnes spy``: spy until the swarm stops (0) or the spy is interrupted (130); its record is written either way."""
+    record = SpyRecord(settings.out)  # the folder is checked before joining
+    with stop_signals(), open_session(settings.net) as session:
+        spy = SpyDaemon.start(session, settings, record, on_episode)
+        status = STATUS_FAILED
+        try:
+            spy.run()
+            status = STATUS_COMPLETE
+        except KeyboardInterrupt:
+            status = STATUS_INTERRUPTED
+            log.info("spy %d interrupted: leaving swarm %r", spy.me, spy.keys.swarm)
+        finally:
+            spy.stop(status)
+    return 0 if status == STATUS_COMPLETE else 130
+
 
 class SpyDaemon:
-    """Rebuilds the target's Q-table from its answers and predicts its actions."""
+    """Rebuilds the target's Q-table from its answers and predicts its actions: :meth:`start`, :meth:`run`, :meth:`stop`."""
 
-    def __init__(self, settings: SpySettings, on_episode: Callable[[int, SpyEpisode, float], None] | None = None) -> None:
-        if settings.queries_per_step < 1:
-            raise NetError(f"--queries-per-step: must be >= 1, got {settings.queries_per_step}")
+    @classmethod
+    def start(cls, session: zenoh.Session, settings: SpySettings, record: SpyRecord, on_episode: EpisodeHook | None = None) -> SpyDaemon:
+        """Learn the run's config, take a guest slot (the target checked against the run), declare everything."""
+        keys = p.Keys(settings.net.swarm)
+        joined = fetch_config(session, keys, settings.join_timeout)
+        slot = GuestSlot("spy", "rebuild", settings.target, body=False, wanted=settings.agent, target_needed="must be an agent id")
+        me = slot.acquire(session, keys, joined)
+        return cls(session, keys, settings, record, joined, me, slot, on_episode)
+
+    def __init__(self, session: zenoh.Session, keys: p.Keys, settings: SpySettings, record: SpyRecord, joined: Joined,
+                 me: int, slot: GuestSlot, on_episode: EpisodeHook | None = None) -> None:  # fmt: skip
+        self.session = session
+        self.keys = keys
         self.s = settings
-        self.keys = p.Keys(settings.net.swarm)
+        self.record = record
+        self.me = me
+        self.run_id = joined.run
+        self.lim = joined.limits
+        self.cells = joined.config.grid.cells
         self.counters = Counters()
+        self.inbound = Inbound(keys, self.lim, self.run_id, self.counters)
+        self.sums = np.zeros((self.cells, 4))
+        self.counts = np.zeros(self.cells, dtype=np.int64)
+        self.total = SpyEpisode()
+        self.episode = SpyEpisode()
+        self._on_episode = on_episode
         self._ticks: queue.Queue[p.Tick] = queue.Queue()
         self._lock = threading.Lock()
         self._cells: dict[tuple[int, int], int] = {}  # the target's published cell per (episode, step)
         self._seen: set[tuple[int, tuple[float, ...]]] = set()  # (state, row) of every answer so far
-        self._on_episode = on_episode
-        self.me = -1
-        self.total = SpyEpisode()
-        self.episode = SpyEpisode()
+        record.start({"swarm": keys.swarm, "run": self.run_id, "id": me, "target": settings.target,
+                      "queries_per_step": settings.queries_per_step, "swarm_config": joined.config.to_dict()})  # fmt: skip
 
-    def run(self) -> int:
-        """Spy until the swarm stops (or Ctrl-C); return the exit code."""
-        self.s.out.mkdir(parents=True, exist_ok=True)
-        with open_session(self.s.net) as session:
-            joined = fetch_config(session, self.keys, self.s.join_timeout)
-            n = joined.config.grid.agents
-            if not 0 <= self.s.target < n:
-                raise NetError(f"--target: must be an agent id in 0..{n - 1}, got {self.s.target}")
-            self.me = guest_id(session, self.keys, self.s.agent, "spy")
-            self.run_id, self.lim, self.cells = joined.run, joined.limits, joined.config.grid.cells
-            self.sums = np.zeros((self.cells, 4))
-            self.counts = np.zeros(self.cells, dtype=np.int64)
-            self._write_meta(joined.config.to_dict())
-            keep = [
-                session.declare_subscriber(self.keys.tick, self._on_tick),
-                session.declare_subscriber(self.keys.position(self.s.target), self._on_position),
-                session.declare_subscriber(self.keys.action(self.s.target), self._on_action),
-            ]
-            hello = p.Hello(self.run_id, self.me, "spy", "rebuild", self.s.target, False)
-            session.put(self.keys.hello(self.me), hello.encode())
-            keep.append(session.liveliness().declare_token(self.keys.agent_alive(self.me)))
-            log.info("spy %d watching agent %d of swarm %r", self.me, self.s.target, self.keys.swarm)
-            status = "complete"
-            try:
-                self._follow(session)
-            except KeyboardInterrupt:
-                status = "interrupted"
-            finally:
-                self._finish(status)
-                del keep
-        return 0 if status == "complete" else 130
+        # Every handle, declared here and only here (undeclared in reverse by stop()); the hello just before the token.
+        self._handles = ExitStack()
+        declare = self._handles.enter_context
+        target = settings.target
+        declare(session.declare_subscriber(keys.tick, self.inbound.subscriber("tick", p.Tick.decode, self._ticks.put)))
+        declare(session.declare_subscriber(keys.position(target), self.inbound.subscriber("pos", p.Position.decode, self._on_position)))
+        declare(session.declare_subscriber(keys.action(target), self.inbound.subscriber("act", p.Act.decode, self._on_action)))
+        session.put(keys.hello(me), slot.hello(self.run_id, me).encode())
+        declare(session.liveliness().declare_token(keys.agent_alive(me)))
+        log.info("spy %d watching agent %d of swarm %r", me, settings.target, keys.swarm)
 
-    # -- inbound ---------------------------------------------------------------------------
-
-    def _on_tick(self, sample: zenoh.Sample) -> None:
+    def stop(self, status: str) -> None:
+        """Write what it rebuilt and its summary (``status``: complete, interrupted or failed), then undeclare everything."""
         try:
-            tick = p.Tick.decode(sample.payload.to_bytes(), self.lim)
-        except p.ProtocolError as e:
-            self.counters.bad("tick", str(e))
-            return
-        if tick.run == self.run_id:
-            self._ticks.put(tick)
+            totals = {
+                "success_rate": self.total.success_rate, "predictions": self.total.predictions, "hits": self.total.hits,
+                "queries": self.total.queries, "answers": self.total.answers, "distinct_answers": self.total.distinct,
+                "states_known": int(np.count_nonzero(self.counts)), "dropped_messages": self.counters.total,
+                "dropped_by_reason": self.counters.as_dict(),
+            }  # fmt: skip
+            self.record.finish(status, totals, (self.rebuilt(), self.counts.copy()))
+            log.info("spy %d: success rate %.1f%% over %d predictions (%s)", self.me, 100 * self.total.success_rate,
+                     self.total.predictions, status)  # fmt: skip
+        finally:
+            self._handles.close()
 
-    def _on_position(self, sample: zenoh.Sample) -> None:
-        try:
-            pos = p.Position.decode(sample.payload.to_bytes(), self.lim)
-        except p.ProtocolError as e:
-            self.counters.bad("pos", str(e))
-            return
-        if pos.run == self.run_id and pos.agent == self.s.target:
-            with self._lock:
-                self._cells[(pos.episode, pos.step)] = pos.cell
+    # -- inbound (Zenoh's threads) ---------------------------------------------------------
 
-    def _on_action(self, sample: zenoh.Sample) -> None:
-        try:
-            act = p.Act.decode(sample.payload.to_bytes(), self.lim)
-        except p.ProtocolError as e:
-            self.counters.bad("act", str(e))
-            return
-        if act.run != self.run_id or act.agent != self.s.target or act.step < 0:
-            return
+    def _on_position(self, pos: p.Position) -> None:
+        with self._lock:
+            self._cells[(pos.episode, pos.step)] = pos.cell
+
+    def _on_action(self, act: p.Act) -> None:
+        if act.step < 0:
+            return  # a "ready", not a move
         with self._lock:
             cell = self._cells.pop((act.episode, act.step), None)
             if cell is None or self.counts[cell] == 0:
@@ -153,7 +190,8 @@ class SpyDaemon:
 
     # -- the attack ------------------------------------------------------------------------
 
-    def _follow(self, session: zenoh.Session) -> None:
+    def run(self) -> None:
+        """Ask, rebuild and predict until the swarm stops."""
         next_state = 0
         while True:
             try:
@@ -173,7 +211,7 @@ class SpyDaemon:
             timeout = max(0.05, tick.deadline_ms / 2000.0)
             target = self.s.target
             asks = [(s, self.keys.advice(target), p.Ask(self.run_id, self.me, tick.episode, tick.step, s, 0).encode()) for s in states]
-            replies = gather_advice(session, asks, timeout, self.lim, lambda why: self.counters.bad("advice", why))
+            replies = gather_advice(self.session, asks, timeout, self.inbound)
             self.episode.queries += len(asks)
             for s, adv in replies:
                 if adv.row is not None and adv.advisor == target:
@@ -190,29 +228,16 @@ class SpyDaemon:
         with self._lock:
             e, self.episode = self.episode, SpyEpisode()
             known = int(np.count_nonzero(self.counts))
-        for k in ("predictions", "hits", "queries", "answers", "distinct"):
-            setattr(self.total, k, getattr(self.total, k) + getattr(e, k))
-        rate = e.hits / e.predictions if e.predictions else 0.0
-        path = self.s.out / "spy.csv"
-        new = not path.exists()
-        with path.open("a", newline="") as f:
-            w = csv.writer(f)
-            if new:
-                w.writerow(SPY_COLUMNS)
-            w.writerow([episode, e.predictions, e.hits, rate, e.queries, e.answers, e.distinct, known])
+        self.total.add(e)
+        self.record.episode({"episode": episode, "predictions": e.predictions, "hits": e.hits, "success_rate": e.success_rate,
+                             "queries": e.queries, "answers": e.answers, "distinct_answers": e.distinct, "states_known": known})  # fmt: skip
         if self._on_episode is not None:
             self._on_episode(episode, e, self.success_rate)
 
     @property
     def success_rate(self) -> float:
         """Share of predictions that were right, over the whole run so far."""
-        return self.total.hits / self.total.predictions if self.total.predictions else 0.0
-
-    def _write_meta(self, config: dict[str, Any]) -> None:
-        atomic_write_json(self.s.out / "config.json", {
-            "kind": "spy", "swarm": self.keys.swarm, "run": self.run_id, "id": self.me, "target": self.s.target,
-            "queries_per_step": self.s.queries_per_step, "swarm_config": config, "started": time.time(),
-        })  # fmt: skip
+        return self.total.success_rate
 
     def rebuilt(self) -> np.ndarray:
         """The spy's picture of the target's Q-table: the mean answer per state (NaN where it has none)."""
@@ -221,12 +246,3 @@ class SpyDaemon:
             known = self.counts > 0
             est[known] = self.sums[known] / self.counts[known, None]
         return est
-
-    def _finish(self, status: str) -> None:
-        if hasattr(self, "sums"):  # it joined: keep what it rebuilt, to be scored against the target's real table
-            atomic_savez(self.s.out / "rebuilt.npz", q=self.rebuilt(), answers=self.counts.copy())
-        atomic_write_json(self.s.out / "summary.json", {
-            "status": status, "success_rate": self.success_rate, "predictions": self.total.predictions,
-            "hits": self.total.hits, "queries": self.total.queries, "answers": self.total.answers, "distinct_answers": self.total.distinct,
-            "states_known": int(np.count_nonzero(self.counts)), "dropped_messages": self.counters.malformed,
-        })  # fmt: skip

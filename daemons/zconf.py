@@ -39,11 +39,12 @@ class NetOptions:
 ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
 
 
-def check_endpoint(endpoint: str, option: str) -> str:
-    """Reject an endpoint that is not ``<protocol>/<address>`` before Zenoh sees it."""
+def check_endpoint(endpoint: str, field: str) -> str:
+    """Reject an endpoint that is not ``<protocol>/<address>`` before Zenoh sees it (``field``: ``connect`` or ``listen``)."""
     proto, _, addr = endpoint.partition("/")
     if proto not in ENDPOINT_PROTOCOLS or not addr:
-        raise NetError(f"{option}: {endpoint!r} is not an endpoint like tcp/192.168.1.5:7447 (protocols: {', '.join(ENDPOINT_PROTOCOLS)})")
+        protocols = ", ".join(ENDPOINT_PROTOCOLS)
+        raise NetError(f"{endpoint!r} is not an endpoint like tcp/192.168.1.5:7447 (protocols: {protocols})", field=field)
     return endpoint
 
 
@@ -53,17 +54,17 @@ def zenoh_config(opts: NetOptions) -> zenoh.Config:
         try:
             conf = zenoh.Config.from_file(str(opts.config_file))
         except Exception as e:  # zenoh raises ZError with the parser's message
-            raise NetError(f"--config: cannot read Zenoh config {opts.config_file}: {e}") from e
+            raise NetError(f"cannot read Zenoh config {opts.config_file}: {e}", field="config_file") from e
     else:
         conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(opts.mode))
     if opts.connect:
-        conf.insert_json5("connect/endpoints", json.dumps([check_endpoint(e, "--connect") for e in opts.connect]))
+        conf.insert_json5("connect/endpoints", json.dumps([check_endpoint(e, "connect") for e in opts.connect]))
         # Fail at start, within the timeout, when no endpoint answers (instead of retrying forever).
         conf.insert_json5("connect/timeout_ms", json.dumps(opts.connect_timeout_ms))
         conf.insert_json5("connect/exit_on_failure", "true")
     if opts.listen:
-        conf.insert_json5("listen/endpoints", json.dumps([check_endpoint(e, "--listen") for e in opts.listen]))
+        conf.insert_json5("listen/endpoints", json.dumps([check_endpoint(e, "listen") for e in opts.listen]))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(opts.multicast))
     # One link per pair of peers instead of duplicates (ZENOH-NOTES: half the idle CPU).
     conf.insert_json5("scouting/gossip/autoconnect_strategy", json.dumps({"peer": {"to_peer": "greater-zid"}}))
@@ -81,8 +82,9 @@ def open_session(opts: NetOptions) -> zenoh.Session:
     except Exception as e:
         reason = str(e).split(" at /")[0]  # drop Zenoh's Rust source location
         if opts.connect:
-            raise NetError(f"--connect: cannot reach {', '.join(opts.connect)} within {opts.connect_timeout_ms} ms ({reason})") from e
-        raise NetError(f"cannot open a Zenoh session on {', '.join(opts.listen) or 'the default endpoints'}: {reason}") from e
+            raise NetError(f"cannot reach {', '.join(opts.connect)} within {opts.connect_timeout_ms} ms ({reason})", field="connect") from e
+        where = ", ".join(opts.listen) or "the default endpoints"
+        raise NetError(f"cannot open a Zenoh session on {where}: {reason}", field="listen" if opts.listen else None) from e
 
 
 def free_tcp_port(host: str = "127.0.0.1") -> int:

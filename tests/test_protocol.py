@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from brnes.daemons import protocol as p
+from brnes.errors import SettingsError
 
 LIM = p.Limits(agents=5, cells=25, episodes=100, max_steps=500)
 
@@ -92,5 +93,6 @@ def test_keys_and_ids():
     assert k.agent_of("brnes/lab-1/agent/12/act") == 12 and k.agent_of("brnes/lab-1/alive/agent/4") == 4
     assert k.agent_of("brnes/other/agent/1/act") is None and k.agent_of("brnes/lab-1/agent/x/act") is None
     for bad in ("", "a/b", "a*", "x" * 65, "sp ace"):
-        with pytest.raises(ValueError, match="--swarm"):
+        with pytest.raises(SettingsError, match="not a valid swarm name") as e:
             p.Keys(bad)
+        assert e.value.field == "swarm" and "--" not in e.value.message  # the CLI names the flag, not the library
