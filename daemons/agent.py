@@ -317,7 +317,7 @@ class AgentDaemon:
         try:
             self.learner.restore(saved)
         except ValueError as e:
-            raise CheckpointError(f"checkpoint {path} does not fit this run: {e}") from e
+            raise CheckpointError(f"checkpoint {path} does not fit this run: {e}", field="checkpoint_dir") from e
         log.info("agent %d resumed from its checkpoint after episode %d (%d visits learned)", self.me, saved["episode"], int(saved["visits"].sum()))
 
     def run(self) -> None:
