@@ -88,7 +88,9 @@ def run_rogue(strategy: str, target: int, agent: int | None, out: Path | None, n
     if strategy == "spoof" and target < 0:
         raise NetError("--target: the spoof strategy needs the id of the agent to shadow")
     net = _secured_guest(net, agent)
-    return main(RogueSettings(net=net, strategy=strategy, target=target, agent=agent, out=out, join_timeout=join_timeout))
+    return main(
+        RogueSettings(net=net, strategy=strategy, target=target, agent=agent, out=out, join_timeout=join_timeout)
+    )
 
 
 def run_spy(target: int, out: Path | None, agent: int | None, queries: int, net: NetOptions, join_timeout: float) -> int:
@@ -103,9 +105,12 @@ def run_spy(target: int, out: Path | None, agent: int | None, queries: int, net:
         hits, preds = getattr(e, "hits", 0), getattr(e, "predictions", 0)
         display.console.print(f"spy: episode {episode}: {hits}/{preds} predicted right; success rate so far {rate:.1%}", highlight=False)
 
-    code = main(SpySettings(net=net, target=target, out=out, agent=agent, queries_per_step=queries, join_timeout=join_timeout), show)
+    settings = SpySettings(net=net, target=target, out=out, agent=agent, queries_per_step=queries,
+                           join_timeout=join_timeout)
+    code = main(settings, show)
     summary = read_guest_summary(out)
-    display.console.print(f"spy: success rate {summary['success_rate']:.1%} over {summary['predictions']} predictions; see {out}")
+    rate, predictions = summary["success_rate"], summary["predictions"]
+    display.console.print(f"spy: success rate {rate:.1%} over {predictions} predictions; see {out}")
     return code
 
 
@@ -126,7 +131,8 @@ def run_watch(net: NetOptions, join_timeout: float) -> int:
     """``brnes watch``: the live view of a running swarm, until it stops or Ctrl-C."""
     from brnes.daemons.monitor import WatchSettings, main
 
-    return main(WatchSettings(security.secured(net, security.WATCH), join_timeout), lambda monitor: live.watch(monitor, until=lambda: False))
+    settings = WatchSettings(security.secured(net, security.WATCH), join_timeout)
+    return main(settings, lambda monitor: live.watch(monitor, until=lambda: False))
 
 
 def _wait_port(host: str, port: int, proc: subprocess.Popen[bytes], timeout: float) -> None:

@@ -138,15 +138,33 @@ def honest(agent: int) -> Role:
 
 def main(settings: AgentSettings) -> int:
     """``brnes agent``: one honest agent until the environment says stop; the exit code (0, or 130 if interrupted)."""
-    return serve(honest(settings.agent), settings.net, checkpoint_dir=settings.checkpoint_dir,
-                 join_timeout=settings.join_timeout, idle_timeout=settings.idle_timeout)  # fmt: skip
+    return serve(
+        honest(settings.agent),
+        settings.net,
+        checkpoint_dir=settings.checkpoint_dir,
+        join_timeout=settings.join_timeout,
+        idle_timeout=settings.idle_timeout,
+    )
 
 
-def serve(role: Role, net: NetOptions, *, checkpoint_dir: Path | None = None, join_timeout: float = 30.0, idle_timeout: float = 120.0) -> int:
+def serve(
+    role: Role,
+    net: NetOptions,
+    *,
+    checkpoint_dir: Path | None = None,
+    join_timeout: float = 30.0,
+    idle_timeout: float = 120.0,
+) -> int:
     """An agent of ``role`` in this process: one session; start, run, stop. SIGTERM stops it like Ctrl-C."""
     with stop_signals(), open_session(net) as session:
-        agent = AgentDaemon.start(session, p.Keys(net.swarm), role, checkpoint_dir=checkpoint_dir,
-                                  join_timeout=join_timeout, idle_timeout=idle_timeout)  # fmt: skip
+        agent = AgentDaemon.start(
+            session,
+            p.Keys(net.swarm),
+            role,
+            checkpoint_dir=checkpoint_dir,
+            join_timeout=join_timeout,
+            idle_timeout=idle_timeout,
+        )
         try:
             agent.run()
         except KeyboardInterrupt:
@@ -158,19 +176,37 @@ def serve(role: Role, net: NetOptions, *, checkpoint_dir: Path | None = None, jo
 
 
 class AgentDaemon:
-    """One agent in a swarm, on an open session: :meth:`start` joins, :meth:`run` follows the ticks, :meth:`stop` leaves."""
+    """One agent in a swarm: :meth:`start` joins, :meth:`run` follows the ticks, :meth:`stop` leaves."""
 
     @classmethod
-    def start(cls, session: zenoh.Session, keys: p.Keys, role: Role, *, checkpoint_dir: Path | None = None,
-              join_timeout: float = 30.0, idle_timeout: float = 120.0) -> AgentDaemon:  # fmt: skip
-        """Learn the run's config, settle the id, build the learner (resumed from its checkpoint, if any), declare everything."""
+    def start(
+        cls,
+        session: zenoh.Session,
+        keys: p.Keys,
+        role: Role,
+        *,
+        checkpoint_dir: Path | None = None,
+        join_timeout: float = 30.0,
+        idle_timeout: float = 120.0,
+    ) -> AgentDaemon:
+        """Learn the run's config, settle the id, build the learner (resumed from a checkpoint, if any), declare all."""
         joined = fetch_config(session, keys, join_timeout)
         me = role.ids.acquire(session, keys, joined)
         learner = role.learner(joined.config, me)
         return cls(session, keys, role, joined, me, learner, checkpoint_dir=checkpoint_dir, idle_timeout=idle_timeout)
 
-    def __init__(self, session: zenoh.Session, keys: p.Keys, role: Role, joined: Joined, me: int, learner: Learner, *,
-                 checkpoint_dir: Path | None = None, idle_timeout: float = 120.0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: p.Keys,
+        role: Role,
+        joined: Joined,
+        me: int,
+        learner: Learner,
+        *,
+        checkpoint_dir: Path | None = None,
+        idle_timeout: float = 120.0,
+    ) -> None:
         self.session = session
         self.keys = keys
         self.role = role
@@ -201,7 +237,9 @@ class AgentDaemon:
         declare = self._handles.enter_context
         block = zenoh.CongestionControl.BLOCK
         self._hello = role.ids.hello(self.run_id, me)
-        self._hello_pub = declare(session.declare_publisher(keys.hello(me), congestion_control=block)) if self._hello else None
+        self._hello_pub = (
+            declare(session.declare_publisher(keys.hello(me), congestion_control=block)) if self._hello else None
+        )
         self._pos_pub = declare(session.declare_publisher(keys.position(me), congestion_control=block))
         self._act_pub = declare(session.declare_publisher(keys.action(me), congestion_control=block))
         self._report_pub = declare(session.declare_publisher(keys.report(me), congestion_control=block))
@@ -214,7 +252,7 @@ class AgentDaemon:
         log.info("agent %d joined swarm %r (run %s) as %s", me, keys.swarm, self.run_id, learner.role)
 
     def stop(self) -> None:
-        """Leave: the token first (the environment drops this body at once), then every other handle; the observer's last word."""
+        """Leave: the token first (its body leaves at once), then every other handle, then the observer."""
         try:
             self._handles.close()
         finally:
@@ -269,7 +307,13 @@ class AgentDaemon:
         self.peers.setdefault(peer, PeerTally()).lies += 1
         if peer not in self._liars:
             self._liars.add(peer)
-            log.warning("agent %d: peer %d claims cell %d, the tick has %d; ignoring it this episode", self.me, peer, cell, tick.cells[peer])
+            log.warning(
+                "agent %d: peer %d claims cell %d, the tick has %d; ignoring it this episode",
+                self.me,
+                peer,
+                cell,
+                tick.cells[peer],
+            )
 
     def _on_query(self, query: zenoh.Query) -> None:
         with query:  # finalized on the way out, so the asker never waits for its timeout
@@ -287,7 +331,8 @@ class AgentDaemon:
             return p.encode("pong", run=self.run_id, id=self.me) if head else None
         except p.ProtocolError:
             pass
-        ask = self.inbound.read("ask", p.Ask.decode, data)  # on this agent's own key: the key names the advisor, not the asker
+        # On this agent's own key: the key names the advisor, not the asker, so no sender check.
+        ask = self.inbound.read("ask", p.Ask.decode, data)
         if ask is None:
             return None
         want = (ask.episode, ask.step)
@@ -318,7 +363,12 @@ class AgentDaemon:
             self.learner.restore(saved)
         except ValueError as e:
             raise CheckpointError(f"checkpoint {path} does not fit this run: {e}", field="checkpoint_dir") from e
-        log.info("agent %d resumed from its checkpoint after episode %d (%d visits learned)", self.me, saved["episode"], int(saved["visits"].sum()))
+        log.info(
+            "agent %d resumed from its checkpoint after episode %d (%d visits learned)",
+            self.me,
+            saved["episode"],
+            int(saved["visits"].sum()),
+        )
 
     def run(self) -> None:
         """Follow the environment's ticks until it says stop."""
@@ -360,9 +410,13 @@ class AgentDaemon:
             except queue.Empty:
                 waited = time.monotonic() - quiet_since
                 if waited >= self.idle_timeout:
-                    raise NetError(f"the environment of swarm {self.keys.swarm!r} sent nothing for {self.idle_timeout:g} s") from None
+                    raise NetError(
+                        f"the environment of swarm {self.keys.swarm!r} sent nothing for {self.idle_timeout:g} s"
+                    ) from None
                 if self._env_gone_at is not None:
-                    log.warning("agent %d: still waiting for the environment (%.0f s of %g)", self.me, waited, self.idle_timeout)
+                    log.warning(
+                        "agent %d: still waiting for the environment (%.0f s of %g)", self.me, waited, self.idle_timeout
+                    )
 
     def _learn_from(self, tick: p.Tick) -> None:
         last, me = tick.last, self.me
@@ -381,7 +435,9 @@ class AgentDaemon:
             for peer, cell in self._positions.get(self._at, {}).items():  # claims that came before the tick
                 self._check_claim(peer, cell)
             self._cv.notify_all()
-        self._pos_pub.put(p.Position(self.run_id, me, tick.episode, tick.step, self._published_cell(tick), tick.done[me]).encode())
+        self._pos_pub.put(
+            p.Position(self.run_id, me, tick.episode, tick.step, self._published_cell(tick), tick.done[me]).encode()
+        )
         if asking:
             deadline = time.monotonic() + self._deadline_s / 2
             peers = [j for j in tick.members if j != me]
@@ -418,7 +474,10 @@ class AgentDaemon:
             with self._cv:
                 # The paper's rule: the zone from the positions the peers publish for this step.
                 # (Wait for each peer by id: this agent's own position comes back to it too.)
-                self._cv.wait_for(lambda: all(j in self._positions.get(at, {}) for j in peers), timeout=max(0.0, deadline - time.monotonic()))
+                self._cv.wait_for(
+                    lambda: all(j in self._positions.get(at, {}) for j in peers),
+                    timeout=max(0.0, deadline - time.monotonic()),
+                )
                 seen = dict(self._positions.get(at, {}))
         else:
             # The environment's tick says where every body is: no claim needs to be believed, or awaited.
@@ -429,7 +488,11 @@ class AgentDaemon:
                 tally = self.peers.setdefault(j, PeerTally())
                 tally.asking_steps += 1
                 tally.truly_in_zone += int(learner.wants_to_ask(tick.cells[j]))
-                if j in seen and (learner.params.trust_positions or j not in self._liars) and learner.wants_to_ask(seen[j]):
+                if (
+                    j in seen
+                    and (learner.params.trust_positions or j not in self._liars)
+                    and learner.wants_to_ask(seen[j])
+                ):
                     tally.seen_in_zone += 1
                     targets.append(j)
         return targets

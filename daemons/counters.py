@@ -54,7 +54,14 @@ class Counters:
         self._seen[(reason, kind)] = n
         if n <= _LOG_FIRST or n % 1000 == 0:
             level = logging.DEBUG if reason == STALE else logging.WARNING
-            log.log(level, "dropped a %s %s message (%d so far)%s", reason.replace("_", "-"), kind, n, f": {why}" if why else "")
+            log.log(
+                level,
+                "dropped a %s %s message (%d so far)%s",
+                reason.replace("_", "-"),
+                kind,
+                n,
+                f": {why}" if why else "",
+            )
 
     def bad(self, kind: str, why: str) -> None:
         """Count one malformed ``kind`` message."""

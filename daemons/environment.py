@@ -107,7 +107,7 @@ def main(settings: EnvSettings, on_event: Callable[[dict[str, Any]], None] | Non
 
 
 class EnvironmentDaemon:
-    """The environment of one run: :meth:`open_record`, then on a session :meth:`start`, :meth:`run`, :meth:`stop`; :meth:`finish`."""
+    """A run's environment: :meth:`open_record`; :meth:`start`, :meth:`run`, :meth:`stop` on a session; then finish."""
 
     def __init__(self, settings: EnvSettings, on_event: Callable[[dict[str, Any]], None] | None = None) -> None:
         self.s = settings
@@ -189,17 +189,19 @@ class EnvironmentDaemon:
             else:
                 grant = next((k for k in slots if k not in taken), -1)
                 if grant < 0:
-                    return -1, f"all {self.s.guests} guest slots are taken (the environment's guests setting says how many)"
+                    return -1, f"all {self.s.guests} guest slots are taken (the environment sets how many)"
             self._reserved[grant] = now + 30.0
         return grant, ""
 
     def _on_hello(self, hello: p.Hello) -> None:
         if hello.agent < self.cfg.grid.agents:
-            self.counters.drop(SPOOFED, "hello", f"agent {hello.agent} is not a guest")  # only guest ids may describe themselves
+            # Only guests describe themselves.
+            self.counters.drop(SPOOFED, "hello", f"agent {hello.agent} is not a guest")
             return
         self._hellos[hello.agent] = hello
         self.roles[hello.agent] = hello.role
-        self._event(ev.GUEST, agent=hello.agent, kind=hello.kind, strategy=hello.strategy, target=hello.target, body=hello.body)
+        h = hello
+        self._event(ev.GUEST, agent=h.agent, kind=h.kind, strategy=h.strategy, target=h.target, body=h.body)
         log.info("guest %d joined: %s (target %d)", hello.agent, hello.role, hello.target)
 
     # -- the run ---------------------------------------------------------------------------
@@ -222,7 +224,8 @@ class EnvironmentDaemon:
         declare(session.declare_queryable(keys.config, self._on_config_query))
         declare(session.declare_queryable(keys.join, self._on_join_query))
         declare(session.declare_subscriber(keys.action(), inbound.subscriber("act", p.Act.decode, self._acts.put)))
-        declare(session.declare_subscriber(keys.report(), inbound.subscriber("report", p.Report.decode, self._reports.put)))
+        reports = inbound.subscriber("report", p.Report.decode, self._reports.put)
+        declare(session.declare_subscriber(keys.report(), reports))
         declare(session.declare_subscriber(keys.hello(), inbound.subscriber("hello", p.Hello.decode, self._on_hello)))
         declare(session.liveliness().declare_subscriber(keys.agent_alive(), self._on_liveliness, history=True))
         declare(session.liveliness().declare_token(keys.env_alive))
@@ -274,7 +277,8 @@ class EnvironmentDaemon:
         """Take the run in ``out`` up again: same run id, the next epoch, from its last complete episode."""
         state, pending = load_env_state(self.s.out)
         if state["config"] != self.cfg.to_dict():
-            raise RunFolderError(f"{self.s.out} holds a run of another config (resume with the folder's own config)", field="resume")
+            what = f"{self.s.out} holds a run of another config (resume with its own config)"
+            raise RunFolderError(what, field="resume")
         if state["guest_slots"] != self.s.guests:
             raise RunFolderError(f"the run had {state['guest_slots']} guest slots, not {self.s.guests}", field="guests")
         folder = RunFolder.reopen(self.s.out, int(state["csv_bytes"]))

@@ -78,8 +78,10 @@ class Inbound:
         """:meth:`read` for a publication: its payload, checked against the key it came on."""
         return self.read(kind, decode, sample.payload.to_bytes(), str(sample.key_expr))
 
-    def subscriber(self, kind: str, decode: Callable[[bytes, p.Limits], M], sink: Callable[[M], None]) -> Callable[[zenoh.Sample], None]:
-        """A subscriber callback that hands every message that passes :meth:`sample` to ``sink`` (which must not block)."""
+    def subscriber(
+        self, kind: str, decode: Callable[[bytes, p.Limits], M], sink: Callable[[M], None]
+    ) -> Callable[[zenoh.Sample], None]:
+        """A subscriber callback: every message that passes :meth:`sample` goes to ``sink`` (which must not block)."""
 
         def handle(sample: zenoh.Sample) -> None:
             msg = self.sample(kind, decode, sample)

@@ -43,8 +43,8 @@ def fetch_config(session: zenoh.Session, keys: p.Keys, timeout: float) -> Joined
                 continue  # not a valid environment answer: keep looking
         time.sleep(0.2)
     raise NetError(
-        f"no environment answered for swarm {keys.swarm!r} within {timeout:g} s (is `brnes env` running for that swarm, "
-        "and does the connect endpoint point at it?)"
+        f"no environment answered for swarm {keys.swarm!r} within {timeout:g} s "
+        "(is `brnes env` running for that swarm, and does the connect endpoint point at it?)"
     )
 
 

@@ -15,7 +15,7 @@ def _interrupt(signum: int, frame: FrameType | None) -> None:
 
 @contextmanager
 def stop_signals() -> Iterator[None]:
-    """While inside, SIGTERM (and SIGINT, even where a shell started the process with it ignored) raise ``KeyboardInterrupt``.
+    """While inside, SIGTERM and SIGINT raise ``KeyboardInterrupt`` (SIGINT even where a shell started us ignoring it).
 
     So ``kill`` reaches the same clean stop as Ctrl-C: the daemon's ``finally`` writes its record
     and its session closes (a blocked ``recv`` is interrupted at once). The previous handlers come

@@ -60,8 +60,16 @@ class SwarmMonitor:
             self.inbound = Inbound(self.keys, self.lim, joined.run, self.counters)
             self.view = SwarmView(config=joined.config, run=joined.run, roles=joined.roles + ["guest"] * joined.guests)
             declare = self._handles.enter_context
-            declare(session.declare_subscriber(self.keys.tick, self.inbound.subscriber("tick", p.Tick.decode, self._on_tick)))
-            declare(session.declare_subscriber(self.keys.report(), self.inbound.subscriber("report", p.Report.decode, self._on_report)))
+            declare(
+                session.declare_subscriber(
+                    self.keys.tick, self.inbound.subscriber("tick", p.Tick.decode, self._on_tick)
+                )
+            )
+            declare(
+                session.declare_subscriber(
+                    self.keys.report(), self.inbound.subscriber("report", p.Report.decode, self._on_report)
+                )
+            )
             declare(session.liveliness().declare_subscriber(self.keys.agent_alive(), self._on_alive, history=True))
         except BaseException:
             self._handles.close()
@@ -110,7 +118,7 @@ class WatchSettings:
 
 
 def main(settings: WatchSettings, show: Callable[[SwarmMonitor], None]) -> int:
-    """``brnes watch``: a monitor on the swarm, shown by ``show`` until it returns (the swarm stopped), Ctrl-C or SIGTERM."""
+    """``brnes watch``: a monitor on the swarm, shown by ``show`` until it returns (the swarm stopped) or is stopped."""
     with stop_signals(), SwarmMonitor(settings.net, settings.join_timeout) as monitor:
         try:
             show(monitor)

@@ -13,7 +13,9 @@ from brnes.daemons.inbound import Inbound
 T = TypeVar("T", bound=Hashable)
 
 
-def gather_advice(session: zenoh.Session, requests: list[tuple[T, str, bytes]], timeout: float, inbound: Inbound) -> list[tuple[T, p.Advice]]:
+def gather_advice(
+    session: zenoh.Session, requests: list[tuple[T, str, bytes]], timeout: float, inbound: Inbound
+) -> list[tuple[T, p.Advice]]:
     """Send every ``(tag, key, payload)`` request at once, then collect the valid ``advice`` replies by tag.
 
     All gets go out before any reply is awaited, so the wait is the slowest advisor's, not

@@ -101,7 +101,8 @@ class RogueSettings:
 
     def __post_init__(self) -> None:
         if self.strategy not in ROGUE_STRATEGIES:
-            raise SettingsError(f"must be one of {', '.join(ROGUE_STRATEGIES)}, got {self.strategy!r}", field="strategy")
+            choices = ", ".join(ROGUE_STRATEGIES)
+            raise SettingsError(f"must be one of {choices}, got {self.strategy!r}", field="strategy")
         if self.strategy == "spoof" and self.target < 0:
             raise SettingsError("spoof needs the id of an agent to shadow", field="target")
         if self.target < -1:
@@ -143,7 +144,7 @@ class RogueStats:
 
 
 class RogueTally:
-    """A rogue's observer (:class:`brnes.daemons.agent.AgentObserver`): its :class:`RogueStats`, kept in ``rogue.json``."""
+    """A rogue's :class:`~brnes.daemons.agent.AgentObserver`: its :class:`RogueStats`, kept in ``rogue.json``."""
 
     def __init__(self, settings: RogueSettings, record: RogueRecord, joined: Joined, me: int, learner: Learner) -> None:
         self.s = settings
@@ -153,7 +154,8 @@ class RogueTally:
         self.learner = learner
         self.stats = RogueStats()
         self.started = time.time()
-        log.info("rogue %d (%s) joining swarm %r, target %d", me, settings.strategy, settings.net.swarm, settings.target)
+        s = settings
+        log.info("rogue %d (%s) joining swarm %r, target %d", me, s.strategy, s.net.swarm, s.target)
 
     def stepped(self, tick: p.Tick, published: int, shadow_cell: int) -> None:
         """Where the target is seen (``shadow_cell``), and whether the published and the true cell lie in its zone."""
@@ -186,14 +188,14 @@ class RogueTally:
         self.record.write({
             "swarm": self.s.net.swarm, "run": self.run, "id": self.me, "strategy": self.s.strategy,
             "target": self.s.target, "joined": self.started, **self.stats.as_dict(),
-        })  # fmt: skip
+        })
 
 
 def rogue_role(settings: RogueSettings, record: RogueRecord) -> Role:
-    """A rogue of ``settings.strategy``: the agent daemon in a guest slot, with false answers and (spoof) a false position."""
+    """A rogue of ``settings.strategy``: the agent daemon in a guest slot, false answers, (spoof) a false position."""
     spoof = settings.strategy == "spoof"
     slot = GuestSlot("rogue", settings.strategy, settings.target, body=True, wanted=settings.agent,
-                     target_needed="spoof needs the id of an agent to shadow" if spoof else "")  # fmt: skip
+                     target_needed="spoof needs the id of an agent to shadow" if spoof else "")
 
     def learner(config: RunConfig, agent: int) -> Learner:
         return rogue_learner(config, agent, settings.strategy)
@@ -201,7 +203,8 @@ def rogue_role(settings: RogueSettings, record: RogueRecord) -> Role:
     def tally(joined: Joined, me: int, learner: Learner) -> RogueTally:
         return RogueTally(settings, record, joined, me, learner)
 
-    return Role(ids=slot, learner=learner, publish=SHADOW_CELL if spoof else TRUE_CELL, shadow=settings.target, observer=tally)
+    publish = SHADOW_CELL if spoof else TRUE_CELL
+    return Role(ids=slot, learner=learner, publish=publish, shadow=settings.target, observer=tally)
 
 
 def main(settings: RogueSettings) -> int:

@@ -390,7 +390,8 @@ def _tls_only(endpoints: tuple[str, ...], field: str) -> tuple[str, ...]:
         raise CredentialError("a secured swarm needs a tls/<host>:<port> endpoint", field=field)
     bad = [e for e in endpoints if not e.startswith("tls/")]
     if bad:
-        raise CredentialError(f"{', '.join(bad)} is not a TLS endpoint; a secured swarm speaks only tls/<host>:<port>", field=field)
+        what = f"{', '.join(bad)} is not a TLS endpoint; a secured swarm speaks only tls/<host>:<port>"
+        raise CredentialError(what, field=field)
     return endpoints
 
 

@@ -93,7 +93,7 @@ EpisodeHook = Callable[[int, SpyEpisode, float], None]
 
 
 def main(settings: SpySettings, on_episode: EpisodeHook | None = None) -> int:
-    """``brnes spy``: spy until the swarm stops (0) or the spy is interrupted (130); its record is written either way."""
+    """``brnes spy``: spy until the swarm stops (0) or the spy is interrupted (130); its record is written anyway."""
     record = SpyRecord(settings.out)  # the folder is checked before joining
     with stop_signals(), open_session(settings.net) as session:
         spy = SpyDaemon.start(session, settings, record, on_episode)
@@ -110,19 +110,32 @@ def main(settings: SpySettings, on_episode: EpisodeHook | None = None) -> int:
 
 
 class SpyDaemon:
-    """Rebuilds the target's Q-table from its answers and predicts its actions: :meth:`start`, :meth:`run`, :meth:`stop`."""
+    """Rebuilds the target's Q-table from its answers, predicts its moves: :meth:`start`, :meth:`run`, :meth:`stop`."""
 
     @classmethod
-    def start(cls, session: zenoh.Session, settings: SpySettings, record: SpyRecord, on_episode: EpisodeHook | None = None) -> SpyDaemon:
+    def start(
+        cls, session: zenoh.Session, settings: SpySettings, record: SpyRecord, on_episode: EpisodeHook | None = None
+    ) -> SpyDaemon:
         """Learn the run's config, take a guest slot (the target checked against the run), declare everything."""
         keys = p.Keys(settings.net.swarm)
         joined = fetch_config(session, keys, settings.join_timeout)
-        slot = GuestSlot("spy", "rebuild", settings.target, body=False, wanted=settings.agent, target_needed="must be an agent id")
+        slot = GuestSlot(
+            "spy", "rebuild", settings.target, body=False, wanted=settings.agent, target_needed="must be an agent id"
+        )
         me = slot.acquire(session, keys, joined)
         return cls(session, keys, settings, record, joined, me, slot, on_episode)
 
-    def __init__(self, session: zenoh.Session, keys: p.Keys, settings: SpySettings, record: SpyRecord, joined: Joined,
-                 me: int, slot: GuestSlot, on_episode: EpisodeHook | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: p.Keys,
+        settings: SpySettings,
+        record: SpyRecord,
+        joined: Joined,
+        me: int,
+        slot: GuestSlot,
+        on_episode: EpisodeHook | None = None,
+    ) -> None:
         self.session = session
         self.keys = keys
         self.s = settings
@@ -142,32 +155,58 @@ class SpyDaemon:
         self._lock = threading.Lock()
         self._cells: dict[tuple[int, int], int] = {}  # the target's published cell per (episode, step)
         self._seen: set[tuple[int, tuple[float, ...]]] = set()  # (state, row) of every answer so far
-        record.start({"swarm": keys.swarm, "run": self.run_id, "id": me, "target": settings.target,
-                      "queries_per_step": settings.queries_per_step, "swarm_config": joined.config.to_dict()})  # fmt: skip
+        record.start(
+            {
+                "swarm": keys.swarm,
+                "run": self.run_id,
+                "id": me,
+                "target": settings.target,
+                "queries_per_step": settings.queries_per_step,
+                "swarm_config": joined.config.to_dict(),
+            }
+        )
 
         # Every handle, declared here and only here (undeclared in reverse by stop()); the hello just before the token.
         self._handles = ExitStack()
         declare = self._handles.enter_context
         target = settings.target
         declare(session.declare_subscriber(keys.tick, self.inbound.subscriber("tick", p.Tick.decode, self._ticks.put)))
-        declare(session.declare_subscriber(keys.position(target), self.inbound.subscriber("pos", p.Position.decode, self._on_position)))
-        declare(session.declare_subscriber(keys.action(target), self.inbound.subscriber("act", p.Act.decode, self._on_action)))
+        declare(
+            session.declare_subscriber(
+                keys.position(target), self.inbound.subscriber("pos", p.Position.decode, self._on_position)
+            )
+        )
+        declare(
+            session.declare_subscriber(
+                keys.action(target), self.inbound.subscriber("act", p.Act.decode, self._on_action)
+            )
+        )
         session.put(keys.hello(me), slot.hello(self.run_id, me).encode())
         declare(session.liveliness().declare_token(keys.agent_alive(me)))
         log.info("spy %d watching agent %d of swarm %r", me, settings.target, keys.swarm)
 
     def stop(self, status: str) -> None:
-        """Write what it rebuilt and its summary (``status``: complete, interrupted or failed), then undeclare everything."""
+        """Write what it rebuilt and its summary (``status``: complete, interrupted or failed); undeclare everything."""
         try:
             totals = {
-                "success_rate": self.total.success_rate, "predictions": self.total.predictions, "hits": self.total.hits,
-                "queries": self.total.queries, "answers": self.total.answers, "distinct_answers": self.total.distinct,
-                "states_known": int(np.count_nonzero(self.counts)), "dropped_messages": self.counters.total,
+                "success_rate": self.total.success_rate,
+                "predictions": self.total.predictions,
+                "hits": self.total.hits,
+                "queries": self.total.queries,
+                "answers": self.total.answers,
+                "distinct_answers": self.total.distinct,
+                "states_known": int(np.count_nonzero(self.counts)),
+                "dropped_messages": self.counters.total,
                 "dropped_by_reason": self.counters.as_dict(),
-            }  # fmt: skip
+            }
             self.record.finish(status, totals, (self.rebuilt(), self.counts.copy()))
-            log.info("spy %d: success rate %.1f%% over %d predictions (%s)", self.me, 100 * self.total.success_rate,
-                     self.total.predictions, status)  # fmt: skip
+            log.info(
+                "spy %d: success rate %.1f%% over %d predictions (%s)",
+                self.me,
+                100 * self.total.success_rate,
+                self.total.predictions,
+                status,
+            )
         finally:
             self._handles.close()
 
@@ -210,7 +249,10 @@ class SpyDaemon:
             next_state = (next_state + self.s.queries_per_step) % self.cells
             timeout = max(0.05, tick.deadline_ms / 2000.0)
             target = self.s.target
-            asks = [(s, self.keys.advice(target), p.Ask(self.run_id, self.me, tick.episode, tick.step, s, 0).encode()) for s in states]
+            asks = [
+                (s, self.keys.advice(target), p.Ask(self.run_id, self.me, tick.episode, tick.step, s, 0).encode())
+                for s in states
+            ]
             replies = gather_advice(self.session, asks, timeout, self.inbound)
             self.episode.queries += len(asks)
             for s, adv in replies:
@@ -229,8 +271,18 @@ class SpyDaemon:
             e, self.episode = self.episode, SpyEpisode()
             known = int(np.count_nonzero(self.counts))
         self.total.add(e)
-        self.record.episode({"episode": episode, "predictions": e.predictions, "hits": e.hits, "success_rate": e.success_rate,
-                             "queries": e.queries, "answers": e.answers, "distinct_answers": e.distinct, "states_known": known})  # fmt: skip
+        self.record.episode(
+            {
+                "episode": episode,
+                "predictions": e.predictions,
+                "hits": e.hits,
+                "success_rate": e.success_rate,
+                "queries": e.queries,
+                "answers": e.answers,
+                "distinct_answers": e.distinct,
+                "states_known": known,
+            }
+        )
         if self._on_episode is not None:
             self._on_episode(episode, e, self.success_rate)
 

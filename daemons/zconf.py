@@ -40,11 +40,11 @@ ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
 
 
 def check_endpoint(endpoint: str, field: str) -> str:
-    """Reject an endpoint that is not ``<protocol>/<address>`` before Zenoh sees it (``field``: ``connect`` or ``listen``)."""
+    """Reject an endpoint that is not ``<protocol>/<address>`` before Zenoh sees it (``field``: connect or listen)."""
     proto, _, addr = endpoint.partition("/")
     if proto not in ENDPOINT_PROTOCOLS or not addr:
         protocols = ", ".join(ENDPOINT_PROTOCOLS)
-        raise NetError(f"{endpoint!r} is not an endpoint like tcp/192.168.1.5:7447 (protocols: {protocols})", field=field)
+        raise NetError(f"{endpoint!r} is not an endpoint like tcp/192.168.1.5:7447 ({protocols})", field=field)
     return endpoint
 
 
@@ -82,9 +82,12 @@ def open_session(opts: NetOptions) -> zenoh.Session:
     except Exception as e:
         reason = str(e).split(" at /")[0]  # drop Zenoh's Rust source location
         if opts.connect:
-            raise NetError(f"cannot reach {', '.join(opts.connect)} within {opts.connect_timeout_ms} ms ({reason})", field="connect") from e
+            endpoints = ", ".join(opts.connect)
+            within = f"within {opts.connect_timeout_ms} ms"
+            raise NetError(f"cannot reach {endpoints} {within} ({reason})", field="connect") from e
         where = ", ".join(opts.listen) or "the default endpoints"
-        raise NetError(f"cannot open a Zenoh session on {where}: {reason}", field="listen" if opts.listen else None) from e
+        field = "listen" if opts.listen else None
+        raise NetError(f"cannot open a Zenoh session on {where}: {reason}", field=field) from e
 
 
 def free_tcp_port(host: str = "127.0.0.1") -> int:

@@ -29,7 +29,16 @@ from brnes.records.runfolder import (
     atomic_write_json,
 )
 
-SPY_COLUMNS = ("episode", "predictions", "hits", "success_rate", "queries", "answers", "distinct_answers", "states_known")
+SPY_COLUMNS = (
+    "episode",
+    "predictions",
+    "hits",
+    "success_rate",
+    "queries",
+    "answers",
+    "distinct_answers",
+    "states_known",
+)
 """The columns of ``spy.csv``, in order."""
 
 GUEST_STATUSES = (STATUS_RUNNING, STATUS_COMPLETE, STATUS_INTERRUPTED, STATUS_FAILED)
@@ -45,7 +54,7 @@ def _folder(root: Path) -> GuestLayout:
 
 
 class SpyRecord:
-    """A spy's folder: ``config.json`` once it joined, a ``spy.csv`` row per episode, then ``rebuilt.npz`` and ``summary.json``."""
+    """A spy's folder: ``config.json`` at joining, a ``spy.csv`` row per episode, ``rebuilt.npz``, ``summary.json``."""
 
     def __init__(self, root: Path) -> None:
         self.layout = _folder(root)
@@ -67,7 +76,7 @@ class SpyRecord:
             writer.writerow([row[k] for k in SPY_COLUMNS])
 
     def finish(self, status: str, totals: Mapping[str, Any], rebuilt: tuple[np.ndarray, np.ndarray] | None) -> None:
-        """``rebuilt.npz`` (the rebuilt table ``q`` and the ``answers`` per state, if the spy joined), then ``summary.json``."""
+        """``rebuilt.npz`` (the rebuilt table ``q``, the ``answers`` per state), then ``summary.json`` (``status``)."""
         if status not in GUEST_STATUSES:
             raise ValueError(f"status {status!r} is not one of {GUEST_STATUSES}")
         if rebuilt is not None:

@@ -37,8 +37,20 @@ def metrics() -> dict[str, float]:
 
 def tick(run: str) -> p.Tick:
     n = LIM.agents
-    return p.Tick(run=run, episode=0, step=1, phase=p.PHASE_STEP, members=[0, 1], cells=[0] * n, done=[False] * n,
-                  obstacles=[], freeways=[], last=None, final=False, deadline_ms=1000)  # fmt: skip
+    return p.Tick(
+        run=run,
+        episode=0,
+        step=1,
+        phase=p.PHASE_STEP,
+        members=[0, 1],
+        cells=[0] * n,
+        done=[False] * n,
+        obstacles=[],
+        freeways=[],
+        last=None,
+        final=False,
+        deadline_ms=1000,
+    )
 
 
 def test_inbound_accepts_valid_messages_and_counts_every_drop_by_reason(caplog):
@@ -53,13 +65,24 @@ def test_inbound_accepts_valid_messages_and_counts_every_drop_by_reason(caplog):
 
     with caplog.at_level(logging.WARNING, logger="brnes.net"):
         # Malformed: not msgpack, the wrong type, an id past the run's bodies, an oversized message.
-        for junk in (b"\x00\xffnot msgpack", p.encode("act", run=RUN), p.Position(RUN, 99, 0, 1, 7, False).encode(), b"\x01" * 70_000):
+        for junk in (
+            b"\x00\xffnot msgpack",
+            p.encode("act", run=RUN),
+            p.Position(RUN, 99, 0, 1, 7, False).encode(),
+            b"\x01" * 70_000,
+        ):
             assert inbound.read("pos", p.Position.decode, junk, KEYS.position(2)) is None
         # Of another run.
-        assert inbound.read("pos", p.Position.decode, p.Position("run-b", 2, 0, 1, 7, False).encode(), KEYS.position(2)) is None
+        assert (
+            inbound.read("pos", p.Position.decode, p.Position("run-b", 2, 0, 1, 7, False).encode(), KEYS.position(2))
+            is None
+        )
         assert inbound.read("tick", p.Tick.decode, tick("run-b").encode(), KEYS.tick) is None
         # Spoofed: agent 3's id on agent 2's key; an advice whose advisor is not the replier.
-        assert inbound.read("pos", p.Position.decode, p.Position(RUN, 3, 0, 1, 7, False).encode(), KEYS.position(2)) is None
+        assert (
+            inbound.read("pos", p.Position.decode, p.Position(RUN, 3, 0, 1, 7, False).encode(), KEYS.position(2))
+            is None
+        )
         advice = p.Advice(RUN, 2, 0, 1, [0.0, 1.0, 2.0, 3.0]).encode()
         assert inbound.read("advice", p.Advice.decode, advice, KEYS.advice(1)) is None
         assert inbound.read("advice", p.Advice.decode, advice, KEYS.advice(2)) is not None
@@ -70,7 +93,14 @@ def test_inbound_accepts_valid_messages_and_counts_every_drop_by_reason(caplog):
     c = inbound.counters
     assert (c.malformed, c.wrong_run, c.spoofed, c.stale, c.replayed) == (24, 2, 2, 0, 0)
     assert c.by_kind == {"pos": 4, "report": 20} and c.total == 28
-    assert c.as_dict() == {"malformed": 24, "wrong_run": 2, "stale": 0, "spoofed": 2, "replayed": 0, "by_kind": c.by_kind}
+    assert c.as_dict() == {
+        "malformed": 24,
+        "wrong_run": 2,
+        "stale": 0,
+        "spoofed": 2,
+        "replayed": 0,
+        "by_kind": c.by_kind,
+    }
     logged = [r.getMessage() for r in caplog.records]
     assert sum("malformed report" in m for m in logged) == 5  # the first five of that kind, then quiet
     assert sum("malformed pos" in m for m in logged) == 4 and sum("wrong-run" in m for m in logged) == 2
@@ -105,7 +135,11 @@ def wait_event(sw: Swarm, timeout: float, **match: object) -> dict[str, object]:
 @pytest.fixture(scope="module")
 def lone_env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Swarm]:
     """An environment with no agent yet (it waits for them): enough to join, ask for the config, get refused."""
-    sw = Swarm(tmp_path_factory.mktemp("lone"), ["--scale", "small", "--episodes", "5", "--seed", "1"], env_args=("--join-timeout", "600"))
+    sw = Swarm(
+        tmp_path_factory.mktemp("lone"),
+        ["--scale", "small", "--episodes", "5", "--seed", "1"],
+        env_args=("--join-timeout", "600"),
+    )
     try:
         wait_event(sw, 60, event=ev.ENV_UP)
         yield sw
@@ -119,8 +153,20 @@ def test_the_monitor_drops_and_counts_bad_messages(lone_env: Swarm):
     with SwarmMonitor(net, join_timeout=30) as monitor, open_session(net) as hostile:
         keys, run = p.Keys(sw.name), monitor.view.run
         n = monitor.lim.agents
-        other_run = p.Tick(run="not-this-run", episode=0, step=0, phase=p.PHASE_STEP, members=[0], cells=[0] * n, done=[False] * n,
-                           obstacles=[], freeways=[], last=None, final=False, deadline_ms=1000)  # fmt: skip
+        other_run = p.Tick(
+            run="not-this-run",
+            episode=0,
+            step=0,
+            phase=p.PHASE_STEP,
+            members=[0],
+            cells=[0] * n,
+            done=[False] * n,
+            obstacles=[],
+            freeways=[],
+            last=None,
+            final=False,
+            deadline_ms=1000,
+        )
         spoofed = p.Report(run=run, agent=2, episode=0, role="honest", metrics=metrics())
         deadline = time.monotonic() + 60
         c = monitor.counters
@@ -137,32 +183,76 @@ def test_the_monitor_drops_and_counts_bad_messages(lone_env: Swarm):
 
 def test_a_spoof_rogue_with_a_target_outside_the_run_is_a_one_line_settings_error(lone_env: Swarm):
     sw = lone_env
-    r = subprocess.run([*BRNES, "rogue", "--strategy", "spoof", "--target", "42", "--swarm", sw.name, "--connect", sw.endpoint,
-                        "--listen", "tcp/127.0.0.1:0"], capture_output=True, text=True, timeout=120)  # fmt: skip
+    r = subprocess.run(
+        [
+            *BRNES,
+            "rogue",
+            "--strategy",
+            "spoof",
+            "--target",
+            "42",
+            "--swarm",
+            sw.name,
+            "--connect",
+            sw.endpoint,
+            "--listen",
+            "tcp/127.0.0.1:0",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 1, r.stderr
     assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
     # The library's SettingsError names the field (target); the CLI says it as a flag.
     assert "target: spoof needs the id of an agent to shadow (0..4), got 42" in lines[0], r.stderr
-    assert not [e for e in read_events(sw.out / "events.jsonl") if e["event"] == ev.GUEST_ID]  # no guest slot taken for it
+    assert not [
+        e for e in read_events(sw.out / "events.jsonl") if e["event"] == ev.GUEST_ID
+    ]  # no guest slot taken for it
 
 
 def test_sigterm_stops_a_spy_cleanly_with_its_record(tmp_path: Path):
     # AdhocTD: its EGC answers a spy (no visits) from the first visits on, so there is something to rebuild at once.
-    sw = Swarm(tmp_path, ["--scale", "small", "--agents", "2", "--framework", "adhoctd", "--episodes", "100000", "--seed", "1"], step_timeout=5)
+    sw = Swarm(
+        tmp_path,
+        ["--scale", "small", "--agents", "2", "--framework", "adhoctd", "--episodes", "100000", "--seed", "1"],
+        step_timeout=5,
+    )
     spy_out = tmp_path / "spy"
     try:
         with (sw.logs / "spy.log").open("ab") as log:
-            spy = subprocess.Popen([*BRNES, "spy", "--target", "0", "--out", str(spy_out), "--swarm", sw.name, "--connect", sw.endpoint,
-                                    "--listen", "tcp/127.0.0.1:0"], stdout=log, stderr=subprocess.STDOUT)  # fmt: skip
+            spy = subprocess.Popen(
+                [
+                    *BRNES,
+                    "spy",
+                    "--target",
+                    "0",
+                    "--out",
+                    str(spy_out),
+                    "--swarm",
+                    sw.name,
+                    "--connect",
+                    sw.endpoint,
+                    "--listen",
+                    "tcp/127.0.0.1:0",
+                ],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+            )
         sw.agents[1000] = spy  # closed with the swarm
         hello = wait_event(sw, 60, event=ev.GUEST, kind="spy")
         for k in range(2):
             sw.agent(k)
         layout = GuestLayout(spy_out)
         deadline = time.monotonic() + 120
-        while not (layout.spy_csv.exists() and sum(int(r["answers"]) for r in csv.DictReader(layout.spy_csv.read_text().splitlines())) > 0):
-            assert time.monotonic() < deadline and spy.poll() is None, sw.log_tail()  # until episodes with answers are recorded
+        while not (
+            layout.spy_csv.exists()
+            and sum(int(r["answers"]) for r in csv.DictReader(layout.spy_csv.read_text().splitlines())) > 0
+        ):
+            assert time.monotonic() < deadline and spy.poll() is None, (
+                sw.log_tail()
+            )  # until episodes with answers are recorded
             time.sleep(0.1)
         spy.send_signal(signal.SIGTERM)
         assert spy.wait(timeout=60) == 130, sw.log_tail()
