@@ -35,8 +35,8 @@ def metrics() -> dict[str, float]:
     return {**{k: 0 for k in p.REPORT_FIELDS_INT}, **{k: 0.0 for k in p.REPORT_FIELDS_FLOAT}}
 
 
-def tick(run: str) -> p.Tick:
-    n = LIM.agents
+def tick(run: str, n: int = LIM.agents) -> p.Tick:
+    """A valid step tick of ``run`` for ``n`` bodies."""
     return p.Tick(
         run=run,
         episode=0,
@@ -132,6 +132,11 @@ def wait_event(sw: Swarm, timeout: float, **match: object) -> dict[str, object]:
         time.sleep(0.1)
 
 
+def guest_command(sw: Swarm, *args: str) -> list[str]:
+    """``brnes <args>`` joining ``sw`` from loopback."""
+    return [*BRNES, *args, "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0"]
+
+
 @pytest.fixture(scope="module")
 def lone_env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Swarm]:
     """An environment with no agent yet (it waits for them): enough to join, ask for the config, get refused."""
@@ -152,21 +157,7 @@ def test_the_monitor_drops_and_counts_bad_messages(lone_env: Swarm):
     net = NetOptions(swarm=sw.name, connect=(sw.endpoint,), listen=("tcp/127.0.0.1:0",))
     with SwarmMonitor(net, join_timeout=30) as monitor, open_session(net) as hostile:
         keys, run = p.Keys(sw.name), monitor.view.run
-        n = monitor.lim.agents
-        other_run = p.Tick(
-            run="not-this-run",
-            episode=0,
-            step=0,
-            phase=p.PHASE_STEP,
-            members=[0],
-            cells=[0] * n,
-            done=[False] * n,
-            obstacles=[],
-            freeways=[],
-            last=None,
-            final=False,
-            deadline_ms=1000,
-        )
+        other_run = tick("not-this-run", monitor.lim.agents)
         spoofed = p.Report(run=run, agent=2, episode=0, role="honest", metrics=metrics())
         deadline = time.monotonic() + 60
         c = monitor.counters
@@ -184,23 +175,7 @@ def test_the_monitor_drops_and_counts_bad_messages(lone_env: Swarm):
 def test_a_spoof_rogue_with_a_target_outside_the_run_is_a_one_line_settings_error(lone_env: Swarm):
     sw = lone_env
     r = subprocess.run(
-        [
-            *BRNES,
-            "rogue",
-            "--strategy",
-            "spoof",
-            "--target",
-            "42",
-            "--swarm",
-            sw.name,
-            "--connect",
-            sw.endpoint,
-            "--listen",
-            "tcp/127.0.0.1:0",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
+        guest_command(sw, "rogue", "--strategy", "spoof", "--target", "42"), capture_output=True, text=True, timeout=120
     )
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 1, r.stderr
@@ -223,22 +198,7 @@ def test_sigterm_stops_a_spy_cleanly_with_its_record(tmp_path: Path):
     try:
         with (sw.logs / "spy.log").open("ab") as log:
             spy = subprocess.Popen(
-                [
-                    *BRNES,
-                    "spy",
-                    "--target",
-                    "0",
-                    "--out",
-                    str(spy_out),
-                    "--swarm",
-                    sw.name,
-                    "--connect",
-                    sw.endpoint,
-                    "--listen",
-                    "tcp/127.0.0.1:0",
-                ],
-                stdout=log,
-                stderr=subprocess.STDOUT,
+                guest_command(sw, "spy", "--target", "0", "--out", str(spy_out)), stdout=log, stderr=subprocess.STDOUT
             )
         sw.agents[1000] = spy  # closed with the swarm
         hello = wait_event(sw, 60, event=ev.GUEST, kind="spy")
