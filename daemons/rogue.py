@@ -8,7 +8,7 @@ learns) but answers advice requests with false Q-values. Strategies:
   honest EGC;
 * ``liar``: the same values, but it claims a high visit count, so it passes every EGC and
   answers every request;
-* ``spoof``: a liar that also publishes false positions, always the ``--target``'s cell, so
+* ``spoof``: a liar that also publishes false positions, always the target's cell, so
   it sits in the target's neighbour zone wherever it really is;
 * ``mimic``: values on the lattice the paper's GRR outputs (so they look like LDP noise),
   chosen to push the advisee towards the action the rogue itself rates worst.
