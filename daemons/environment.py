@@ -372,7 +372,7 @@ class EnvironmentDaemon:
             r = reports.get(i)
             if r is None:
                 if i in playing:
-                    self._event(ev.NO_REPORT, episode=episode, agent=i)
+                    self._event("no-report", episode=episode, agent=i)
                 m.steps[i], m.reward[i] = steps[i], reward[i]
                 continue
             fig = r.metrics
@@ -386,8 +386,7 @@ class EnvironmentDaemon:
 
     def _done(self) -> list[bool]:
         """Done flags of every body: agents, then guest slots."""
-        done: list[bool] = self.world.state.done.tolist() + self.guests.done.tolist()
-        return done
+        return self.world.state.done.tolist() + self.guests.done.tolist()
 
     def _drop(self, agent: int, episode: int, step: int, why: str) -> None:
         n = self.cfg.grid.agents
