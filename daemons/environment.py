@@ -325,7 +325,7 @@ class EnvironmentDaemon:
         playing = set(members)
         st.done[[i for i in range(n) if i not in playing]] = True  # absent agents have no body this episode
         self.guests.reset([i - n for i in members if i >= n])
-        self._event(ev.EPISODE, episode=episode, members=members)
+        self._event("episode", episode=episode, members=members)
 
         # Start: every member answers "ready" once it can reach every other member.
         self._publish(self._tick(episode, 0, p.PHASE_START, members, None))
@@ -350,7 +350,7 @@ class EnvironmentDaemon:
                 actions[agent] = action
             for agent in acting - set(acts):
                 m.deadline_misses[agent] += 1
-                self._event(ev.MISSED, episode=episode, step=step, agent=agent)
+                self._event("missed", episode=episode, step=step, agent=agent)
             # Guests move first, on the same obstacles; the grid then moves the agents and re-places the obstacles.
             g_rewards, g_reached = self.guests.step(actions[n:])
             _, rewards, reached = world.step(actions[:n])
