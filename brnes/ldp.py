@@ -19,7 +19,7 @@ Every mechanism splits the row's budget evenly: each of the ``n`` values of a ro
 from __future__ import annotations
 
 import math
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 from numpy.random import Generator
@@ -27,7 +27,7 @@ from numpy.random import Generator
 from brnes._jit import kernel
 from brnes.errors import ConfigError
 
-# Codes of the mechanisms inside compiled kernels (SharingParams.ldp_kind).
+# Codes of the mechanisms inside compiled kernels (LdpParams.kind).
 KIND_NONE, KIND_PAPER_GRR, KIND_PIECEWISE, KIND_DUCHI, KIND_LAPLACE = range(5)
 KIND_OF_NAME = {"none": KIND_NONE, "paper-grr": KIND_PAPER_GRR, "piecewise": KIND_PIECEWISE, "duchi": KIND_DUCHI, "laplace": KIND_LAPLACE}
 
@@ -123,6 +123,21 @@ def _perturb_array(kind: int, x: np.ndarray, u: np.ndarray, eps: float, keep: fl
     for i in range(x.size):
         out[i] = perturb_value(kind, x[i], u[i], eps, keep, low, high)
     return out
+
+
+class LdpParams(NamedTuple):
+    """A mechanism as the compiled kernels see it (:func:`perturb_value`'s constants)."""
+
+    kind: int
+    """Its code (``KIND_*``)."""
+    value_eps: float
+    """Budget of one value, ``epsilon / n`` (``inf`` without LDP)."""
+    keep: float
+    """GRR's probability of keeping a value (1 without LDP, 0 for the sound mechanisms)."""
+    low: float
+    """Bottom of the documented value range ``phi_O + phi_W``."""
+    high: float
+    """Top of it, ``phi_G + phi_F``."""
 
 
 class Mechanism(Protocol):
@@ -291,6 +306,17 @@ class PaperGRR(ValueMechanism):
 
 
 SOUND_MECHANISMS: dict[str, type[ValueMechanism]] = {"duchi": Duchi, "piecewise": Piecewise, "laplace": Laplace}
+
+
+def ldp_params(mech: Mechanism, low: float, high: float) -> LdpParams:
+    """The kernels' view of ``mech`` over the value range ``[low, high]``."""
+    return LdpParams(
+        kind=mech.kind,
+        value_eps=float(getattr(mech, "value_epsilon", math.inf)),
+        keep=float(getattr(mech, "keep_probability", 1.0)),
+        low=float(low),
+        high=float(high),
+    )
 
 
 def mechanism_named(name: str, epsilon: float, *, n_values: int = 4, domain: int = 4, low: float = -2.0, high: float = 10.5) -> Mechanism:

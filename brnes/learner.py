@@ -17,44 +17,19 @@ for each request received, :meth:`merge` of the answers received, :meth:`act`, t
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.random import PCG64, Generator
 
 from brnes import qlearning
+from brnes.byzantine import BYZANTINE_STRATEGIES, HONEST, LIAR, MIMIC, PAPER, STRATEGY_CODES, strategy_codes
 from brnes.config import RunConfig
 from brnes.draws import ACTION_UNIFORM, EXPLORE_COIN, DrawLayout
-from brnes.seeding import UniformStream, agent_generators, guest_noise_generator
+from brnes.errors import SettingsError
+from brnes.metrics import AgentFigures
+from brnes.seeding import UniformStream, agent_generators, guest_noise_generator, rogue_generator
 from brnes.sharing import ANSWERED, REPEATED, SharingParams, aggregate, answer_request, in_zone, merge_advice, wants_advice
-from brnes.simulator import choose_byzantine
-
-
-@dataclass
-class LearnerMetrics:
-    """One agent's figures for the current episode (the columns of ``episodes.csv``)."""
-
-    steps: int = 0
-    reward: float = 0.0
-    dq_sum: float = 0.0
-    dq_changed: int = 0
-    advice_asked: int = 0
-    advice_given: int = 0
-    advice_received: int = 0
-    advice_adopted: int = 0
-
-    def as_dict(self) -> dict[str, Any]:
-        """Plain dict (for the wire and for checkpoints)."""
-        return {
-            "steps": self.steps,
-            "reward": self.reward,
-            "dq_sum": self.dq_sum,
-            "dq_changed": self.dq_changed,
-            "advice_asked": self.advice_asked,
-            "advice_given": self.advice_given,
-            "advice_received": self.advice_received,
-            "advice_adopted": self.advice_adopted,
-        }
 
 
 class PrivacyLedger:
@@ -103,21 +78,51 @@ class PrivacyLedger:
 
 
 class Learner:
-    """Agent ``agent`` of a run: Q-table, visit counts, budgets, its stream, its step."""
+    """Agent ``agent`` of a run: Q-table, visit counts, budgets, its stream, its step.
 
-    def __init__(self, config: RunConfig, agent: int, *, byzantine: bool | None = None, liar: bool | None = None, guest: bool = False) -> None:
+    ``strategy`` is how it advises: ``None`` as the run decides (the run's ``--attack`` if
+    the run chose this agent as Byzantine, else honest; a guest is honest), or, for a
+    guest only, one of :data:`brnes.byzantine.BYZANTINE_STRATEGIES` whatever the run's
+    ``--attack`` (role ``rogue-<strategy>``). A guest's ``mimic`` values come from a stream
+    of its own (:func:`brnes.seeding.rogue_generator`).
+
+    ``byzantine`` / ``liar`` are the former way of saying it (``daemons/rogue.py`` still
+    passes them): Byzantine and a liar is ``liar``, Byzantine only is ``paper``.
+    """
+
+    def __init__(
+        self,
+        config: RunConfig,
+        agent: int,
+        *,
+        guest: bool = False,
+        strategy: str | None = None,
+        byzantine: bool | None = None,
+        liar: bool | None = None,
+    ) -> None:
         g = config.grid
         if not guest and not 0 <= agent < g.agents:
-            raise ValueError(f"agent id {agent} is outside 0..{g.agents - 1}")
+            raise SettingsError(f"agent id {agent} is outside 0..{g.agents - 1}", field="agent")
         if guest and agent < g.agents:
-            raise ValueError(f"a guest's id must be >= {g.agents}, got {agent}")
+            raise SettingsError(f"a guest's id must be >= {g.agents}, got {agent}", field="agent")
+        if strategy is not None and not guest:
+            raise SettingsError("only a guest chooses its strategy; the run decides its agents'", field="strategy")
+        if strategy is not None and strategy not in BYZANTINE_STRATEGIES:
+            raise SettingsError(f"must be one of {', '.join(BYZANTINE_STRATEGIES)}, got {strategy!r}", field="strategy")
         self.config = config
         self.agent = agent
         self.guest = guest
-        byz = choose_byzantine(config)
-        self.byzantine = (bool(byz[agent]) if not guest else False) if byzantine is None else byzantine
-        self.liar = (self.byzantine and config.attack.strategy in ("liar", "spoof")) if liar is None else liar
-        self.role = ("byzantine-" + config.attack.strategy) if self.byzantine else "honest"
+        if strategy is not None:
+            code = STRATEGY_CODES[strategy]
+            self.role = f"rogue-{strategy}"
+        else:
+            code = HONEST if guest else int(strategy_codes(config)[agent])
+            self.role = "honest" if code == HONEST else "byzantine-" + config.attack.strategy
+        if byzantine is not None or liar is not None:  # the former keywords
+            code = (LIAR if liar else PAPER) if byzantine else HONEST
+        self.strategy_code = code
+        """How it advises (:data:`brnes.byzantine.STRATEGY_CODES`)."""
+        self.byzantine = code != HONEST
         self.params = SharingParams.of(config)
         self.layout = DrawLayout(agents=g.agents, n=qlearning.N_ACTIONS)
         init_rng, step_rng = agent_generators(config.seed, agent)
@@ -129,11 +134,15 @@ class Learner:
         self.ledger = PrivacyLedger(g.cells)
         self.stream = UniformStream(step_rng, self.layout.width)
         self._guest_noise = guest_noise_generator(config.seed, agent)
+        # A guest mimic's false values come from a stream of its own, one row per answer released;
+        # the next row is drawn as soon as one is used (as if drawn when needed).
+        self._lies: Generator | None = rogue_generator(config.seed, agent) if guest and code == MIMIC else None
+        self._lie_u = self._lies.random(qlearning.N_ACTIONS) if self._lies is not None else np.zeros(0)
         self.episode = -1
         self.step = -1
         self.cell = 0
         self.done = False
-        self.metrics = LearnerMetrics()
+        self.metrics = AgentFigures()
         self._explore = 0.0
         self._u = np.zeros(self.layout.width)
         self._round_row = np.zeros(qlearning.N_ACTIONS)
@@ -152,7 +161,7 @@ class Learner:
         self.step = -1
         self.done = False
         self._action = -1
-        self.metrics = LearnerMetrics()
+        self.metrics = AgentFigures()
         self._explore = qlearning.exploration(self.config.learning, episode)
 
     def settle(self) -> None:
@@ -181,14 +190,16 @@ class Learner:
             return False
         self.visits[self.cell] += 1
         self._before[:] = self.q[self.cell]
-        if self.params.shares and wants_advice(int(self.visits[self.cell]), float(self.ask_budget), self.params):
+        rules = self.params.rules
+        if rules.shares and wants_advice(int(self.visits[self.cell]), float(self.ask_budget), rules):
             self.ask_budget -= 1
             self._asking = True
         return self._asking
 
     def wants_to_ask(self, peer_cell: int) -> bool:
         """Whether a peer at ``peer_cell`` lies in this step's neighbour zone (everyone, for the baselines)."""
-        return not self.params.zone or bool(in_zone(self.cell, int(peer_cell), self.params.width, self.params.radius))
+        rules = self.params.rules
+        return not rules.zone or bool(in_zone(self.cell, int(peer_cell), rules.width, rules.radius))
 
     @property
     def request(self) -> tuple[int, int]:
@@ -212,11 +223,17 @@ class Learner:
             slot = self._u[lo : lo + self.layout.slot_width]
         else:  # an adversary that joined: noise from a stream of its own, so the agent's stream is untouched
             slot = self._guest_noise.random(self.layout.slot_width)
+        if self._lies is not None:
+            slot = self._lie_u  # a guest mimic: its (discarded) noise and its false values from its own stream
         spent, memo_version, memo_answer = self.ledger.entry(advisee, state)
-        status = answer_request(row, version, int(self.visits[state]), int(advisee_visits), float(self.give_budget),
-                                self.byzantine, self.liar, slot, self.params, spent, memo_version, memo_answer, out)  # fmt: skip
+        visits, budget = int(self.visits[state]), float(self.give_budget)
+        status = answer_request(
+            row, version, visits, int(advisee_visits), budget, self.strategy_code, slot, self.params, spent, memo_version, memo_answer, out
+        )
         if status != ANSWERED and status != REPEATED:
             return None
+        if self._lies is not None:
+            self._lie_u = self._lies.random(qlearning.N_ACTIONS)
         self._given_now += 1
         self.metrics.advice_given += 1
         return out
@@ -229,8 +246,8 @@ class Learner:
         # The simulator's order (by advisor id), so that the float sums agree bit for bit.
         rows = np.stack([answers[advisor] for advisor in sorted(answers)])
         merged = np.zeros(qlearning.N_ACTIONS)
-        aggregate(rows, len(answers), self.q[self.cell], self.params, merged)
-        merge_advice(self.q[self.cell], merged, self.params)
+        aggregate(rows, len(answers), self.q[self.cell], self.params.aggregation, merged)
+        merge_advice(self.q[self.cell], merged, self.params.rules)
         self.version[self.cell] += 1
         self.metrics.advice_received += len(answers)
         self.metrics.advice_adopted += 1
@@ -247,8 +264,8 @@ class Learner:
         if self._action < 0:
             return
         s = self.cell
-        qlearning.td_update(self.q, s, self._action, float(reward), int(next_cell), bool(reached),
-                            self.config.learning.alpha, self.config.learning.gamma)  # fmt: skip
+        lc = self.config.learning
+        qlearning.td_update(self.q, s, self._action, float(reward), int(next_cell), bool(reached), lc.alpha, lc.gamma)
         self.version[s] += 1
         # Add each |dQ| into the running total in action order, as the simulator's loop does,
         # so the float sums agree bit for bit.
@@ -285,7 +302,8 @@ class Learner:
     def restore(self, checkpoint: dict[str, Any]) -> None:
         """Resume from :meth:`checkpoint` (of this agent, this run): the next episode continues where it left off.
 
-        Raises ``ValueError`` naming what does not fit, never leaving a half-restored learner.
+        Raises ``ValueError`` naming what does not fit, never leaving a half-restored learner:
+        everything is checked and built first, and only then taken over.
         """
         if int(checkpoint["agent"]) != self.agent:
             raise ValueError(f"it is agent {checkpoint['agent']}'s, not agent {self.agent}'s")
@@ -297,13 +315,19 @@ class Learner:
                 raise ValueError("its Q-table holds a non-finite value")
         ledger = PrivacyLedger(self.q.shape[0])
         ledger.load(checkpoint["ledger"])
-        self.stream.restore(checkpoint["stream"])
-        self._guest_noise.bit_generator.state = checkpoint["guest_noise"]
-        self.q = np.array(checkpoint["q"], dtype=float)
-        self.visits = np.array(checkpoint["visits"], dtype=np.int64)
-        self.version = np.array(checkpoint["version"], dtype=np.int64)
-        self.ask_budget = int(checkpoint["ask_budget"])
-        self.give_budget = int(checkpoint["give_budget"])
-        self.ledger = ledger
-        self.episode = int(checkpoint["episode"])
+        # The streams are rebuilt on generators of their own, so a state that does not fit leaves this learner as it was.
+        stream = UniformStream(Generator(PCG64(0)), self.layout.width)
+        guest_noise = Generator(PCG64(0))
+        try:
+            stream.restore(checkpoint["stream"])
+            guest_noise.bit_generator.state = checkpoint["guest_noise"]
+        except (TypeError, ValueError, KeyError) as e:
+            raise ValueError(f"its random streams do not fit: {e}") from e
+        q = np.array(checkpoint["q"], dtype=float)
+        visits = np.array(checkpoint["visits"], dtype=np.int64)
+        version = np.array(checkpoint["version"], dtype=np.int64)
+        ask_budget, give_budget, episode = int(checkpoint["ask_budget"]), int(checkpoint["give_budget"]), int(checkpoint["episode"])
+        self.stream, self._guest_noise, self.ledger = stream, guest_noise, ledger
+        self.q, self.visits, self.version = q, visits, version
+        self.ask_budget, self.give_budget, self.episode = ask_budget, give_budget, episode
         self._given_now = 0

@@ -6,8 +6,9 @@ config (a swarm agent on another machine) derives exactly the streams the simula
 * ``(0, i)``: agent ``i``; its children are ``init`` (Q-table) and ``step`` (per-step draws);
 * ``(1,)``: the environment; children ``layout`` (episode starts) and ``obstacles``;
 * ``(2,)``: run-level draws (which agents are Byzantine);
-* ``(3,)``: bodies of adversaries that join a swarm; ``(0, i, 1)``: agent ``i``'s noise for
-  answering them.
+* ``(3,)``: bodies of adversaries that join a swarm (guests); ``(0, i, 1)``: agent ``i``'s
+  noise for answering them;
+* ``(4, i)``: the false values of guest ``i`` when its strategy is ``mimic``.
 
 Per-step consumers read fixed-size rows from a :class:`UniformStream`; because
 ``Generator.random`` fills doubles strictly in order, reading in chunks gives the same
@@ -25,6 +26,7 @@ AGENT_KEY = 0
 ENV_KEY = 1
 RUN_KEY = 2
 GUEST_KEY = 3
+ROGUE_KEY = 4
 
 
 def _generator(seq: SeedSequence) -> Generator:
@@ -61,6 +63,11 @@ def guest_noise_generator(seed: int, agent: int) -> Generator:
     return _generator(SeedSequence(seed, spawn_key=(AGENT_KEY, agent, 1)))
 
 
+def rogue_generator(seed: int, agent: int) -> Generator:
+    """Guest ``agent``'s generator for its false values (a ``mimic``), apart from its per-step stream."""
+    return _generator(SeedSequence(seed, spawn_key=(ROGUE_KEY, agent)))
+
+
 def draw_seed() -> int:
     """A fresh root seed from OS entropy, for runs started without ``--seed``."""
     return int(SeedSequence().generate_state(1, dtype=np.uint64)[0] >> np.uint64(1))
@@ -79,11 +86,6 @@ class UniformStream:
         self._chunk = max(1, chunk)
         self._buf = np.empty((0, width))
         self._next = 0
-
-    @property
-    def width(self) -> int:
-        """Length of one row."""
-        return self._width
 
     def block(self) -> tuple[np.ndarray, int]:
         """``(buffer, first unread row)``, refilled first if every row was read."""

@@ -13,11 +13,11 @@ from typing import NamedTuple
 import numpy as np
 
 from brnes._jit import kernel
-from brnes.byzantine import falsify_row, mimic_into
+from brnes.byzantine import answers_every_request, falsify_answer
 from brnes.config import RunConfig
-from brnes.ldp import KIND_NONE, Mechanism, mechanism_named, perturb_value
+from brnes.ldp import KIND_NONE, LdpParams, Mechanism, ldp_params, mechanism_named, perturb_value
 
-# Codes of the aggregators inside compiled kernels (SharingParams.aggregate).
+# Codes of the aggregators inside compiled kernels (AggregationParams.method).
 AGG_MEAN, AGG_MEDIAN, AGG_TRIMMED, AGG_CLIPPED = range(4)
 AGGREGATOR_CODES = {"mean": AGG_MEAN, "median": AGG_MEDIAN, "trimmed-mean": AGG_TRIMMED, "clipped-mean": AGG_CLIPPED}
 
@@ -47,35 +47,91 @@ FRAMEWORK_RULES: dict[str, FrameworkRules] = {
 }
 
 
-class SharingParams(NamedTuple):
-    """Everything the sharing kernels need, resolved from a :class:`RunConfig`."""
+class RuleParams(NamedTuple):
+    """The framework's rules: whether and whom agents ask, when (EHC, EGC), and how they merge advice."""
 
     shares: bool
+    """Whether agents ask for advice at all."""
     zone: bool
+    """Ask only agents inside the neighbour zone (else every other agent)."""
     radius: int
+    """Neighbour-zone radius (:func:`zone_radius`)."""
     width: int
-    tau: int
-    tau_max: int
-    kappa: float
-    ask_total: float
-    give_total: float
-    private: bool
-    ldp_kind: int
-    value_eps: float
-    keep: float
-    low: float
-    high: float
-    weighted: bool
-    weight: float
-    shift: float
-    aggregate: int
-    trim: float
-    clip_radius: float
-    ledger: bool
-    epsilon: float
-    cap: float
-    mimic: bool
+    """Grid width (cell ``(x, y)`` is state ``y * width + x``)."""
     trust_positions: bool
+    """Believe the positions peers claim (a spoofer is then asked from anywhere)."""
+    tau: int
+    """Fewest visits to a state before asking about it."""
+    tau_max: int
+    """Most visits to a state before no longer asking about it."""
+    kappa: float
+    """Ask while the EHC is below this."""
+    ask_total: float
+    """Advice-seeking budget at the start of the run."""
+    give_total: float
+    """Advice-giving budget at the start of the run."""
+    weighted: bool
+    """Merge ``w Q + (1 - w) advice`` (else replace the row by the advice)."""
+    weight: float
+    """That ``w``."""
+
+
+class AggregationParams(NamedTuple):
+    """How an advisee combines the answers of one step (:func:`aggregate`)."""
+
+    method: int
+    """Aggregator code (``AGG_*``)."""
+    trim: float
+    """Fraction dropped at each end by ``trimmed-mean``."""
+    clip_radius: float
+    """How far from the advisee's own value ``clipped-mean`` lets an answer pull."""
+
+
+class LedgerParams(NamedTuple):
+    """An advisor's privacy ledger (:func:`answer_request`)."""
+
+    on: bool
+    """Whether advisors keep one (only with LDP: without it there is nothing to account for)."""
+    epsilon: float
+    """Cost of one fresh answer."""
+    cap: float
+    """Most epsilon spent on one requester (``inf``: no cap)."""
+
+
+class SharingParams(NamedTuple):
+    """Everything the sharing kernels need, resolved from a :class:`RunConfig`, by concern."""
+
+    rules: RuleParams
+    """The framework's rules."""
+    privacy: LdpParams
+    """The advisors' LDP mechanism."""
+    aggregation: AggregationParams
+    """The advisees' aggregator."""
+    ledger: LedgerParams
+    """The advisors' privacy ledger."""
+    shift: float
+    """The authors' falsification shift ``phi_G / 2`` (:func:`brnes.byzantine.falsify_row`)."""
+
+    # Shortcuts for the daemons' zone checks (plain Python; the kernels read the sub-tuples).
+    @property
+    def zone(self) -> bool:
+        """``rules.zone``."""
+        return self.rules.zone
+
+    @property
+    def width(self) -> int:
+        """``rules.width``."""
+        return self.rules.width
+
+    @property
+    def radius(self) -> int:
+        """``rules.radius``."""
+        return self.rules.radius
+
+    @property
+    def trust_positions(self) -> bool:
+        """``rules.trust_positions``."""
+        return self.rules.trust_positions
 
     @classmethod
     def of(cls, cfg: RunConfig) -> SharingParams:
@@ -83,35 +139,30 @@ class SharingParams(NamedTuple):
         rules = FRAMEWORK_RULES[cfg.sharing.framework]
         g, s = cfg.grid, cfg.sharing
         mech = mechanism_of(cfg)
-        private = mech.kind != KIND_NONE
         return cls(
-            shares=rules.shares,
-            zone=rules.zone,
-            radius=zone_radius(g.height, g.width, g.agents),
-            width=g.width,
-            tau=s.tau,
-            tau_max=s.tau_max,
-            kappa=float(s.kappa),
-            ask_total=float(s.ask_budget),
-            give_total=float(s.give_budget),
-            private=private,
-            ldp_kind=mech.kind,
-            value_eps=float(getattr(mech, "value_epsilon", math.inf)),
-            keep=float(getattr(mech, "keep_probability", 1.0)),
-            low=float(g.penalty_obstacle + g.penalty_wall),
-            high=float(g.reward_goal + g.reward_freeway),
-            weighted=rules.weighted,
-            weight=float(s.weight),
-            shift=float(g.reward_goal / 2.0),
-            aggregate=AGGREGATOR_CODES[s.aggregate],
-            trim=float(s.trim),
-            clip_radius=float(s.clip_radius),
+            rules=RuleParams(
+                shares=rules.shares,
+                zone=rules.zone,
+                radius=zone_radius(g.height, g.width, g.agents),
+                width=g.width,
+                trust_positions=bool(s.trust_positions),
+                tau=s.tau,
+                tau_max=s.tau_max,
+                kappa=float(s.kappa),
+                ask_total=float(s.ask_budget),
+                give_total=float(s.give_budget),
+                weighted=rules.weighted,
+                weight=float(s.weight),
+            ),
+            privacy=ldp_params(mech, g.penalty_obstacle + g.penalty_wall, g.reward_goal + g.reward_freeway),
+            aggregation=AggregationParams(method=AGGREGATOR_CODES[s.aggregate], trim=float(s.trim), clip_radius=float(s.clip_radius)),
             # The ledger accounts for epsilon: without LDP there is nothing to account for.
-            ledger=bool(s.ledger and private),
-            epsilon=float(s.epsilon),
-            cap=math.inf if s.privacy_cap is None else float(s.privacy_cap),
-            mimic=cfg.attack.strategy == "mimic",
-            trust_positions=bool(s.trust_positions),
+            ledger=LedgerParams(
+                on=bool(s.ledger and mech.kind != KIND_NONE),
+                epsilon=float(s.epsilon),
+                cap=math.inf if s.privacy_cap is None else float(s.privacy_cap),
+            ),
+            shift=float(g.reward_goal / 2.0),
         )
 
 
@@ -139,10 +190,10 @@ def harvest_confidence(visits: int, budget: float, tau: int, tau_max: int, total
 
 
 @kernel
-def wants_advice(visits: int, budget: float, p: SharingParams) -> bool:
+def wants_advice(visits: int, budget: float, rules: RuleParams) -> bool:
     """An advisee asks iff ``0 < EHC < kappa``."""
-    c = harvest_confidence(visits, budget, p.tau, p.tau_max, p.ask_total)
-    return c > 0.0 and c < p.kappa
+    c = harvest_confidence(visits, budget, rules.tau, rules.tau_max, rules.ask_total)
+    return c > 0.0 and c < rules.kappa
 
 
 @kernel
@@ -165,37 +216,29 @@ def advise(
     advisor_visits: int,
     advisee_visits: int,
     budget: float,
-    byzantine: bool,
-    liar: bool,
+    strategy: int,
     slot: np.ndarray,
     p: SharingParams,
     out: np.ndarray,
 ) -> bool:
-    """An advisor's answer to one request (Algorithm 3, with the Byzantine variants), outside any ledger.
+    """An advisor's answer to one request (Algorithm 3, with the Byzantine strategies), outside any ledger.
 
     Returns whether it answers; if so ``out`` holds the answer: the row, LDP-perturbed
-    with ``slot[:n]``, then falsified with ``slot[n]`` by a Byzantine advisor. A liar
-    answers every request; everyone else only when the EGC is positive. It is
-    :func:`answer_request` with a ledger entry of its own that has released nothing.
+    with ``slot[:n]``, then falsified by a Byzantine ``strategy``
+    (:func:`brnes.byzantine.falsify_answer`). A liar or spoofer answers every request;
+    everyone else only when the EGC is positive. It is :func:`answer_request` with a
+    ledger entry of its own that has released nothing.
     """
-    status = answer_request(q_row, 0, advisor_visits, advisee_visits, budget, byzantine, liar, slot, p,
-                            np.zeros(1), np.full(1, -1, dtype=np.int64), np.zeros(q_row.size), out)  # fmt: skip
+    unused = np.zeros(1)
+    memo_version = np.full(1, -1, dtype=np.int64)
+    status = answer_request(q_row, 0, advisor_visits, advisee_visits, budget, strategy, slot, p, unused, memo_version, np.zeros(q_row.size), out)
     return status == ANSWERED
 
 
 @kernel
-def _noised(q_row: np.ndarray, slot: np.ndarray, p: SharingParams, out: np.ndarray) -> None:
+def _noised(q_row: np.ndarray, slot: np.ndarray, ldp: LdpParams, out: np.ndarray) -> None:
     for k in range(q_row.size):
-        out[k] = perturb_value(p.ldp_kind, q_row[k], slot[k], p.value_eps, p.keep, p.low, p.high) if p.private else q_row[k]
-
-
-@kernel
-def _falsify(q_row: np.ndarray, slot: np.ndarray, p: SharingParams, out: np.ndarray) -> None:
-    """A Byzantine advisor's false answer: the authors' (in place, from its noised row) or a mimic's (from its true row)."""
-    if p.mimic:
-        mimic_into(q_row, slot, p.low, p.high, out)
-    else:
-        falsify_row(out, slot[q_row.size], p.shift)
+        out[k] = perturb_value(ldp.kind, q_row[k], slot[k], ldp.value_eps, ldp.keep, ldp.low, ldp.high)
 
 
 @kernel
@@ -205,8 +248,7 @@ def answer_request(
     advisor_visits: int,
     advisee_visits: int,
     budget: float,
-    byzantine: bool,
-    liar: bool,
+    strategy: int,
     slot: np.ndarray,
     p: SharingParams,
     spent: np.ndarray,
@@ -224,24 +266,23 @@ def answer_request(
     Returns ``REFUSED`` (EGC), ``CAPPED`` (ledger), ``ANSWERED`` or ``REPEATED``.
     Without the ledger every answer is fresh and free.
     """
-    if not liar and giving_confidence(advisor_visits, advisee_visits, budget, p.give_total) <= 0.0:
+    if not answers_every_request(strategy) and giving_confidence(advisor_visits, advisee_visits, budget, p.rules.give_total) <= 0.0:
         return REFUSED
     status = ANSWERED
-    if p.ledger:
+    if p.ledger.on:
         if memo_version[0] == version:
             out[:] = memo_answer
             status = REPEATED
         else:
-            if spent[0] + p.epsilon > p.cap * (1.0 + 1e-12):
+            if spent[0] + p.ledger.epsilon > p.ledger.cap * (1.0 + 1e-12):
                 return CAPPED
-            _noised(q_row, slot, p, out)
+            _noised(q_row, slot, p.privacy, out)
             memo_answer[:] = out
             memo_version[0] = version
-            spent[0] += p.epsilon
+            spent[0] += p.ledger.epsilon
     else:
-        _noised(q_row, slot, p, out)
-    if byzantine:
-        _falsify(q_row, slot, p, out)
+        _noised(q_row, slot, p.privacy, out)
+    falsify_answer(strategy, q_row, slot, p.privacy, p.shift, out)
     return status
 
 
@@ -251,7 +292,7 @@ def _sorted_column(answers: np.ndarray, count: int, k: int) -> np.ndarray:
 
 
 @kernel
-def aggregate(answers: np.ndarray, count: int, own: np.ndarray, p: SharingParams, out: np.ndarray) -> None:
+def aggregate(answers: np.ndarray, count: int, own: np.ndarray, p: AggregationParams, out: np.ndarray) -> None:
     """Combine the first ``count`` rows of ``answers``, action by action, into ``out``.
 
     ``mean``: sum in arrival-independent order (the rows are sorted by advisor), over ``count``;
@@ -261,19 +302,19 @@ def aggregate(answers: np.ndarray, count: int, own: np.ndarray, p: SharingParams
     """
     n = own.size
     for k in range(n):
-        if p.aggregate == AGG_MEAN:
+        if p.method == AGG_MEAN:
             total = 0.0
             for c in range(count):
                 total += answers[c, k]
             out[k] = total / count
-        elif p.aggregate == AGG_CLIPPED:
+        elif p.method == AGG_CLIPPED:
             total = 0.0
             for c in range(count):
                 total += min(max(answers[c, k], own[k] - p.clip_radius), own[k] + p.clip_radius)
             out[k] = total / count
         else:
             col = _sorted_column(answers, count, k)
-            if p.aggregate == AGG_MEDIAN:
+            if p.method == AGG_MEDIAN:
                 drop = (count - 1) // 2
             else:
                 drop = min(math.ceil(p.trim * count - 1e-9), (count - 1) // 2)
@@ -284,7 +325,7 @@ def aggregate(answers: np.ndarray, count: int, own: np.ndarray, p: SharingParams
 
 
 @kernel
-def merge_advice(row: np.ndarray, advice: np.ndarray, p: SharingParams) -> None:
+def merge_advice(row: np.ndarray, advice: np.ndarray, p: RuleParams) -> None:
     """Merge the aggregated ``advice`` into ``row`` in place (Algorithm 1, lines 10-12).
 
     BRNES mixes, ``w * row + (1 - w) * advice``; the baselines replace the row by the advice.

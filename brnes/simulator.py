@@ -21,44 +21,30 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
-from brnes import qlearning, sharing
+from brnes import qlearning
 from brnes._jit import kernel
+from brnes.byzantine import SPOOF, choose_byzantine, roles_of, strategy_codes
 from brnes.config import RunConfig
 from brnes.draws import ACTION_UNIFORM, EXPLORE_COIN, HEADER, DrawLayout
-from brnes.grid import GridParams, GridWorld, grid_step, place_obstacles
-from brnes.ldp import Mechanism
-from brnes.metrics import EpisodeMetrics, RunTotals
-from brnes.seeding import StackedStreams, agent_generators, env_generators, run_generator
-from brnes.sharing import ANSWERED, REPEATED, SharingParams, aggregate, answer_request, merge_advice, wants_advice
+from brnes.grid import GridParams, GridWorld, WorldArrays, grid_step, place_obstacles
+from brnes.metrics import AGENT_FLOAT_FIELDS, AGENT_INT_FIELDS, EpisodeMetrics, RunTotals
+from brnes.seeding import StackedStreams, agent_generators, env_generators
+from brnes.sharing import ANSWERED, REPEATED, SharingParams, aggregate, answer_request, in_zone, merge_advice, wants_advice
 
-# Columns of the integer metric accumulator of the compiled loop.
-M_STEPS, M_DQ_CHANGED, M_ASKED, M_GIVEN, M_RECEIVED, M_ADOPTED = range(6)
-M_INT_COLUMNS = 6
-# Columns of the float accumulator.
-M_REWARD, M_DQ_SUM = range(2)
-
-
-def choose_byzantine(cfg: RunConfig) -> np.ndarray:
-    """Boolean mask of the Byzantine agents, drawn from the run-level stream."""
-    n = cfg.grid.agents
-    mask = np.zeros(n, dtype=np.bool_)
-    k = cfg.attack.count(n)
-    if k:
-        mask[run_generator(cfg.seed).choice(n, size=k, replace=False)] = True
-    return mask
+# Columns of the compiled loop's metric accumulators: the agent-measured fields of brnes.metrics.
+M_INT = {name: k for k, name in enumerate(AGENT_INT_FIELDS)}
+M_FLOAT = {name: k for k, name in enumerate(AGENT_FLOAT_FIELDS)}
+M_STEPS, M_DQ_CHANGED = M_INT["steps"], M_INT["dq_changed"]
+M_ASKED, M_GIVEN, M_RECEIVED, M_ADOPTED = M_INT["advice_asked"], M_INT["advice_given"], M_INT["advice_received"], M_INT["advice_adopted"]
+M_REWARD, M_DQ_SUM = M_FLOAT["reward"], M_FLOAT["dq_sum"]
 
 
-def roles_of(cfg: RunConfig, byz: np.ndarray) -> list[str]:
-    """Role label per agent: ``honest`` or ``byzantine-<strategy>``."""
-    return ["byzantine-" + cfg.attack.strategy if b else "honest" for b in byz]
-
-
-@dataclass
-class LearnerState:
-    """Everything the agents have learned, as arrays over agents (checkpointable)."""
+class AgentTables(NamedTuple):
+    """What every agent learns, arrays over agents (the compiled loop updates them in place)."""
 
     q: np.ndarray
     """Q-tables ``(N, S, 4)``."""
@@ -70,64 +56,123 @@ class LearnerState:
     """Advice-giving budget left ``(N,)``."""
     version: np.ndarray
     """How often each Q-row has changed ``(N, S)`` (the privacy ledger's row version)."""
+
+
+class LedgerArrays(NamedTuple):
+    """The advisors' privacy ledgers, arrays over (advisor, requester[, state]); size 1 without a ledger."""
+
     spent: np.ndarray
-    """Epsilon each advisor spent on each requester ``(N, N)`` (privacy ledger)."""
+    """Epsilon each advisor spent on each requester ``(N, N)``."""
     memo_version: np.ndarray
     """Row version of the last answer advisor j gave requester i about state s ``(N, N, S)``, -1 for none."""
     memo_answer: np.ndarray
-    """That answer ``(N, N, S, 4)`` (only allocated with the ledger)."""
+    """That answer ``(N, N, S, 4)``."""
 
 
-def ledger_arrays(agents: int, cells: int, ledger: bool) -> dict[str, np.ndarray]:
+class DrawBlocks(NamedTuple):
+    """The uniforms of the steps ahead: every agent's rows and the obstacles' rows."""
+
+    agent_u: np.ndarray
+    """``(N, rows, width)``: each agent's rows (:class:`brnes.draws.DrawLayout`)."""
+    agent_row: int
+    """First unread row of ``agent_u``."""
+    obstacle_u: np.ndarray
+    """``(rows, S)``: one row of keys per obstacle placement."""
+    obstacle_row: int
+    """First unread row of ``obstacle_u``."""
+    slot_width: int
+    """Uniforms per advisee slot of an agent's row."""
+
+
+class StepParams(NamedTuple):
+    """The Q-learning constants of the episode."""
+
+    explore: float
+    """Exploration rate of this episode."""
+    alpha: float
+    """Learning rate."""
+    gamma: float
+    """Discount."""
+
+
+class Accumulators(NamedTuple):
+    """The episode's metric accumulators, one row per agent (columns: :data:`M_INT` and :data:`M_FLOAT`)."""
+
+    ints: np.ndarray
+    """``(N, len(AGENT_INT_FIELDS))``."""
+    floats: np.ndarray
+    """``(N, len(AGENT_FLOAT_FIELDS))``."""
+
+
+@dataclass
+class LearnerState:
+    """Everything the agents have learned, as arrays over agents (checkpointable)."""
+
+    tables: AgentTables
+    """Q-tables, visits, budgets and row versions."""
+    ledger: LedgerArrays
+    """The privacy ledgers."""
+
+    @property
+    def q(self) -> np.ndarray:
+        """Q-tables ``(N, S, 4)``."""
+        return self.tables.q
+
+    @property
+    def visits(self) -> np.ndarray:
+        """Visit counts ``(N, S)``."""
+        return self.tables.visits
+
+    @property
+    def ask_budget(self) -> np.ndarray:
+        """Advice-seeking budget left ``(N,)``."""
+        return self.tables.ask_budget
+
+    @property
+    def give_budget(self) -> np.ndarray:
+        """Advice-giving budget left ``(N,)``."""
+        return self.tables.give_budget
+
+    @property
+    def spent(self) -> np.ndarray:
+        """Epsilon each advisor spent on each requester ``(N, N)`` (placeholder without a ledger)."""
+        return self.ledger.spent
+
+
+def ledger_arrays(agents: int, cells: int, ledger: bool) -> LedgerArrays:
     """The privacy ledger's arrays (placeholders of size 1 when the run has no ledger)."""
     n, s = (agents, cells) if ledger else (1, 1)
-    return {
-        "spent": np.zeros((n, n)),
-        "memo_version": np.full((n, n, s), -1, dtype=np.int64),
-        "memo_answer": np.zeros((n, n, s, qlearning.N_ACTIONS)),
-    }
+    return LedgerArrays(
+        spent=np.zeros((n, n)),
+        memo_version=np.full((n, n, s), -1, dtype=np.int64),
+        memo_answer=np.zeros((n, n, s, qlearning.N_ACTIONS)),
+    )
 
 
 @kernel
 def run_steps(
-    q: np.ndarray,
-    visits: np.ndarray,
-    ask_budget: np.ndarray,
-    give_budget: np.ndarray,
-    version: np.ndarray,
-    spent: np.ndarray,
-    memo_version: np.ndarray,
-    memo_answer: np.ndarray,
-    byz: np.ndarray,
-    liar: np.ndarray,
-    spoof: np.ndarray,
-    positions: np.ndarray,
-    done: np.ndarray,
-    next_cell: np.ndarray,
-    off_grid: np.ndarray,
-    obstacle_mask: np.ndarray,
-    freeway_cells: np.ndarray,
-    freeway_used: np.ndarray,
+    tables: AgentTables,
+    ledger: LedgerArrays,
+    strategy: np.ndarray,
+    world: WorldArrays,
     gp: GridParams,
-    n_obstacles: int,
-    agent_u: np.ndarray,
-    agent_row: int,
-    obstacle_u: np.ndarray,
-    obstacle_row: int,
-    max_steps: int,
-    explore: float,
-    alpha: float,
-    gamma: float,
+    draws: DrawBlocks,
+    learning: StepParams,
     sp: SharingParams,
-    slot_width: int,
-    m_int: np.ndarray,
-    m_float: np.ndarray,
+    acc: Accumulators,
+    max_steps: int,
 ) -> int:
     """Run up to ``max_steps`` steps of the current episode; return how many ran.
 
-    Stops early when every agent is done. Reads row ``agent_row + t`` of every agent's
-    block and row ``obstacle_row + t`` of the obstacle block at step ``t``.
+    ``strategy`` holds every agent's strategy code (:mod:`brnes.byzantine`). Stops early
+    when every agent is done. Reads row ``agent_row + t`` of every agent's block and row
+    ``obstacle_row + t`` of the obstacle block at step ``t``.
     """
+    q, visits, ask_budget, give_budget, version = tables
+    spent, memo_version, memo_answer = ledger
+    positions, done = world.positions, world.done
+    m_int, m_float = acc
+    rules, slot_width = sp.rules, draws.slot_width
     n, _, n_act = q.shape
     active = np.zeros(n, dtype=np.bool_)
     prev = np.zeros(n, dtype=np.int64)
@@ -147,7 +192,7 @@ def run_steps(
             any_active = any_active or active[i]
         if not any_active:
             return t
-        u = agent_u[:, agent_row + t, :]
+        u = draws.agent_u[:, draws.agent_row + t, :]
 
         # 1. observe
         for i in range(n):
@@ -157,7 +202,7 @@ def run_steps(
                 before[i, :] = q[i, s, :]
 
         # 2. advise: every answer from the round's starting tables, then merge, then settle
-        if sp.shares:
+        if rules.shares:
             counts[:] = 0
             given[:] = 0
             for i in range(n):
@@ -165,26 +210,38 @@ def run_steps(
                     continue
                 s = positions[i]
                 n_i = visits[i, s]
-                if not wants_advice(n_i, ask_budget[i], sp):
+                if not wants_advice(n_i, ask_budget[i], rules):
                     continue
                 ask_budget[i] -= 1
                 lo = HEADER + i * slot_width
                 for j in range(n):
                     if j == i:
                         continue
-                    if spoof[j]:
+                    if strategy[j] == SPOOF:
                         # A spoofer claims to stand next to whoever asks: believed only by agents that trust
                         # claims; agents that check them against the true state catch it and never ask it.
-                        if not sp.trust_positions:
+                        if not rules.trust_positions:
                             continue
-                    elif sp.zone and not sharing.in_zone(s, positions[j], sp.width, sp.radius):
+                    elif rules.zone and not in_zone(s, positions[j], rules.width, rules.radius):
                         continue
                     m_int[i, M_ASKED] += 1
                     slot = u[j, lo : lo + slot_width]
                     # Without the ledger its arrays are placeholders of size 1: index 0.
-                    lj, li, ls = (j, i, s) if sp.ledger else (0, 0, 0)
-                    status = answer_request(q[j, s], version[j, s], visits[j, s], n_i, give_budget[j], byz[j], liar[j], slot, sp,
-                                            spent[lj, li : li + 1], memo_version[lj, li, ls : ls + 1], memo_answer[lj, li, ls], answer)  # fmt: skip
+                    lj, li, ls = (j, i, s) if sp.ledger.on else (0, 0, 0)
+                    status = answer_request(
+                        q[j, s],
+                        version[j, s],
+                        visits[j, s],
+                        n_i,
+                        give_budget[j],
+                        strategy[j],
+                        slot,
+                        sp,
+                        spent[lj, li : li + 1],
+                        memo_version[lj, li, ls : ls + 1],
+                        memo_answer[lj, li, ls],
+                        answer,
+                    )
                     if status == ANSWERED or status == REPEATED:
                         given[j] += 1
                         answers[i, counts[i], :] = answer
@@ -192,8 +249,8 @@ def run_steps(
             for i in range(n):
                 if counts[i] > 0:
                     s = positions[i]
-                    aggregate(answers[i], counts[i], q[i, s], sp, merged)
-                    merge_advice(q[i, s], merged, sp)
+                    aggregate(answers[i], counts[i], q[i, s], sp.aggregation, merged)
+                    merge_advice(q[i, s], merged, rules)
                     version[i, s] += 1
                     m_int[i, M_RECEIVED] += counts[i]
                     m_int[i, M_ADOPTED] += 1
@@ -205,15 +262,15 @@ def run_steps(
             prev[i] = positions[i]
             actions[i] = -1
             if active[i]:
-                actions[i] = qlearning.choose_action(q[i, positions[i]], u[i, EXPLORE_COIN], u[i, ACTION_UNIFORM], explore)
-        grid_step(positions, actions, done, next_cell, off_grid, obstacle_mask, freeway_cells, freeway_used, gp, rewards, reached)
+                actions[i] = qlearning.choose_action(q[i, positions[i]], u[i, EXPLORE_COIN], u[i, ACTION_UNIFORM], learning.explore)
+        grid_step(world, actions, gp, rewards, reached)
 
         # 4. learn
         for i in range(n):
             if not active[i]:
                 continue
             s = prev[i]
-            qlearning.td_update(q[i], s, actions[i], rewards[i], positions[i], reached[i], alpha, gamma)
+            qlearning.td_update(q[i], s, actions[i], rewards[i], positions[i], reached[i], learning.alpha, learning.gamma)
             version[i, s] += 1
             for k in range(n_act):
                 d = abs(q[i, s, k] - before[i, k])
@@ -222,7 +279,7 @@ def run_steps(
                     m_int[i, M_DQ_CHANGED] += 1
             m_float[i, M_REWARD] += rewards[i]
             m_int[i, M_STEPS] += 1
-        place_obstacles(obstacle_u[obstacle_row + t], n_obstacles, gp.goal, freeway_cells, positions, obstacle_mask)
+        place_obstacles(draws.obstacle_u[draws.obstacle_row + t], gp.obstacles, gp.goal, world.freeway_cells, positions, world.obstacle_mask)
     return max_steps
 
 
@@ -232,12 +289,10 @@ class Simulator:
     def __init__(self, config: RunConfig, *, chunk: int = 256) -> None:
         self.config = config
         g, lc, sc = config.grid, config.learning, config.sharing
-        self.rules = sharing.FRAMEWORK_RULES[sc.framework]
-        self.mechanism: Mechanism = sharing.mechanism_of(config)
         self.params = SharingParams.of(config)
         self.byzantine = choose_byzantine(config)
-        self.liar = self.byzantine & (config.attack.strategy in ("liar", "spoof"))
-        self.spoof = self.byzantine & (config.attack.strategy == "spoof")
+        self.strategy = strategy_codes(config)
+        """Strategy code of every agent (:mod:`brnes.byzantine`)."""
         self.roles = roles_of(config, self.byzantine)
         self.layout = DrawLayout(agents=g.agents, n=qlearning.N_ACTIONS)
 
@@ -249,29 +304,32 @@ class Simulator:
             tables.append(qlearning.initial_q(lc, g.cells, init_rng))
             step_rngs.append(step_rng)
         self.state = LearnerState(
-            q=np.stack(tables),
-            visits=np.zeros((n, g.cells), dtype=np.int64),
-            ask_budget=np.full(n, sc.ask_budget, dtype=np.int64),
-            give_budget=np.full(n, sc.give_budget, dtype=np.int64),
-            version=np.zeros((n, g.cells), dtype=np.int64),
-            **ledger_arrays(n, g.cells, self.params.ledger),
+            tables=AgentTables(
+                q=np.stack(tables),
+                visits=np.zeros((n, g.cells), dtype=np.int64),
+                ask_budget=np.full(n, sc.ask_budget, dtype=np.int64),
+                give_budget=np.full(n, sc.give_budget, dtype=np.int64),
+                version=np.zeros((n, g.cells), dtype=np.int64),
+            ),
+            ledger=ledger_arrays(n, g.cells, self.params.ledger.on),
         )
         self._streams = StackedStreams(step_rngs, self.layout.width, chunk=chunk)
         self.env = GridWorld(g, *env_generators(config.seed))
         self.episode = 0
         self.totals = RunTotals()
         self._explore = 0.0
-        self._m_int = np.zeros((n, M_INT_COLUMNS), dtype=np.int64)
-        self._m_float = np.zeros((n, 2))
+        self._acc = self._zero_accumulators()
         self._t0 = 0.0
+
+    def _zero_accumulators(self) -> Accumulators:
+        n = self.config.grid.agents
+        return Accumulators(ints=np.zeros((n, len(M_INT)), dtype=np.int64), floats=np.zeros((n, len(M_FLOAT))))
 
     def begin_episode(self) -> None:
         """Reset the grid for the next episode and zero its metrics."""
-        n = self.config.grid.agents
         self.env.reset()
         self._explore = qlearning.exploration(self.config.learning, self.episode)
-        self._m_int = np.zeros((n, M_INT_COLUMNS), dtype=np.int64)
-        self._m_float = np.zeros((n, 2))
+        self._acc = self._zero_accumulators()
         self._t0 = time.perf_counter()
 
     @property
@@ -282,21 +340,15 @@ class Simulator:
     def advance(self, max_steps: int) -> int:
         """Run up to ``max_steps`` steps of the current episode; return how many ran."""
         cfg = self.config
-        env, st, gs = self.env, self.state, self.env.state
+        env, st = self.env, self.state
+        learning = StepParams(explore=self._explore, alpha=cfg.learning.alpha, gamma=cfg.learning.gamma)
         total = 0
         while total < max_steps and not env.episode_over:
             agent_u, agent_row = self._streams.block()
             obstacle_u, obstacle_row = env.obstacle_stream.block()
             room = min(agent_u.shape[1] - agent_row, obstacle_u.shape[0] - obstacle_row, cfg.grid.max_steps - env.steps, max_steps - total)
-            ran = run_steps(
-                st.q, st.visits, st.ask_budget, st.give_budget, st.version, st.spent, st.memo_version, st.memo_answer,
-                self.byzantine, self.liar, self.spoof,
-                gs.positions, gs.done, env.next_cell, env.off_grid, gs.obstacle_mask,
-                gs.freeway_cells, gs.freeway_used, env.params, cfg.grid.obstacles,
-                agent_u, agent_row, obstacle_u, obstacle_row, room,
-                self._explore, cfg.learning.alpha, cfg.learning.gamma, self.params, self.layout.slot_width,
-                self._m_int, self._m_float,
-            )  # fmt: skip
+            draws = DrawBlocks(agent_u=agent_u, agent_row=agent_row, obstacle_u=obstacle_u, obstacle_row=obstacle_row, slot_width=self.layout.slot_width)
+            ran = run_steps(st.tables, st.ledger, self.strategy, env.arrays(), env.params, draws, learning, self.params, self._acc, room)
             self._streams.advance(ran)
             env.obstacle_stream.advance(ran)
             env.steps += ran
@@ -308,15 +360,9 @@ class Simulator:
     def end_episode(self) -> EpisodeMetrics:
         """Close the current episode and return its metrics."""
         m = EpisodeMetrics.empty(self.episode, self.roles)
-        mi, mf = self._m_int, self._m_float
-        m.steps[:] = mi[:, M_STEPS]
-        m.dq_changed[:] = mi[:, M_DQ_CHANGED]
-        m.advice_asked[:] = mi[:, M_ASKED]
-        m.advice_given[:] = mi[:, M_GIVEN]
-        m.advice_received[:] = mi[:, M_RECEIVED]
-        m.advice_adopted[:] = mi[:, M_ADOPTED]
-        m.reward[:] = mf[:, M_REWARD]
-        m.dq_sum[:] = mf[:, M_DQ_SUM]
+        for names, acc in ((AGENT_INT_FIELDS, self._acc.ints), (AGENT_FLOAT_FIELDS, self._acc.floats)):
+            for k, name in enumerate(names):
+                m.values[name][:] = acc[:, k]
         m.episode_steps = self.env.steps
         m.wall_s = time.perf_counter() - self._t0
         self.episode += 1

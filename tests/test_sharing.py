@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from brnes.byzantine import falsify
+from brnes.byzantine import HONEST, LIAR, falsify_row
 from brnes.config import RunConfig, SharingConfig, scale_grid
 from brnes.qlearning import choose_action, td_update
 from brnes.sharing import (
@@ -28,15 +28,30 @@ def params(framework: str = "brnes", **sharing) -> SharingParams:
     return SharingParams.of(RunConfig(grid=scale_grid("medium"), sharing=SharingConfig(framework=framework, **sharing)))
 
 
+def falsify(row: np.ndarray, u: float, shift: float) -> np.ndarray:
+    """A falsified copy of ``row``."""
+    out = np.array(row, dtype=float, copy=True)
+    falsify_row(out, float(u), float(shift))
+    return out
+
+
+def test_sharing_params_are_grouped_by_concern():
+    p = params("brnes", ldp="laplace", ledger=True, aggregate="median")
+    assert p.rules.zone and p.rules.weighted and p.zone == p.rules.zone and p.width == p.rules.width == 10
+    assert p.privacy.kind != 0 and p.privacy.low == -2.0 and p.privacy.high == 10.5
+    assert p.ledger.on and p.aggregation.method == 1 and p.shift == 5.0
+    assert not params("adhoctd", ledger=True).ledger.on  # no LDP: nothing to account for
+
+
 def test_harvest_confidence_hand_values():
     p = params()
     assert harvest_confidence(99, 100_000, 100, 100_000, 100_000.0) == 0.0  # below tau
     assert harvest_confidence(100, 100_000, 100, 100_000, 100_000.0) == pytest.approx(0.1)
     assert harvest_confidence(400, 25_000, 100, 100_000, 100_000.0) == pytest.approx(0.05 * 0.5)
     assert harvest_confidence(100_001, 100_000, 100, 100_000, 100_000.0) == 0.0  # above tau'
-    assert not wants_advice(100, 100_000, p)  # EHC = kappa exactly: not below it
-    assert wants_advice(101, 100_000, p)
-    assert not wants_advice(5000, 0, p)  # no budget left
+    assert not wants_advice(100, 100_000, p.rules)  # EHC = kappa exactly: not below it
+    assert wants_advice(101, 100_000, p.rules)
+    assert not wants_advice(5000, 0, p.rules)  # no budget left
 
 
 def test_giving_confidence_hand_values():
@@ -62,28 +77,29 @@ def test_zone_is_a_square_box():
 
 def test_merge_weighted_and_replace():
     row = np.array([1.0, 2.0, 3.0, 4.0])
-    merge_advice(row, np.array([2.0, 0.0, 0.0, 4.0]), params("brnes"))
+    merge_advice(row, np.array([2.0, 0.0, 0.0, 4.0]), params("brnes").rules)
     assert row == pytest.approx([1.15, 1.7, 2.55, 4.0])
     row = np.array([1.0, 2.0, 3.0, 4.0])
-    merge_advice(row, np.array([2.0, 0.0, 0.0, 4.0]), params("adhoctd"))
+    merge_advice(row, np.array([2.0, 0.0, 0.0, 4.0]), params("adhoctd").rules)
     assert row == pytest.approx([2.0, 0.0, 0.0, 4.0])
 
 
 def test_advise_follows_the_egc_and_liars_answer_everything():
     p = params("adhoctd")
     row, out, slot = np.array([0.1, 0.2, 0.3, 0.4]), np.zeros(4), np.zeros(5)
-    assert advise(row, 10, 5, 100.0, False, False, slot, p, out)
+    assert advise(row, 10, 5, 100.0, HONEST, slot, p, out)
     assert np.array_equal(out, row)
-    assert not advise(row, 5, 5, 100.0, False, False, slot, p, out)
-    assert not advise(row, 10, 5, 0.0, False, False, slot, p, out)
-    assert advise(row, 0, 5, 0.0, True, True, slot, p, out)  # a liar, with nothing to back it
+    assert not advise(row, 5, 5, 100.0, HONEST, slot, p, out)
+    assert not advise(row, 10, 5, 0.0, HONEST, slot, p, out)
+    assert advise(row, 0, 5, 0.0, LIAR, slot, p, out)  # a liar, with nothing to back it
 
 
 def test_advise_applies_ldp_with_the_slot():
-    p = params("brnes")._replace(keep=0.3)
+    p = params("brnes")
+    p = p._replace(privacy=p.privacy._replace(keep=0.3))
     row, out = np.array([0.5, 0.5, 0.5, 0.5]), np.zeros(4)
     slot = np.array([0.0, 0.29, 0.31, 0.99, 0.0])
-    assert advise(row, 10, 5, 100.0, False, False, slot, p, out)
+    assert advise(row, 10, 5, 100.0, HONEST, slot, p, out)
     assert out[:2].tolist() == [0.5, 0.5]  # kept: u < keep
     assert out[2] != 0.5 and out[3] != 0.5
 
@@ -146,13 +162,13 @@ OWN = np.array([2.0, 0.5, 0.0, 0.0])
 )
 def test_aggregators_on_hand_computed_examples(name, count, expected):
     out = np.zeros(4)
-    aggregate(ANSWERS, count, OWN, params(aggregate=name, trim=0.2, clip_radius=1.0), out)
+    aggregate(ANSWERS, count, OWN, params(aggregate=name, trim=0.2, clip_radius=1.0).aggregation, out)
     assert out == pytest.approx(expected)
 
 
 def test_trimmed_mean_with_more_trim():
     out = np.zeros(4)
-    aggregate(ANSWERS, 5, OWN, params(aggregate="trimmed-mean", trim=0.4), out)  # ceil(2.0) = 2 each end: the median
+    aggregate(ANSWERS, 5, OWN, params(aggregate="trimmed-mean", trim=0.4).aggregation, out)  # ceil(2.0) = 2 each end: the median
     assert out == pytest.approx([3.0, 0.0, 2.0, 1.0])
 
 
@@ -161,14 +177,14 @@ def test_one_liar_moves_the_mean_but_not_the_median():
     liar = np.array([[-1000.0, 1000.0, 1000.0, 1000.0]])
     rows = np.vstack([honest, liar])
     mean, median = np.zeros(4), np.zeros(4)
-    aggregate(rows, 5, OWN, params(aggregate="mean"), mean)
-    aggregate(rows, 5, OWN, params(aggregate="median"), median)
+    aggregate(rows, 5, OWN, params(aggregate="mean").aggregation, mean)
+    aggregate(rows, 5, OWN, params(aggregate="median").aggregation, median)
     assert mean[0] < -190 and median.tolist() == [5.0, 1.0, 1.0, 1.0]
 
 
 def ledger_call(p, version, spent, memo_v, memo_a, slot):
     out = np.zeros(4)
-    status = answer_request(np.array([1.0, 2.0, 3.0, 4.0]), version, 10, 5, 100.0, False, False, slot, p, spent, memo_v, memo_a, out)
+    status = answer_request(np.array([1.0, 2.0, 3.0, 4.0]), version, 10, 5, 100.0, HONEST, slot, p, spent, memo_v, memo_a, out)
     return status, out
 
 
@@ -200,5 +216,5 @@ def test_without_the_ledger_every_answer_is_fresh():
 def test_the_ledger_still_follows_the_egc():
     p = params(ldp="laplace", ledger=True)
     out = np.zeros(4)
-    status = answer_request(np.ones(4), 0, 5, 5, 100.0, False, False, np.zeros(5), p, np.zeros(1), np.full(1, -1), np.zeros(4), out)
+    status = answer_request(np.ones(4), 0, 5, 5, 100.0, HONEST, np.zeros(5), p, np.zeros(1), np.full(1, -1), np.zeros(4), out)
     assert status == REFUSED
