@@ -134,7 +134,7 @@ def mimic_grr_into(row: np.ndarray, u: np.ndarray, low: float, high: float, out:
 
 
 mimic_into = mimic_grr_into
-"""The GRR mimic under its former name (``daemons/rogue.py`` imports it until the rogue is a Learner with a strategy)."""
+"""The GRR mimic under its former name: ``daemons/rogue.py`` imports it until the rogue is a strategy."""
 
 
 @kernel
@@ -195,7 +195,14 @@ def mimic_answer(row: np.ndarray, u: np.ndarray, ldp: LdpParams, out: np.ndarray
 
 
 @kernel
-def falsify_answer(strategy: int, q_row: np.ndarray, u: np.ndarray, ldp: LdpParams, shift: float, out: np.ndarray) -> None:
+def falsify_answer(
+    strategy: int,
+    q_row: np.ndarray,
+    u: np.ndarray,
+    ldp: LdpParams,
+    shift: float,
+    out: np.ndarray,
+) -> None:
     """Replace the answer ``out`` (the noised ``q_row``) by the false one of ``strategy``; honest leaves it.
 
     ``paper``, ``liar`` and ``spoof`` falsify ``out`` with ``u[n]``; ``mimic`` writes

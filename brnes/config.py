@@ -90,11 +90,9 @@ class GridConfig:
         _check_int(gx, "goal_x", 0, self.width - 1)
         _check_int(gy, "goal_y", 0, self.height - 1)
         objects = self.agents + self.obstacles + self.freeways + 1
-        _check(
-            objects < self.cells,
-            "obstacles",
-            f"agents + obstacles + freeways + goal = {objects} must be fewer than the {self.cells} cells of a {self.height}x{self.width} grid",
-        )
+        grid = f"{self.height}x{self.width} grid"
+        message = f"agents + obstacles + freeways + goal = {objects} must be fewer than the {self.cells} cells of a {grid}"
+        _check(objects < self.cells, "obstacles", message)
         for name in ("reward_goal", "reward_freeway", "penalty_obstacle", "penalty_wall"):
             _check_real(getattr(self, name), name, -1e6, 1e6)
         _check(self.reward_goal > self.reward_freeway, "reward_goal", "must exceed reward_freeway (paper section III)")
@@ -208,7 +206,8 @@ class SharingConfig:
         _check_real(self.epsilon, "epsilon", 0.0, math.inf, low_open=True)
         _check_int(self.grr_domain, "grr_domain", 1)
         _check(self.ldp in LDP_MECHANISMS, "ldp", f"must be one of {', '.join(LDP_MECHANISMS)}, got {self.ldp!r}")
-        _check(self.aggregate in AGGREGATORS, "aggregate", f"must be one of {', '.join(AGGREGATORS)}, got {self.aggregate!r}")
+        choices = ", ".join(AGGREGATORS)
+        _check(self.aggregate in AGGREGATORS, "aggregate", f"must be one of {choices}, got {self.aggregate!r}")
         _check_real(self.trim, "trim", 0.0, 0.5)
         _check_real(self.clip_radius, "clip_radius", 0.0, 1e6)
         _check(isinstance(self.ledger, bool), "ledger", "must be true or false")

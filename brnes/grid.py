@@ -62,7 +62,7 @@ class GridParams(NamedTuple):
 
 
 class WorldArrays(NamedTuple):
-    """The arrays :func:`grid_step` moves a set of bodies with (``GridWorld.arrays``)."""
+    """The arrays :func:`move_bodies` moves a set of bodies with (``GridWorld.arrays``)."""
 
     positions: np.ndarray
     """State index of every body."""
@@ -97,7 +97,13 @@ class GridState:
 
 
 @kernel
-def grid_step(world: WorldArrays, actions: np.ndarray, gp: GridParams, rewards: np.ndarray, reached: np.ndarray) -> None:
+def move_bodies(
+    world: WorldArrays,
+    actions: np.ndarray,
+    gp: GridParams,
+    rewards: np.ndarray,
+    reached: np.ndarray,
+) -> None:
     """Apply every body's action in place; write each body's reward and goal flag.
 
     Bodies move independently (they may share cells, obstacles stay put within a step),
@@ -132,7 +138,36 @@ def grid_step(world: WorldArrays, actions: np.ndarray, gp: GridParams, rewards: 
 
 
 @kernel
-def place_obstacles(keys: np.ndarray, count: int, goal: int, freeway_cells: np.ndarray, positions: np.ndarray, obstacle_mask: np.ndarray) -> None:
+def grid_step(
+    positions: np.ndarray,
+    actions: np.ndarray,
+    done: np.ndarray,
+    next_cell: np.ndarray,
+    off_grid: np.ndarray,
+    obstacle_mask: np.ndarray,
+    freeway_cells: np.ndarray,
+    freeway_used: np.ndarray,
+    gp: GridParams,
+    rewards: np.ndarray,
+    reached: np.ndarray,
+) -> None:
+    """:func:`move_bodies` with the arrays one by one.
+
+    For ``daemons/environment.py``'s ``GuestBodies``, until it uses :class:`GridWorld`'s guests.
+    """
+    world = WorldArrays(positions, done, next_cell, off_grid, obstacle_mask, freeway_cells, freeway_used)
+    move_bodies(world, actions, gp, rewards, reached)
+
+
+@kernel
+def place_obstacles(
+    keys: np.ndarray,
+    count: int,
+    goal: int,
+    freeway_cells: np.ndarray,
+    positions: np.ndarray,
+    obstacle_mask: np.ndarray,
+) -> None:
     """Re-place ``count`` obstacles on the allowed cells with the smallest ``keys``.
 
     One uniform key per cell gives a uniform random subset; ``keys`` is consumed (written).
@@ -175,7 +210,13 @@ class GridWorld:
     """
 
     def __init__(
-        self, config: GridConfig, layout_rng: Generator, obstacle_rng: Generator, *, guests: int = 0, guest_rng: Generator | None = None
+        self,
+        config: GridConfig,
+        layout_rng: Generator,
+        obstacle_rng: Generator,
+        *,
+        guests: int = 0,
+        guest_rng: Generator | None = None,
     ) -> None:
         if guests < 0:
             raise SettingsError(f"must be >= 0, got {guests}", field="guests")
@@ -227,11 +268,17 @@ class GridWorld:
         return self._done
 
     def arrays(self, guests: bool = False) -> WorldArrays:
-        """The agents' (else the guests') bodies and the grid, as :func:`grid_step` takes them."""
+        """The agents' (else the guests') bodies and the grid, as :func:`move_bodies` takes them."""
         part = slice(self.agents, None) if guests else slice(0, self.agents)
         st = self.state
         return WorldArrays(
-            self._positions[part], self._done[part], self.next_cell, self.off_grid, st.obstacle_mask, st.freeway_cells, self._freeway_used[part]
+            self._positions[part],
+            self._done[part],
+            self.next_cell,
+            self.off_grid,
+            st.obstacle_mask,
+            st.freeway_cells,
+            self._freeway_used[part],
         )
 
     def reset(self, *, guests: Iterable[int] = (), absent: Iterable[int] = ()) -> np.ndarray:
@@ -274,7 +321,14 @@ class GridWorld:
     def replace_obstacles(self) -> None:
         """Draw a new obstacle layout from the obstacle stream (avoiding goal, freeways and agents)."""
         st = self.state
-        place_obstacles(self.obstacle_stream.row(), self.config.obstacles, self.params.goal, st.freeway_cells, st.positions, st.obstacle_mask)
+        place_obstacles(
+            self.obstacle_stream.row(),
+            self.config.obstacles,
+            self.params.goal,
+            st.freeway_cells,
+            st.positions,
+            st.obstacle_mask,
+        )
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Apply every body's action at once (agents, then guests): ``(positions, rewards, reached)`` of every body.
@@ -288,8 +342,8 @@ class GridWorld:
             raise ValueError(f"need one action per body ({self._positions.size}), got shape {acts.shape}")
         n = self.agents
         if self.guests:
-            grid_step(self.arrays(guests=True), acts[n:], self.params, self.rewards[n:], self.reached[n:])
-        grid_step(self.arrays(), acts[:n], self.params, self.rewards[:n], self.reached[:n])
+            move_bodies(self.arrays(guests=True), acts[n:], self.params, self.rewards[n:], self.reached[n:])
+        move_bodies(self.arrays(), acts[:n], self.params, self.rewards[:n], self.reached[:n])
         self.steps += 1
         self.replace_obstacles()
         return self._positions, self.rewards, self.reached

@@ -29,7 +29,13 @@ from brnes.errors import ConfigError
 
 # Codes of the mechanisms inside compiled kernels (LdpParams.kind).
 KIND_NONE, KIND_PAPER_GRR, KIND_PIECEWISE, KIND_DUCHI, KIND_LAPLACE = range(5)
-KIND_OF_NAME = {"none": KIND_NONE, "paper-grr": KIND_PAPER_GRR, "piecewise": KIND_PIECEWISE, "duchi": KIND_DUCHI, "laplace": KIND_LAPLACE}
+KIND_OF_NAME = {
+    "none": KIND_NONE,
+    "paper-grr": KIND_PAPER_GRR,
+    "piecewise": KIND_PIECEWISE,
+    "duchi": KIND_DUCHI,
+    "laplace": KIND_LAPLACE,
+}
 
 
 @kernel
@@ -118,7 +124,15 @@ def perturb_value(kind: int, x: float, u: float, eps: float, keep: float, low: f
 
 
 @kernel
-def _perturb_array(kind: int, x: np.ndarray, u: np.ndarray, eps: float, keep: float, low: float, high: float) -> np.ndarray:
+def _perturb_array(
+    kind: int,
+    x: np.ndarray,
+    u: np.ndarray,
+    eps: float,
+    keep: float,
+    low: float,
+    high: float,
+) -> np.ndarray:
     out = np.empty(x.size)
     for i in range(x.size):
         out[i] = perturb_value(kind, x[i], u[i], eps, keep, low, high)
@@ -201,7 +215,8 @@ class ValueMechanism:
         u = np.asarray(uniforms, dtype=float)
         if u.shape != x.shape:
             raise ValueError(f"need one uniform per value: values {x.shape}, uniforms {u.shape}")
-        flat = _perturb_array(self.kind, x.ravel(), u.ravel(), self.value_epsilon, self.keep_probability, self.low, self.high)
+        eps, keep = self.value_epsilon, self.keep_probability
+        flat = _perturb_array(self.kind, x.ravel(), u.ravel(), eps, keep, self.low, self.high)
         return flat.reshape(x.shape)
 
     def randomise(self, values: np.ndarray, rng: Generator) -> np.ndarray:
@@ -249,7 +264,7 @@ class Piecewise(ValueMechanism):
 
 
 class Laplace(ValueMechanism):
-    """Clip to ``[low, high]``, add Laplace noise of scale ``(high - low) / eps`` (sensitivity ``high - low``); sound."""
+    """Clip to ``[low, high]``, add Laplace noise of scale ``(high - low) / eps`` (sensitivity ``high - low``)."""
 
     name = "laplace"
     kind = KIND_LAPLACE
@@ -286,7 +301,15 @@ class PaperGRR(ValueMechanism):
     kind = KIND_PAPER_GRR
     sound = False
 
-    def __init__(self, epsilon: float, *, n_values: int = 4, domain: int = 4, low: float = -2.0, high: float = 10.5) -> None:
+    def __init__(
+        self,
+        epsilon: float,
+        *,
+        n_values: int = 4,
+        domain: int = 4,
+        low: float = -2.0,
+        high: float = 10.5,
+    ) -> None:
         super().__init__(epsilon, n_values=n_values, low=low, high=high)
         if domain < 1:
             raise ConfigError("grr_domain", f"must be >= 1, got {domain}")
@@ -319,7 +342,15 @@ def ldp_params(mech: Mechanism, low: float, high: float) -> LdpParams:
     )
 
 
-def mechanism_named(name: str, epsilon: float, *, n_values: int = 4, domain: int = 4, low: float = -2.0, high: float = 10.5) -> Mechanism:
+def mechanism_named(
+    name: str,
+    epsilon: float,
+    *,
+    n_values: int = 4,
+    domain: int = 4,
+    low: float = -2.0,
+    high: float = 10.5,
+) -> Mechanism:
     """The mechanism called ``name`` (one of ``KIND_OF_NAME``)."""
     if name == "none":
         return NoPrivacy()

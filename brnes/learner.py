@@ -29,7 +29,16 @@ from brnes.draws import ACTION_UNIFORM, EXPLORE_COIN, DrawLayout
 from brnes.errors import SettingsError
 from brnes.metrics import AgentFigures
 from brnes.seeding import UniformStream, agent_generators, guest_noise_generator, rogue_generator
-from brnes.sharing import ANSWERED, REPEATED, SharingParams, aggregate, answer_request, in_zone, merge_advice, wants_advice
+from brnes.sharing import (
+    ANSWERED,
+    REPEATED,
+    SharingParams,
+    aggregate,
+    answer_request,
+    in_zone,
+    merge_advice,
+    wants_advice,
+)
 
 
 class PrivacyLedger:
@@ -60,7 +69,11 @@ class PrivacyLedger:
             "requesters": np.array(ids, dtype=np.int64),
             "spent": np.array([self._spent[k][0] for k in ids], dtype=float),
             "versions": np.array([self._versions[k] for k in ids], dtype=np.int64).reshape(len(ids), self.cells),
-            "answers": np.array([self._answers[k] for k in ids], dtype=float).reshape(len(ids), self.cells, qlearning.N_ACTIONS),
+            "answers": np.array([self._answers[k] for k in ids], dtype=float).reshape(
+                len(ids),
+                self.cells,
+                qlearning.N_ACTIONS,
+            ),
         }
 
     def load(self, state: dict[str, np.ndarray]) -> None:
@@ -228,7 +241,18 @@ class Learner:
         spent, memo_version, memo_answer = self.ledger.entry(advisee, state)
         visits, budget = int(self.visits[state]), float(self.give_budget)
         status = answer_request(
-            row, version, visits, int(advisee_visits), budget, self.strategy_code, slot, self.params, spent, memo_version, memo_answer, out
+            row,
+            version,
+            visits,
+            int(advisee_visits),
+            budget,
+            self.strategy_code,
+            slot,
+            self.params,
+            spent,
+            memo_version,
+            memo_answer,
+            out,
         )
         if status != ANSWERED and status != REPEATED:
             return None
@@ -256,7 +280,8 @@ class Learner:
         """Choose the epsilon-greedy action of the current step (``-1`` when done)."""
         if self.done:
             return -1
-        self._action = int(qlearning.choose_action(self.q[self.cell], self._u[EXPLORE_COIN], self._u[ACTION_UNIFORM], self._explore))
+        coin, uniform = self._u[EXPLORE_COIN], self._u[ACTION_UNIFORM]
+        self._action = int(qlearning.choose_action(self.q[self.cell], coin, uniform, self._explore))
         return self._action
 
     def learn(self, reward: float, next_cell: int, reached: bool) -> None:
@@ -315,7 +340,7 @@ class Learner:
                 raise ValueError("its Q-table holds a non-finite value")
         ledger = PrivacyLedger(self.q.shape[0])
         ledger.load(checkpoint["ledger"])
-        # The streams are rebuilt on generators of their own, so a state that does not fit leaves this learner as it was.
+        # The streams are rebuilt on generators of their own: a state that does not fit leaves this learner as it was.
         stream = UniformStream(Generator(PCG64(0)), self.layout.width)
         guest_noise = Generator(PCG64(0))
         try:
@@ -326,7 +351,11 @@ class Learner:
         q = np.array(checkpoint["q"], dtype=float)
         visits = np.array(checkpoint["visits"], dtype=np.int64)
         version = np.array(checkpoint["version"], dtype=np.int64)
-        ask_budget, give_budget, episode = int(checkpoint["ask_budget"]), int(checkpoint["give_budget"]), int(checkpoint["episode"])
+        ask_budget, give_budget, episode = (
+            int(checkpoint["ask_budget"]),
+            int(checkpoint["give_budget"]),
+            int(checkpoint["episode"]),
+        )
         self.stream, self._guest_noise, self.ledger = stream, guest_noise, ledger
         self.q, self.visits, self.version = q, visits, version
         self.ask_budget, self.give_budget, self.episode = ask_budget, give_budget, episode

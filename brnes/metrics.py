@@ -49,15 +49,27 @@ class MetricField(NamedTuple):
 
 
 PER_AGENT_FIELDS: tuple[MetricField, ...] = (
-    MetricField("steps", int, "steps to goal (SG): actions taken until the goal or the episode's end", AGENT, "steps", "SG"),
+    MetricField("steps", int, "steps to goal (SG): actions until the goal or the episode's end", AGENT, "steps", "SG"),
     MetricField("reward", float, "reward collected", AGENT, "reward", "reward"),
-    MetricField("dq_sum", float, "sum of |dQ| over the Q-entries that changed", AGENT, "dq_mean", mean_over="dq_changed"),
-    MetricField("dq_changed", int, "Q-entries that changed (one per changed action of a learning step)", AGENT, "dq_changed"),
+    MetricField("dq_sum", float, "sum of |dQ| over the Q-entries that changed", AGENT, "dq_mean", "", "dq_changed"),
+    MetricField("dq_changed", int, "Q-entries that changed (per learning step)", AGENT, "dq_changed"),
     MetricField("advice_asked", int, "requests sent (one per advisor asked)", AGENT, "advice_asked", "asked"),
     MetricField("advice_given", int, "answers given", AGENT, "advice_given", "given"),
     MetricField("advice_received", int, "answers received", AGENT, "advice_received", "received"),
-    MetricField("advice_adopted", int, "steps at which received advice was merged into the agent's Q-row", AGENT, "advice_adopted"),
-    MetricField("deadline_misses", int, "steps at which its action missed the environment's deadline", ENVIRONMENT, "deadline_misses"),
+    MetricField(
+        "advice_adopted",
+        int,
+        "steps at which received advice was merged into the agent's Q-row",
+        AGENT,
+        "advice_adopted",
+    ),
+    MetricField(
+        "deadline_misses",
+        int,
+        "steps at which its action missed the environment's deadline",
+        ENVIRONMENT,
+        "deadline_misses",
+    ),
 )
 """Every per-agent figure of an episode, in csv column order."""
 
@@ -70,7 +82,14 @@ AGENT_FLOAT_FIELDS = tuple(f.name for f in AGENT_FIELDS if f.kind is float)
 LIVE_FIELDS = tuple(f for f in AGENT_FIELDS if f.label)
 """The figures the live view shows per agent."""
 
-EPISODE_COLUMNS: tuple[str, ...] = ("episode", "agent", "role", *(f.column for f in PER_AGENT_FIELDS), "episode_steps", "wall_s")
+EPISODE_COLUMNS: tuple[str, ...] = (
+    "episode",
+    "agent",
+    "role",
+    *(f.column for f in PER_AGENT_FIELDS),
+    "episode_steps",
+    "wall_s",
+)
 """Columns of ``episodes.csv``: one row per episode and agent."""
 
 _FIELDS = {f.name: f for f in PER_AGENT_FIELDS}

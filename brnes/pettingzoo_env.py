@@ -23,6 +23,11 @@ Obs = dict[str, np.int64]
 Infos = dict[str, dict[str, Any]]
 
 
+def _root_of(seed: int) -> int:
+    """A root seed for the world's generators from a PettingZoo ``reset(seed=...)``."""
+    return int(SeedSequence(seed).generate_state(1, dtype=np.uint64)[0] >> np.uint64(1))
+
+
 class BrnesGridEnv(ParallelEnv[str, np.int64, int]):  # type: ignore[misc]
     """PettingZoo adapter of :class:`~brnes.grid.GridWorld`."""
 
@@ -48,7 +53,7 @@ class BrnesGridEnv(ParallelEnv[str, np.int64, int]):  # type: ignore[misc]
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Obs, Infos]:
         """Start an episode; a ``seed`` re-seeds the world's generators."""
         if seed is not None or self._world is None:
-            root = draw_seed() if seed is None else int(SeedSequence(seed).generate_state(1, dtype=np.uint64)[0] >> np.uint64(1))
+            root = draw_seed() if seed is None else _root_of(seed)
             self._world = GridWorld(self.config, *env_generators(root))
         positions = self._world.reset()
         self.agents = list(self.possible_agents)

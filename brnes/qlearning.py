@@ -35,7 +35,16 @@ def choose_action(row: np.ndarray, explore_coin: float, action_uniform: float, e
 
 
 @kernel
-def td_update(q: np.ndarray, s: int, a: int, reward: float, s2: int, terminal: bool, alpha: float, gamma: float) -> None:
+def td_update(
+    q: np.ndarray,
+    s: int,
+    a: int,
+    reward: float,
+    s2: int,
+    terminal: bool,
+    alpha: float,
+    gamma: float,
+) -> None:
     """``Q(s,a) += alpha (r + gamma max Q(s') - Q(s,a))``; the target is just ``r`` into the goal."""
     target = reward
     if not terminal:

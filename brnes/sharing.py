@@ -155,7 +155,11 @@ class SharingParams(NamedTuple):
                 weight=float(s.weight),
             ),
             privacy=ldp_params(mech, g.penalty_obstacle + g.penalty_wall, g.reward_goal + g.reward_freeway),
-            aggregation=AggregationParams(method=AGGREGATOR_CODES[s.aggregate], trim=float(s.trim), clip_radius=float(s.clip_radius)),
+            aggregation=AggregationParams(
+                method=AGGREGATOR_CODES[s.aggregate],
+                trim=float(s.trim),
+                clip_radius=float(s.clip_radius),
+            ),
             # The ledger accounts for epsilon: without LDP there is nothing to account for.
             ledger=LedgerParams(
                 on=bool(s.ledger and mech.kind != KIND_NONE),
@@ -172,7 +176,12 @@ def mechanism_of(cfg: RunConfig) -> Mechanism:
         return mechanism_named("none", 1.0)
     g, s = cfg.grid, cfg.sharing
     return mechanism_named(
-        s.ldp, s.epsilon, n_values=4, domain=s.grr_domain, low=g.penalty_obstacle + g.penalty_wall, high=g.reward_goal + g.reward_freeway
+        s.ldp,
+        s.epsilon,
+        n_values=4,
+        domain=s.grr_domain,
+        low=g.penalty_obstacle + g.penalty_wall,
+        high=g.reward_goal + g.reward_freeway,
     )
 
 
@@ -231,7 +240,20 @@ def advise(
     """
     unused = np.zeros(1)
     memo_version = np.full(1, -1, dtype=np.int64)
-    status = answer_request(q_row, 0, advisor_visits, advisee_visits, budget, strategy, slot, p, unused, memo_version, np.zeros(q_row.size), out)
+    status = answer_request(
+        q_row,
+        0,
+        advisor_visits,
+        advisee_visits,
+        budget,
+        strategy,
+        slot,
+        p,
+        unused,
+        memo_version,
+        np.zeros(q_row.size),
+        out,
+    )
     return status == ANSWERED
 
 
@@ -266,7 +288,8 @@ def answer_request(
     Returns ``REFUSED`` (EGC), ``CAPPED`` (ledger), ``ANSWERED`` or ``REPEATED``.
     Without the ledger every answer is fresh and free.
     """
-    if not answers_every_request(strategy) and giving_confidence(advisor_visits, advisee_visits, budget, p.rules.give_total) <= 0.0:
+    egc = giving_confidence(advisor_visits, advisee_visits, budget, p.rules.give_total)
+    if egc <= 0.0 and not answers_every_request(strategy):
         return REFUSED
     status = ANSWERED
     if p.ledger.on:

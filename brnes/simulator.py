@@ -30,16 +30,30 @@ from brnes._jit import kernel
 from brnes.byzantine import SPOOF, choose_byzantine, roles_of, strategy_codes
 from brnes.config import RunConfig
 from brnes.draws import ACTION_UNIFORM, EXPLORE_COIN, HEADER, DrawLayout
-from brnes.grid import GridParams, GridWorld, WorldArrays, grid_step, place_obstacles
+from brnes.grid import GridParams, GridWorld, WorldArrays, move_bodies, place_obstacles
 from brnes.metrics import AGENT_FLOAT_FIELDS, AGENT_INT_FIELDS, EpisodeMetrics, RunTotals
 from brnes.seeding import StackedStreams, agent_generators, env_generators
-from brnes.sharing import ANSWERED, REPEATED, SharingParams, aggregate, answer_request, in_zone, merge_advice, wants_advice
+from brnes.sharing import (
+    ANSWERED,
+    REPEATED,
+    SharingParams,
+    aggregate,
+    answer_request,
+    in_zone,
+    merge_advice,
+    wants_advice,
+)
 
 # Columns of the compiled loop's metric accumulators: the agent-measured fields of brnes.metrics.
 M_INT = {name: k for k, name in enumerate(AGENT_INT_FIELDS)}
 M_FLOAT = {name: k for k, name in enumerate(AGENT_FLOAT_FIELDS)}
 M_STEPS, M_DQ_CHANGED = M_INT["steps"], M_INT["dq_changed"]
-M_ASKED, M_GIVEN, M_RECEIVED, M_ADOPTED = M_INT["advice_asked"], M_INT["advice_given"], M_INT["advice_received"], M_INT["advice_adopted"]
+M_ASKED, M_GIVEN, M_RECEIVED, M_ADOPTED = (
+    M_INT["advice_asked"],
+    M_INT["advice_given"],
+    M_INT["advice_received"],
+    M_INT["advice_adopted"],
+)
 M_REWARD, M_DQ_SUM = M_FLOAT["reward"], M_FLOAT["dq_sum"]
 
 
@@ -173,6 +187,7 @@ def run_steps(
     positions, done = world.positions, world.done
     m_int, m_float = acc
     rules, slot_width = sp.rules, draws.slot_width
+    alpha, gamma = learning.alpha, learning.gamma
     n, _, n_act = q.shape
     active = np.zeros(n, dtype=np.bool_)
     prev = np.zeros(n, dtype=np.int64)
@@ -262,15 +277,16 @@ def run_steps(
             prev[i] = positions[i]
             actions[i] = -1
             if active[i]:
-                actions[i] = qlearning.choose_action(q[i, positions[i]], u[i, EXPLORE_COIN], u[i, ACTION_UNIFORM], learning.explore)
-        grid_step(world, actions, gp, rewards, reached)
+                coin, uniform = u[i, EXPLORE_COIN], u[i, ACTION_UNIFORM]
+                actions[i] = qlearning.choose_action(q[i, positions[i]], coin, uniform, learning.explore)
+        move_bodies(world, actions, gp, rewards, reached)
 
         # 4. learn
         for i in range(n):
             if not active[i]:
                 continue
             s = prev[i]
-            qlearning.td_update(q[i], s, actions[i], rewards[i], positions[i], reached[i], learning.alpha, learning.gamma)
+            qlearning.td_update(q[i], s, actions[i], rewards[i], positions[i], reached[i], alpha, gamma)
             version[i, s] += 1
             for k in range(n_act):
                 d = abs(q[i, s, k] - before[i, k])
@@ -279,7 +295,14 @@ def run_steps(
                     m_int[i, M_DQ_CHANGED] += 1
             m_float[i, M_REWARD] += rewards[i]
             m_int[i, M_STEPS] += 1
-        place_obstacles(draws.obstacle_u[draws.obstacle_row + t], gp.obstacles, gp.goal, world.freeway_cells, positions, world.obstacle_mask)
+        place_obstacles(
+            draws.obstacle_u[draws.obstacle_row + t],
+            gp.obstacles,
+            gp.goal,
+            world.freeway_cells,
+            positions,
+            world.obstacle_mask,
+        )
     return max_steps
 
 
@@ -346,9 +369,31 @@ class Simulator:
         while total < max_steps and not env.episode_over:
             agent_u, agent_row = self._streams.block()
             obstacle_u, obstacle_row = env.obstacle_stream.block()
-            room = min(agent_u.shape[1] - agent_row, obstacle_u.shape[0] - obstacle_row, cfg.grid.max_steps - env.steps, max_steps - total)
-            draws = DrawBlocks(agent_u=agent_u, agent_row=agent_row, obstacle_u=obstacle_u, obstacle_row=obstacle_row, slot_width=self.layout.slot_width)
-            ran = run_steps(st.tables, st.ledger, self.strategy, env.arrays(), env.params, draws, learning, self.params, self._acc, room)
+            room = min(
+                agent_u.shape[1] - agent_row,
+                obstacle_u.shape[0] - obstacle_row,
+                cfg.grid.max_steps - env.steps,
+                max_steps - total,
+            )
+            draws = DrawBlocks(
+                agent_u=agent_u,
+                agent_row=agent_row,
+                obstacle_u=obstacle_u,
+                obstacle_row=obstacle_row,
+                slot_width=self.layout.slot_width,
+            )
+            ran = run_steps(
+                st.tables,
+                st.ledger,
+                self.strategy,
+                env.arrays(),
+                env.params,
+                draws,
+                learning,
+                self.params,
+                self._acc,
+                room,
+            )
             self._streams.advance(ran)
             env.obstacle_stream.advance(ran)
             env.steps += ran

@@ -14,6 +14,7 @@ from rich.text import Text
 
 from brnes.cli import display
 from brnes.daemons.monitor import SwarmMonitor, SwarmView
+from brnes.metrics import LIVE_FIELDS
 
 AGENT_STYLE = "bold cyan"
 BYZANTINE_STYLE = "bold red"
@@ -58,18 +59,13 @@ def grid_text(view: SwarmView) -> Text:
 def agents_table(view: SwarmView) -> Table:
     """Per-agent figures of the last episode each agent reported."""
     table = Table(title="agents (last reported episode)", title_justify="left", expand=False)
-    for col in ("id", "role", "alive", "episode", "SG", "reward", "asked", "given", "received"):
+    for col in ("id", "role", "alive", "episode", *(f.label for f in LIVE_FIELDS)):
         table.add_column(col, justify="right" if col not in ("role",) else "left")
     for i in sorted(set(range(view.config.grid.agents)) | set(view.reports)):
         r = view.reports.get(i)
-        fig = r.metrics if r else {}
         role = r.role if r and i >= view.config.grid.agents else view.roles[i]
-        table.add_row(
-            str(i), role, "yes" if i in view.alive else "[red]no[/]", str(r.episode) if r else "-",
-            f"{int(fig['steps'])}" if r else "-", f"{fig['reward']:.2f}" if r else "-",
-            f"{int(fig['advice_asked'])}" if r else "-", f"{int(fig['advice_given'])}" if r else "-",
-            f"{int(fig['advice_received'])}" if r else "-",
-        )  # fmt: skip
+        figures = [f.format(r.metrics[f.name]) if r else "-" for f in LIVE_FIELDS]
+        table.add_row(str(i), role, "yes" if i in view.alive else "[red]no[/]", str(r.episode) if r else "-", *figures)
     return table
 
 

@@ -31,6 +31,7 @@ from brnes.daemons.join import Joined, fetch_config, guest_id
 from brnes.daemons.querying import gather_advice
 from brnes.daemons.zconf import NetError, NetOptions, open_session
 from brnes.learner import Learner
+from brnes.metrics import PeerTally
 from brnes.records.checkpoint import CheckpointError, checkpoint_path, load_checkpoint, save_checkpoint
 
 log = logging.getLogger("brnes.agent")
@@ -45,24 +46,6 @@ class AgentSettings:
     checkpoint_dir: Path | None = None
     join_timeout: float = 30.0
     idle_timeout: float = 120.0
-
-
-@dataclass
-class PeerTally:
-    """What this agent saw of one peer over the run (reported to the environment, kept in ``summary.json``)."""
-
-    asking_steps: int = 0
-    """Steps at which this agent asked for advice while the peer was playing."""
-    seen_in_zone: int = 0
-    """... at which it counted the peer inside its zone (and so asked it)."""
-    truly_in_zone: int = 0
-    """... at which the peer's true cell (the environment's tick) lay inside the zone."""
-    lies: int = 0
-    """Positions the peer published that contradict the environment's tick for that step."""
-
-    def as_list(self) -> list[int]:
-        """Wire form."""
-        return [self.asking_steps, self.seen_in_zone, self.truly_in_zone, self.lies]
 
 
 class AgentDaemon:

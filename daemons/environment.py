@@ -29,16 +29,16 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from brnes.byzantine import choose_byzantine, roles_of
 from brnes.config import RunConfig
 from brnes.daemons import protocol as p
 from brnes.daemons.counters import Counters
 from brnes.daemons.zconf import NetError, NetOptions, open_session
 from brnes.grid import NO_ACTION, GridWorld, grid_step
-from brnes.metrics import EpisodeMetrics, RunTotals
+from brnes.metrics import AGENT_FIELDS, PEER_TALLY_FIELDS, EpisodeMetrics, RunTotals
 from brnes.records.checkpoint import load_env_state, save_env_state
 from brnes.records.runfolder import STATUS_COMPLETE, STATUS_FAILED, STATUS_INTERRUPTED, RunFolder, RunFolderError
 from brnes.seeding import env_generators, guest_generator
-from brnes.simulator import choose_byzantine, roles_of
 
 log = logging.getLogger("brnes.env")
 
@@ -343,10 +343,8 @@ class EnvironmentDaemon:
                     self._event("no-report", episode=episode, agent=i)
                 m.steps[i], m.reward[i] = steps[i], reward[i]
                 continue
-            fig = r.metrics
-            m.steps[i], m.reward[i], m.dq_sum[i], m.dq_changed[i] = int(fig["steps"]), fig["reward"], fig["dq_sum"], int(fig["dq_changed"])
-            m.advice_asked[i], m.advice_given[i] = int(fig["advice_asked"]), int(fig["advice_given"])
-            m.advice_received[i], m.advice_adopted[i] = int(fig["advice_received"]), int(fig["advice_adopted"])
+            for f in AGENT_FIELDS:  # what the agent measured, as it reported it
+                m.values[f.name][i] = r.metrics[f.name]
         m.members = sorted(started)
         m.episode_steps = world.steps
         m.wall_s = time.perf_counter() - t0
@@ -437,9 +435,6 @@ class EnvironmentDaemon:
         )  # fmt: skip
         if self._events_file is not None:
             self._events_file.close()
-
-
-PEER_TALLY_FIELDS = ("asking_steps", "seen_in_zone", "truly_in_zone", "lies")
 
 
 class GuestBodies:

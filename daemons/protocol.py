@@ -16,6 +16,8 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from brnes.metrics import AGENT_FLOAT_FIELDS, AGENT_INT_FIELDS, PEER_TALLY_FIELDS
+
 PROTOCOL_VERSION = 1
 MAX_MESSAGE_BYTES = 64 * 1024
 """Largest message accepted, except reports that carry final tables."""
@@ -373,8 +375,8 @@ class Act:
                    _int(m, "step", -1, lim.max_steps), _int(m, "action", -1, 3))  # fmt: skip
 
 
-REPORT_FIELDS_INT = ("steps", "dq_changed", "advice_asked", "advice_given", "advice_received", "advice_adopted")
-REPORT_FIELDS_FLOAT = ("reward", "dq_sum")
+REPORT_FIELDS_INT = AGENT_INT_FIELDS  # the schema's (brnes.metrics)
+REPORT_FIELDS_FLOAT = AGENT_FLOAT_FIELDS
 
 
 @dataclass(frozen=True)
@@ -447,7 +449,7 @@ def _peer_tallies(raw: Any, lim: Limits) -> dict[int, list[int]] | None:
     for key, value in raw.items():
         if not isinstance(key, str) or not key.isdigit() or int(key) > lim.max_id:
             raise ProtocolError(f"report: peers key {key!r} is not an agent id")
-        out[int(key)] = _int_list({"t": "report.peers", key: value}, key, 4, 0, 2**62)
+        out[int(key)] = _int_list({"t": "report.peers", key: value}, key, len(PEER_TALLY_FIELDS), 0, 2**62)
     return out
 
 

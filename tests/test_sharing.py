@@ -168,7 +168,8 @@ def test_aggregators_on_hand_computed_examples(name, count, expected):
 
 def test_trimmed_mean_with_more_trim():
     out = np.zeros(4)
-    aggregate(ANSWERS, 5, OWN, params(aggregate="trimmed-mean", trim=0.4).aggregation, out)  # ceil(2.0) = 2 each end: the median
+    # ceil(2.0) = 2 each end: the median
+    aggregate(ANSWERS, 5, OWN, params(aggregate="trimmed-mean", trim=0.4).aggregation, out)
     assert out == pytest.approx([3.0, 0.0, 2.0, 1.0])
 
 
@@ -184,7 +185,8 @@ def test_one_liar_moves_the_mean_but_not_the_median():
 
 def ledger_call(p, version, spent, memo_v, memo_a, slot):
     out = np.zeros(4)
-    status = answer_request(np.array([1.0, 2.0, 3.0, 4.0]), version, 10, 5, 100.0, HONEST, slot, p, spent, memo_v, memo_a, out)
+    row = np.array([1.0, 2.0, 3.0, 4.0])
+    status = answer_request(row, version, 10, 5, 100.0, HONEST, slot, p, spent, memo_v, memo_a, out)
     return status, out
 
 
@@ -216,5 +218,6 @@ def test_without_the_ledger_every_answer_is_fresh():
 def test_the_ledger_still_follows_the_egc():
     p = params(ldp="laplace", ledger=True)
     out = np.zeros(4)
-    status = answer_request(np.ones(4), 0, 5, 5, 100.0, HONEST, np.zeros(5), p, np.zeros(1), np.full(1, -1), np.zeros(4), out)
+    memo_v = np.full(1, -1)
+    status = answer_request(np.ones(4), 0, 5, 5, 100.0, HONEST, np.zeros(5), p, np.zeros(1), memo_v, np.zeros(4), out)
     assert status == REFUSED
