@@ -91,7 +91,8 @@ class GridConfig:
         _check_int(gy, "goal_y", 0, self.height - 1)
         objects = self.agents + self.obstacles + self.freeways + 1
         grid = f"{self.height}x{self.width} grid"
-        message = f"agents + obstacles + freeways + goal = {objects} must be fewer than the {self.cells} cells of a {grid}"
+        total = f"agents + obstacles + freeways + goal = {objects}"
+        message = f"{total} must be fewer than the {self.cells} cells of a {grid}"
         _check(objects < self.cells, "obstacles", message)
         for name in ("reward_goal", "reward_freeway", "penalty_obstacle", "penalty_wall"):
             _check_real(getattr(self, name), name, -1e6, 1e6)

@@ -112,7 +112,7 @@ class SharingParams(NamedTuple):
     shift: float
     """The authors' falsification shift ``phi_G / 2`` (:func:`brnes.byzantine.falsify_row`)."""
 
-    # Shortcuts for the daemons' zone checks (plain Python; the kernels read the sub-tuples).
+    # Shortcuts for the daemons (plain Python; the kernels read the sub-tuples).
     @property
     def zone(self) -> bool:
         """``rules.zone``."""
@@ -132,6 +132,16 @@ class SharingParams(NamedTuple):
     def trust_positions(self) -> bool:
         """``rules.trust_positions``."""
         return self.rules.trust_positions
+
+    @property
+    def low(self) -> float:
+        """``privacy.low``."""
+        return self.privacy.low
+
+    @property
+    def high(self) -> float:
+        """``privacy.high``."""
+        return self.privacy.high
 
     @classmethod
     def of(cls, cfg: RunConfig) -> SharingParams:

@@ -4,10 +4,13 @@ import numpy as np
 import pytest
 from conftest import run_config
 
+from brnes.byzantine import falsify_row, mimic_answer
 from brnes.config import RunConfig, SharingConfig
+from brnes.errors import SettingsError
 from brnes.grid import GridWorld
 from brnes.learner import Learner
-from brnes.seeding import env_generators
+from brnes.seeding import UniformStream, agent_generators, env_generators
+from brnes.sharing import SharingParams, mechanism_of
 from brnes.simulator import Simulator
 
 
@@ -103,3 +106,79 @@ def test_a_checkpoint_of_another_agent_or_shape_is_refused():
     c["q"] = c["q"][:10]
     with pytest.raises(ValueError, match="shape"):
         Learner(cfg, 1).restore(c)
+
+
+def test_a_failed_restore_leaves_the_learner_as_it_was():
+    cfg = run_config("small", episodes=5)
+    learner = Learner(cfg, 1)
+    learner.begin_episode(0)
+    learner.observe(0, 3, False)
+    c = learner.checkpoint()
+    before = (learner.stream.state()["bit_generator"], learner.q.copy(), learner.ledger.state()["requesters"].copy())
+    c["stream"] = {"bit_generator": {"bit_generator": "MT19937", "state": {}}, "pending": c["stream"]["pending"]}
+    with pytest.raises(ValueError, match="random streams"):
+        learner.restore(c)
+    assert learner.stream.state()["bit_generator"] == before[0] and np.array_equal(learner.q, before[1])
+    assert np.array_equal(learner.ledger.state()["requesters"], before[2])
+
+
+def guest_answers(learner: Learner, steps: int = 30) -> list[list[float] | None]:
+    """What ``learner`` (a guest) answers to the agents' requests over ``steps`` steps at fixed cells, as lists."""
+    out: list[list[float] | None] = []
+    learner.begin_episode(0)
+    for step in range(steps):
+        learner.observe(step, step % 25, False)
+        for advisee in range(learner.config.grid.agents):
+            row = learner.answer(advisee, (step + advisee) % 25, 0)
+            out.append(None if row is None else row.tolist())
+    return out
+
+
+@pytest.mark.parametrize("attack", ["paper", "mimic"])
+def test_a_liar_guest_answers_liar_values_whatever_the_runs_attack(attack):
+    """A guest with strategy liar sends the authors' falsification of its noised row, even in a ``--attack mimic`` run."""
+    cfg = run_config("small", "brnes", 0.4, attack, episodes=5, seed=3)
+    params = SharingParams.of(cfg)
+    guest = Learner(cfg, cfg.grid.agents, guest=True, strategy="liar")
+    assert guest.role == "rogue-liar" and guest.byzantine
+    guest.begin_episode(0)
+    guest.observe(0, 7, False)
+    _, step_rng = agent_generators(cfg.seed, cfg.grid.agents)
+    u = UniformStream(step_rng, guest.layout.width).row()
+    mech = mechanism_of(cfg)
+    for advisee in range(cfg.grid.agents):
+        slot = u[guest.layout.slot_start(advisee) : guest.layout.slot_start(advisee) + guest.layout.slot_width]
+        state = 7 if advisee == 0 else advisee
+        expected = mech.perturb(guest.q[state], slot[:4])
+        falsify_row(expected, float(slot[4]), params.shift)
+        got = guest.answer(advisee, state, 10**6)  # a liar answers whatever the advisee knows
+        assert got is not None and got.tolist() == expected.tolist()
+        mimicked = np.zeros(4)
+        mimic_answer(guest.q[state], slot, params.privacy, mimicked)
+        assert got.tolist() != mimicked.tolist()
+
+
+@pytest.mark.parametrize("strategy", ["paper", "liar", "spoof", "mimic"])
+@pytest.mark.parametrize("attack", ["paper", "mimic"])
+def test_a_guest_with_a_strategy_answers_as_a_rogue_does(strategy, attack):
+    """``Learner(..., guest=True, strategy=s)`` gives exactly ``brnes rogue --strategy s``'s answers (its stream key 4 too)."""
+    from brnes.daemons.rogue import RogueLearner
+
+    cfg = run_config("small", "brnes", 0.4, attack, episodes=5, seed=3)
+    me = cfg.grid.agents + 1
+    guest, rogue = Learner(cfg, me, guest=True, strategy=strategy), RogueLearner(cfg, me, strategy)
+    assert guest.role == rogue.role == f"rogue-{strategy}"
+    answers = guest_answers(guest)
+    assert answers == guest_answers(rogue)
+    assert any(a is not None for a in answers) and (strategy in ("paper", "mimic")) == (None in answers)
+
+
+def test_only_a_guest_picks_its_strategy_and_a_guest_is_honest_by_default():
+    cfg = run_config("small", "brnes", 0.4, "mimic", episodes=5)
+    with pytest.raises(SettingsError, match="strategy"):
+        Learner(cfg, 0, strategy="liar")
+    with pytest.raises(SettingsError, match="strategy"):
+        Learner(cfg, cfg.grid.agents, guest=True, strategy="honesty")
+    assert Learner(cfg, cfg.grid.agents, guest=True).role == "honest"
+    roles = {Learner(cfg, i).role for i in range(cfg.grid.agents)}
+    assert roles == {"honest", "byzantine-mimic"}
