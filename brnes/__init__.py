@@ -1,8 +1,10 @@
 """BRNES: Byzantine Robust Neighbour Experience Sharing for decentralized Q-learning agents.
 
-The pure core: configuration, the grid world, Q-learning, the sharing rules, LDP
-mechanisms, Byzantine advice and the in-process simulator. No networking, terminal or
-file I/O lives here (see ``brnes.cli``, ``brnes.daemons`` and ``brnes.records``).
+The pure core: configuration, the grid world (with guests' bodies), Q-learning, the
+sharing rules, LDP mechanisms, Byzantine strategies, the metric schema, the one-agent
+``Learner`` a swarm agent runs and the in-process simulator. No networking, terminal or
+file I/O lives here: ``brnes.records``, ``brnes.daemons``, ``brnes.experiments`` and
+``brnes.cli`` build on it, in that order, and it imports none of them.
 """
 
 from __future__ import annotations

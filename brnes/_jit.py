@@ -2,8 +2,10 @@
 
 The algorithm's kernels are compiled with numba (cached on disk), and the same kernels
 serve the simulator's inner loop and the swarm daemons, so there is one implementation
-of every rule. ``BRNES_NO_JIT=1`` would be the usual way to debug them in plain Python;
-numba reads ``NUMBA_DISABLE_JIT=1`` for exactly that.
+of every rule. To debug them in plain Python, set numba's own ``NUMBA_DISABLE_JIT=1``
+(BRNES has no switch of its own). Kernels take their many arrays and constants in
+``NamedTuple`` bundles (numba compiles tuples of arrays and of tuples), so no two
+arrays of one dtype can be swapped at a call unnoticed.
 """
 
 from __future__ import annotations

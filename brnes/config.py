@@ -8,7 +8,7 @@ builds these objects; the library never reads argv or the environment.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Literal, get_args
 
 from brnes.errors import ConfigError
@@ -227,7 +227,8 @@ class AttackConfig:
     strategy: AttackStrategy = "paper"
     """``paper``: honest EGC, then false values; ``liar``: also claims high visit counts; ``spoof``: a liar
     that claims to stand in every asking agent's zone (caught, and never asked, unless agents trust claimed
-    positions); ``mimic``: honest EGC, then values on the paper's GRR lattice that make the worst action look best.
+    positions); ``mimic``: honest EGC, then values shaped like the run's LDP mechanism's outputs that make
+    the worst action look best (:func:`brnes.byzantine.mimic_answer`).
     ``spoof`` is simulator-only: in a swarm, run ``brnes rogue --strategy spoof``."""
 
     def __post_init__(self) -> None:
@@ -293,10 +294,6 @@ class RunConfig:
             else:
                 kwargs[name] = value
         return cls(**kwargs)
-
-    def with_seed(self, seed: int) -> RunConfig:
-        """The same configuration with another root seed."""
-        return replace(self, seed=seed)
 
 
 # The paper's three scales (section V): grid, agents, obstacles; one freeway each.

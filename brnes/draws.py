@@ -6,7 +6,8 @@ so its stream stays aligned between the simulator and a swarm agent process:
 * column 0: the epsilon-greedy coin; column 1: the random action;
 * then one *slot* per possible advisee ``j`` (``agents`` slots) holding the noise this
   agent uses if it answers ``j`` this step: one uniform per Q-value for the LDP
-  mechanism, and one that a Byzantine advisor turns into its shuffle and sign.
+  mechanism, and one that a Byzantine advisor turns into its shuffle and sign (a
+  ``mimic`` draws its false values from the first ``n``).
 
 Keying the noise by advisee makes an answer independent of the order in which requests
 arrive (DESIGN.md section 5).

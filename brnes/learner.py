@@ -12,7 +12,8 @@ and the Learner keeps the synchronous semantics of ``docs/semantics.md`` on its 
 
 A step, as a daemon drives it: :meth:`observe` (returns whether to ask), :meth:`answer`
 for each request received, :meth:`merge` of the answers received, :meth:`act`, then
-:meth:`learn` with the outcome.
+:meth:`learn` with the outcome. A guest (an adversary that joins a swarm, ``brnes rogue``)
+is a Learner too, given its strategy.
 """
 
 from __future__ import annotations

@@ -5,15 +5,18 @@ from its Q-table, visit counts and budget as they stood when the round began):
 
 1. *observe*: each active agent counts a visit to its state;
 2. *advise*: agents whose EHC says so ask the agents in their zone; advisors that pass
-   the EGC answer with their LDP-noised (or falsified) row; only when every answer of
-   the round is computed does each advisee merge its mean answer; then budgets settle;
+   the EGC answer with their LDP-noised row, falsified by each Byzantine advisor's own
+   strategy; only when every answer of the round is computed does each advisee merge
+   its aggregated answer; then budgets settle;
 3. *act*: epsilon-greedy from the (possibly updated) row; the grid steps all at once;
 4. *learn*: the Q-update of the action taken; then the obstacles move.
 
 Each agent reads one row of its own uniform stream per step (:mod:`brnes.draws`), so a
 swarm agent computing its part of the same step alone draws the same numbers. The loop
 only composes the kernels of :mod:`brnes.sharing`, :mod:`brnes.qlearning` and
-:mod:`brnes.grid`, which the swarm daemons call too.
+:mod:`brnes.grid`, which the swarm daemons call too; it takes its arrays in named
+bundles (:class:`AgentTables`, :class:`LedgerArrays`, :class:`brnes.grid.WorldArrays`,
+:class:`DrawBlocks`, :class:`Accumulators`) and its constants in others.
 """
 
 from __future__ import annotations

@@ -1,3 +1,4 @@
+import dataclasses
 import random
 
 import numpy as np
@@ -24,7 +25,7 @@ def test_same_seed_same_result_bit_for_bit(framework, strategy):
     b_rows, b_q, b_v = fingerprint(Simulator(cfg), 60)
     assert a_rows == b_rows
     assert np.array_equal(a_q, b_q) and np.array_equal(a_v, b_v)
-    c_rows, c_q, _ = fingerprint(Simulator(cfg.with_seed(6)), 60)
+    c_rows, c_q, _ = fingerprint(Simulator(dataclasses.replace(cfg, seed=6)), 60)
     assert c_rows != a_rows and not np.array_equal(c_q, a_q)
 
 
