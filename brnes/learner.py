@@ -30,16 +30,7 @@ from brnes.draws import ACTION_UNIFORM, EXPLORE_COIN, DrawLayout
 from brnes.errors import SettingsError
 from brnes.metrics import AgentFigures
 from brnes.seeding import UniformStream, agent_generators, guest_noise_generator, rogue_generator
-from brnes.sharing import (
-    ANSWERED,
-    REPEATED,
-    SharingParams,
-    aggregate,
-    answer_request,
-    in_zone,
-    merge_advice,
-    wants_advice,
-)
+from brnes.sharing import SharingParams, aggregate, answer_request, in_zone, merge_advice, released, wants_advice
 
 
 class PrivacyLedger:
@@ -255,7 +246,7 @@ class Learner:
             memo_answer,
             out,
         )
-        if status != ANSWERED and status != REPEATED:
+        if not released(status):
             return None
         if self._lies is not None:
             self._lie_u = self._lies.random(qlearning.N_ACTIONS)

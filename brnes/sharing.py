@@ -320,6 +320,12 @@ def answer_request(
 
 
 @kernel
+def released(status: int) -> bool:
+    """Whether an :func:`answer_request` status means an answer went out (``ANSWERED`` or ``REPEATED``)."""
+    return status == ANSWERED or status == REPEATED
+
+
+@kernel
 def _sorted_column(answers: np.ndarray, count: int, k: int) -> np.ndarray:
     return np.sort(answers[:count, k].copy())
 

@@ -36,16 +36,7 @@ from brnes.draws import ACTION_UNIFORM, EXPLORE_COIN, HEADER, DrawLayout
 from brnes.grid import GridParams, GridWorld, WorldArrays, move_bodies, place_obstacles
 from brnes.metrics import AGENT_FLOAT_FIELDS, AGENT_INT_FIELDS, EpisodeMetrics, RunTotals
 from brnes.seeding import StackedStreams, agent_generators, env_generators
-from brnes.sharing import (
-    ANSWERED,
-    REPEATED,
-    SharingParams,
-    aggregate,
-    answer_request,
-    in_zone,
-    merge_advice,
-    wants_advice,
-)
+from brnes.sharing import SharingParams, aggregate, answer_request, in_zone, merge_advice, released, wants_advice
 
 # Columns of the compiled loop's metric accumulators: the agent-measured fields of brnes.metrics.
 M_INT = {name: k for k, name in enumerate(AGENT_INT_FIELDS)}
@@ -260,7 +251,7 @@ def run_steps(
                         memo_answer[lj, li, ls],
                         answer,
                     )
-                    if status == ANSWERED or status == REPEATED:
+                    if released(status):
                         given[j] += 1
                         answers[i, counts[i], :] = answer
                         counts[i] += 1

@@ -32,10 +32,11 @@ LIM = p.Limits(agents=5, cells=25, episodes=100, max_steps=500)
 
 
 def test_the_csv_columns_are_todays_and_come_from_the_schema():
-    assert EPISODE_COLUMNS == (
-        "episode", "agent", "role", "steps", "reward", "dq_mean", "dq_changed", "advice_asked", "advice_given",
-        "advice_received", "advice_adopted", "deadline_misses", "episode_steps", "wall_s",
-    )  # fmt: skip
+    today = (
+        "episode agent role steps reward dq_mean dq_changed advice_asked advice_given advice_received advice_adopted "
+        "deadline_misses episode_steps wall_s"
+    )
+    assert today.split() == list(EPISODE_COLUMNS)
     assert EPISODE_COLUMNS[3:-2] == tuple(f.column for f in PER_AGENT_FIELDS)
     m = EpisodeMetrics.empty(0, ["honest", "byzantine-paper"])
     m.dq_sum[:] = [1.5, 0.0]
