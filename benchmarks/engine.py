@@ -7,7 +7,9 @@ cache) by a warm-up run first, so the figures are learning time only.
 Two counts are printed: *agent-steps* are actions taken (an agent that reached the goal
 stops acting but still answers advice until the episode ends); *slot-steps* are
 environment steps times agents. The target, 250,000 agent-steps/s, is judged on the
-first, the stricter one.
+first, the stricter one. The last column counts agent-steps per second of the process's
+own CPU time: on a shared, loaded machine wall time moves by a factor of several between
+runs while CPU time barely does, so compare two versions side by side on that column.
 
     python benchmarks/engine.py [--repeat 3]
 """
@@ -24,7 +26,7 @@ TARGET = 250_000
 CASES = (("medium", 200), ("large", 50))
 
 
-def measure(scale: str, episodes: int, seed: int) -> tuple[float, int, int, int]:
+def measure(scale: str, episodes: int, seed: int) -> tuple[float, int, int, float]:
     cfg = RunConfig(
         grid=scale_grid(scale),
         sharing=SharingConfig(framework="brnes"),
@@ -33,11 +35,11 @@ def measure(scale: str, episodes: int, seed: int) -> tuple[float, int, int, int]
         seed=seed,
     )
     sim = Simulator(cfg)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     sim.run()
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     t = sim.totals
-    return wall, t.agent_steps, t.env_steps * cfg.grid.agents, t.env_steps
+    return wall, t.agent_steps, t.env_steps * cfg.grid.agents, cpu
 
 
 def main() -> None:
@@ -47,13 +49,16 @@ def main() -> None:
     t0 = time.perf_counter()
     measure("small", 5, 0)
     print(f"warm-up (compile or load kernels): {time.perf_counter() - t0:.2f} s")
-    print(f"{'scale':<8}{'episodes':>9}{'wall s':>9}{'agent-steps':>13}{'agent-steps/s':>15}{'slot-steps/s':>14}  target")
+    head = f"{'scale':<8}{'episodes':>9}{'wall s':>9}{'agent-steps':>13}{'agent-steps/s':>15}{'slot-steps/s':>14}"
+    print(f"{head}  {'target':<22}{'agent-steps/cpu-s':>17}")
     for scale, episodes in CASES:
         runs = [measure(scale, episodes, seed=0) for _ in range(args.repeat)]
         wall, agent_steps, slot_steps, _ = min(runs)
+        cpu = min(r[3] for r in runs)
         rate = agent_steps / wall
-        verdict = "met" if rate >= TARGET else "MISSED"
-        print(f"{scale:<8}{episodes:>9}{wall:>9.2f}{agent_steps:>13,}{rate:>15,.0f}{slot_steps / wall:>14,.0f}  {verdict} ({TARGET:,})")
+        verdict = f"{'met' if rate >= TARGET else 'MISSED'} ({TARGET:,})"
+        row = f"{scale:<8}{episodes:>9}{wall:>9.2f}{agent_steps:>13,}{rate:>15,.0f}{slot_steps / wall:>14,.0f}"
+        print(f"{row}  {verdict:<22}{agent_steps / cpu:>17,.0f}")
     print("reference: the authors' research code, run alone here, ~1,500 agent-steps/s on the medium scale (DESIGN.md 4)")
 
 
