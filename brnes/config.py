@@ -8,7 +8,7 @@ builds these objects; the library never reads argv or the environment.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Literal, get_args
 
 from brnes.errors import ConfigError
@@ -90,11 +90,10 @@ class GridConfig:
         _check_int(gx, "goal_x", 0, self.width - 1)
         _check_int(gy, "goal_y", 0, self.height - 1)
         objects = self.agents + self.obstacles + self.freeways + 1
-        _check(
-            objects < self.cells,
-            "obstacles",
-            f"agents + obstacles + freeways + goal = {objects} must be fewer than the {self.cells} cells of a {self.height}x{self.width} grid",
-        )
+        grid = f"{self.height}x{self.width} grid"
+        total = f"agents + obstacles + freeways + goal = {objects}"
+        message = f"{total} must be fewer than the {self.cells} cells of a {grid}"
+        _check(objects < self.cells, "obstacles", message)
         for name in ("reward_goal", "reward_freeway", "penalty_obstacle", "penalty_wall"):
             _check_real(getattr(self, name), name, -1e6, 1e6)
         _check(self.reward_goal > self.reward_freeway, "reward_goal", "must exceed reward_freeway (paper section III)")
@@ -208,7 +207,8 @@ class SharingConfig:
         _check_real(self.epsilon, "epsilon", 0.0, math.inf, low_open=True)
         _check_int(self.grr_domain, "grr_domain", 1)
         _check(self.ldp in LDP_MECHANISMS, "ldp", f"must be one of {', '.join(LDP_MECHANISMS)}, got {self.ldp!r}")
-        _check(self.aggregate in AGGREGATORS, "aggregate", f"must be one of {', '.join(AGGREGATORS)}, got {self.aggregate!r}")
+        choices = ", ".join(AGGREGATORS)
+        _check(self.aggregate in AGGREGATORS, "aggregate", f"must be one of {choices}, got {self.aggregate!r}")
         _check_real(self.trim, "trim", 0.0, 0.5)
         _check_real(self.clip_radius, "clip_radius", 0.0, 1e6)
         _check(isinstance(self.ledger, bool), "ledger", "must be true or false")
@@ -227,7 +227,8 @@ class AttackConfig:
     strategy: AttackStrategy = "paper"
     """``paper``: honest EGC, then false values; ``liar``: also claims high visit counts; ``spoof``: a liar
     that claims to stand in every asking agent's zone (caught, and never asked, unless agents trust claimed
-    positions); ``mimic``: honest EGC, then values on the paper's GRR lattice that make the worst action look best.
+    positions); ``mimic``: honest EGC, then values shaped like the run's LDP mechanism's outputs that make
+    the worst action look best (:func:`brnes.byzantine.mimic_answer`).
     ``spoof`` is simulator-only: in a swarm, run ``brnes rogue --strategy spoof``."""
 
     def __post_init__(self) -> None:
@@ -293,10 +294,6 @@ class RunConfig:
             else:
                 kwargs[name] = value
         return cls(**kwargs)
-
-    def with_seed(self, seed: int) -> RunConfig:
-        """The same configuration with another root seed."""
-        return replace(self, seed=seed)
 
 
 # The paper's three scales (section V): grid, agents, obstacles; one freeway each.

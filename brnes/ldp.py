@@ -19,7 +19,7 @@ Every mechanism splits the row's budget evenly: each of the ``n`` values of a ro
 from __future__ import annotations
 
 import math
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 from numpy.random import Generator
@@ -27,9 +27,15 @@ from numpy.random import Generator
 from brnes._jit import kernel
 from brnes.errors import ConfigError
 
-# Codes of the mechanisms inside compiled kernels (SharingParams.ldp_kind).
+# Codes of the mechanisms inside compiled kernels (LdpParams.kind).
 KIND_NONE, KIND_PAPER_GRR, KIND_PIECEWISE, KIND_DUCHI, KIND_LAPLACE = range(5)
-KIND_OF_NAME = {"none": KIND_NONE, "paper-grr": KIND_PAPER_GRR, "piecewise": KIND_PIECEWISE, "duchi": KIND_DUCHI, "laplace": KIND_LAPLACE}
+KIND_OF_NAME = {
+    "none": KIND_NONE,
+    "paper-grr": KIND_PAPER_GRR,
+    "piecewise": KIND_PIECEWISE,
+    "duchi": KIND_DUCHI,
+    "laplace": KIND_LAPLACE,
+}
 
 
 @kernel
@@ -118,11 +124,34 @@ def perturb_value(kind: int, x: float, u: float, eps: float, keep: float, low: f
 
 
 @kernel
-def _perturb_array(kind: int, x: np.ndarray, u: np.ndarray, eps: float, keep: float, low: float, high: float) -> np.ndarray:
+def _perturb_array(
+    kind: int,
+    x: np.ndarray,
+    u: np.ndarray,
+    eps: float,
+    keep: float,
+    low: float,
+    high: float,
+) -> np.ndarray:
     out = np.empty(x.size)
     for i in range(x.size):
         out[i] = perturb_value(kind, x[i], u[i], eps, keep, low, high)
     return out
+
+
+class LdpParams(NamedTuple):
+    """A mechanism as the compiled kernels see it (:func:`perturb_value`'s constants)."""
+
+    kind: int
+    """Its code (``KIND_*``)."""
+    value_eps: float
+    """Budget of one value, ``epsilon / n`` (``inf`` without LDP)."""
+    keep: float
+    """GRR's probability of keeping a value (1 without LDP, 0 for the sound mechanisms)."""
+    low: float
+    """Bottom of the documented value range ``phi_O + phi_W``."""
+    high: float
+    """Top of it, ``phi_G + phi_F``."""
 
 
 class Mechanism(Protocol):
@@ -186,7 +215,8 @@ class ValueMechanism:
         u = np.asarray(uniforms, dtype=float)
         if u.shape != x.shape:
             raise ValueError(f"need one uniform per value: values {x.shape}, uniforms {u.shape}")
-        flat = _perturb_array(self.kind, x.ravel(), u.ravel(), self.value_epsilon, self.keep_probability, self.low, self.high)
+        eps, keep = self.value_epsilon, self.keep_probability
+        flat = _perturb_array(self.kind, x.ravel(), u.ravel(), eps, keep, self.low, self.high)
         return flat.reshape(x.shape)
 
     def randomise(self, values: np.ndarray, rng: Generator) -> np.ndarray:
@@ -234,7 +264,7 @@ class Piecewise(ValueMechanism):
 
 
 class Laplace(ValueMechanism):
-    """Clip to ``[low, high]``, add Laplace noise of scale ``(high - low) / eps`` (sensitivity ``high - low``); sound."""
+    """Clip to ``[low, high]``, add Laplace noise of scale ``(high - low) / eps`` (sensitivity ``high - low``)."""
 
     name = "laplace"
     kind = KIND_LAPLACE
@@ -271,7 +301,15 @@ class PaperGRR(ValueMechanism):
     kind = KIND_PAPER_GRR
     sound = False
 
-    def __init__(self, epsilon: float, *, n_values: int = 4, domain: int = 4, low: float = -2.0, high: float = 10.5) -> None:
+    def __init__(
+        self,
+        epsilon: float,
+        *,
+        n_values: int = 4,
+        domain: int = 4,
+        low: float = -2.0,
+        high: float = 10.5,
+    ) -> None:
         super().__init__(epsilon, n_values=n_values, low=low, high=high)
         if domain < 1:
             raise ConfigError("grr_domain", f"must be >= 1, got {domain}")
@@ -293,7 +331,26 @@ class PaperGRR(ValueMechanism):
 SOUND_MECHANISMS: dict[str, type[ValueMechanism]] = {"duchi": Duchi, "piecewise": Piecewise, "laplace": Laplace}
 
 
-def mechanism_named(name: str, epsilon: float, *, n_values: int = 4, domain: int = 4, low: float = -2.0, high: float = 10.5) -> Mechanism:
+def ldp_params(mech: Mechanism, low: float, high: float) -> LdpParams:
+    """The kernels' view of ``mech`` over the value range ``[low, high]``."""
+    return LdpParams(
+        kind=mech.kind,
+        value_eps=float(getattr(mech, "value_epsilon", math.inf)),
+        keep=float(getattr(mech, "keep_probability", 1.0)),
+        low=float(low),
+        high=float(high),
+    )
+
+
+def mechanism_named(
+    name: str,
+    epsilon: float,
+    *,
+    n_values: int = 4,
+    domain: int = 4,
+    low: float = -2.0,
+    high: float = 10.5,
+) -> Mechanism:
     """The mechanism called ``name`` (one of ``KIND_OF_NAME``)."""
     if name == "none":
         return NoPrivacy()

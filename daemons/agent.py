@@ -45,6 +45,7 @@ from brnes.daemons.querying import gather_advice
 from brnes.daemons.zconf import NetError, NetOptions, open_session
 from brnes.errors import SettingsError
 from brnes.learner import Learner
+from brnes.metrics import PeerTally
 from brnes.records.checkpoint import CheckpointError, checkpoint_path, load_checkpoint, save_checkpoint
 
 log = logging.getLogger("brnes.agent")
@@ -65,24 +66,6 @@ class AgentSettings:
             raise SettingsError(f"must be an integer >= 0, got {self.agent}", field="agent")
         if self.join_timeout <= 0:
             raise SettingsError(f"must be > 0, got {self.join_timeout:g}", field="join_timeout")
-
-
-@dataclass
-class PeerTally:
-    """What this agent saw of one peer over the run (reported to the environment, kept in ``summary.json``)."""
-
-    asking_steps: int = 0
-    """Steps at which this agent asked for advice while the peer was playing."""
-    seen_in_zone: int = 0
-    """... at which it counted the peer inside its zone (and so asked it)."""
-    truly_in_zone: int = 0
-    """... at which the peer's true cell (the environment's tick) lay inside the zone."""
-    lies: int = 0
-    """Positions the peer published that contradict the environment's tick for that step."""
-
-    def as_list(self) -> list[int]:
-        """Wire form."""
-        return [self.asking_steps, self.seen_in_zone, self.truly_in_zone, self.lies]
 
 
 # -- what kind of agent: its id (brnes.daemons.join), its learner, what it publishes, who keeps its statistics --

@@ -17,6 +17,7 @@ import msgpack
 import numpy as np
 
 from brnes.errors import SettingsError
+from brnes.metrics import AGENT_FLOAT_FIELDS, AGENT_INT_FIELDS, PEER_TALLY_FIELDS
 
 PROTOCOL_VERSION = 1
 MAX_MESSAGE_BYTES = 64 * 1024
@@ -375,8 +376,8 @@ class Act:
                    _int(m, "step", -1, lim.max_steps), _int(m, "action", -1, 3))  # fmt: skip
 
 
-REPORT_FIELDS_INT = ("steps", "dq_changed", "advice_asked", "advice_given", "advice_received", "advice_adopted")
-REPORT_FIELDS_FLOAT = ("reward", "dq_sum")
+REPORT_FIELDS_INT = AGENT_INT_FIELDS  # the schema's (brnes.metrics)
+REPORT_FIELDS_FLOAT = AGENT_FLOAT_FIELDS
 
 
 @dataclass(frozen=True)
@@ -449,7 +450,7 @@ def _peer_tallies(raw: Any, lim: Limits) -> dict[int, list[int]] | None:
     for key, value in raw.items():
         if not isinstance(key, str) or not key.isdigit() or int(key) > lim.max_id:
             raise ProtocolError(f"report: peers key {key!r} is not an agent id")
-        out[int(key)] = _int_list({"t": "report.peers", key: value}, key, 4, 0, 2**62)
+        out[int(key)] = _int_list({"t": "report.peers", key: value}, key, len(PEER_TALLY_FIELDS), 0, 2**62)
     return out
 
 
