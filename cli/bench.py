@@ -10,21 +10,25 @@ from typing import Any
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from brnes.cli import display
+from brnes.errors import OptionError
 from brnes.records.inference import run_inference
 from brnes.records.report import write_report
+from brnes.records.runfolder import RunFolderError, check_writable
 from brnes.records.sweep import QUICK, paper_specs, pending, run_sweep
 
 
 def bench_paper(out: Path | None, quick: bool, episodes: int | None, seeds: int | None, workers: int | None) -> int:
-    """Run (or resume) the paper's sweep into ``out`` and write its report."""
+    """Run (or resume) the paper's sweep into ``out`` and write its report (``episodes``, ``seeds`` >= 1 when given)."""
     preset: dict[str, Any] = dict(QUICK) if quick else {"episodes": 1000, "seeds": 5, "scales": ("small", "medium", "large")}
     if episodes is not None:
         preset["episodes"] = episodes
     if seeds is not None:
         preset["seeds"] = seeds
-    if preset["episodes"] < 1 or preset["seeds"] < 1:
-        raise ValueError("--episodes and --seeds: must be >= 1")
     out = out or Path("runs") / ("paper-quick" if quick else "paper")
+    try:
+        check_writable(out, "out")  # a file, or a folder that cannot be written: said now, not after the sweep
+    except RunFolderError as e:  # this command's --out (its field "out" names the sweep's own run folders)
+        raise OptionError(f"--out: {e.message}") from e
     specs = paper_specs(episodes=preset["episodes"], seeds=preset["seeds"], scales=tuple(preset["scales"]))
     todo = len(pending(specs, out)) if (out / "runs").exists() else len(specs)
     display.console.print(f"sweep: {len(specs)} runs, {len(specs) - todo} already done, into {out}", highlight=False)

@@ -7,6 +7,7 @@ from collections import deque
 from types import TracebackType
 
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
@@ -17,9 +18,9 @@ console = Console(stderr=True)
 out = Console()
 
 
-def error(message: str) -> None:
-    """One red line on stderr."""
-    console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+def error(message: str, *, label: str = "error") -> None:
+    """One red line on stderr: ``<label>: <message>`` (the message is shown as is, never read as Rich markup)."""
+    console.print(f"[bold red]{label}:[/] {escape(message)}", highlight=False, soft_wrap=True)
 
 
 class EpisodeProgress:

@@ -1,7 +1,8 @@
-"""Options shared by every command that starts a run (``sim`` now; the swarm and benchmarks reuse them).
+"""Options shared by every command that starts a run (``sim``, ``env``, ``swarm up``), and the field -> flag map.
 
-Values are checked by the library's config classes, and their errors are reported under
-the option's name, so every command speaks of ``--attackers``, not of ``attack.fraction``.
+Values are checked by the library's config classes, whose errors name a config or settings
+field; :func:`user_message` reports them under the flag a user typed (:data:`FLAG_OF_FIELD`),
+so every command speaks of ``--attackers``, not of ``attack.fraction``.
 """
 
 from __future__ import annotations
@@ -16,15 +17,19 @@ from typing import Annotated, Any
 import typer
 
 from brnes.config import AGGREGATORS, ATTACK_STRATEGIES, FRAMEWORKS, LDP_MECHANISMS, SCALES, AttackConfig, RunConfig, SharingConfig, scale_grid
-from brnes.errors import ConfigError, OptionError
+from brnes.errors import BrnesError
 
 RUN = "Run options"
+PRESET = "from --scale"
+"""What ``--help`` shows as the default of a grid option the scale preset sets."""
+OFF = "off"
+"""What ``--help`` shows as the default of a flag that is off unless given (Typer shows nothing for those)."""
 
 Scale = Annotated[str, typer.Option("--scale", help=f"Paper scale preset: {', '.join(SCALES)}.", rich_help_panel=RUN)]
-Height = Annotated[int | None, typer.Option("--height", help="Grid rows (overrides the preset).", rich_help_panel=RUN)]
-Width = Annotated[int | None, typer.Option("--width", help="Grid columns (overrides the preset).", rich_help_panel=RUN)]
-Agents = Annotated[int | None, typer.Option("--agents", help="Number of agents (overrides the preset).", rich_help_panel=RUN)]
-Obstacles = Annotated[int | None, typer.Option("--obstacles", help="Number of obstacles (overrides the preset).", rich_help_panel=RUN)]
+Height = Annotated[int | None, typer.Option("--height", help="Grid rows.", show_default=PRESET, rich_help_panel=RUN)]
+Width = Annotated[int | None, typer.Option("--width", help="Grid columns.", show_default=PRESET, rich_help_panel=RUN)]
+Agents = Annotated[int | None, typer.Option("--agents", help="Number of agents.", show_default=PRESET, rich_help_panel=RUN)]
+Obstacles = Annotated[int | None, typer.Option("--obstacles", help="Number of obstacles.", show_default=PRESET, rich_help_panel=RUN)]
 FrameworkOpt = Annotated[str, typer.Option("--framework", help=f"Sharing framework: {', '.join(FRAMEWORKS)}.", rich_help_panel=RUN)]
 Attackers = Annotated[float, typer.Option("--attackers", help="Fraction of Byzantine agents, in [0, 1].", rich_help_panel=RUN)]
 Attack = Annotated[str, typer.Option("--attack", help=f"Byzantine strategy: {', '.join(ATTACK_STRATEGIES)}.", rich_help_panel=RUN)]
@@ -43,7 +48,12 @@ Ledger = Annotated[
 ]
 PrivacyCap = Annotated[
     float | None,
-    typer.Option("--privacy-cap", help="Epsilon an advisor spends on one requester before refusing (implies --ledger).", rich_help_panel=RUN),
+    typer.Option(
+        "--privacy-cap",
+        help="Epsilon an advisor spends on one requester before refusing (implies --ledger).",
+        show_default="no cap",
+        rich_help_panel=RUN,
+    ),
 ]
 TrustPositions = Annotated[
     bool,
@@ -55,11 +65,16 @@ TrustPositions = Annotated[
 ]
 Weight = Annotated[float, typer.Option("--weight", help="BRNES aggregation weight w, in [0, 1].", rich_help_panel=RUN)]
 Episodes = Annotated[int, typer.Option("--episodes", help="Episodes to learn for (>= 0).", rich_help_panel=RUN)]
-Seed = Annotated[int | None, typer.Option("--seed", help="Root seed; drawn and printed when absent.", rich_help_panel=RUN)]
-Out = Annotated[Path | None, typer.Option("--out", help="Run folder (default: runs/<command>-<time>-s<seed>).", rich_help_panel=RUN)]
+Seed = Annotated[
+    int | None, typer.Option("--seed", help="Root seed; drawn and printed when absent.", show_default="drawn", rich_help_panel=RUN)
+]
+Out = Annotated[
+    Path | None, typer.Option("--out", help="Run folder.", show_default="runs/<command>-<UTC time>-s<seed>", rich_help_panel=RUN)
+]
 
-# Config field -> the option a user types, for error messages.
-OPTION_OF_FIELD = {
+# The field an error names -> the flag a user types (the library names fields, only the CLI names flags).
+FLAG_OF_FIELD: dict[str, str] = {
+    # RunConfig fields, through RunOptions (``sim``, ``env``, ``swarm up``)
     "scale": "--scale",
     "height": "--height",
     "width": "--width",
@@ -79,7 +94,52 @@ OPTION_OF_FIELD = {
     "weight": "--weight",
     "episodes": "--episodes",
     "seed": "--seed",
+    # settings of the daemons (EnvSettings, AgentSettings, RogueSettings, SpySettings)
+    "out": "--out",
+    "resume": "--resume",
+    "guests": "--guests",
+    "min_agents": "--min-agents",
+    "step_timeout": "--step-timeout",
+    "join_timeout": "--join-timeout",
+    "agent": "--id",
+    "checkpoint_dir": "--checkpoint-dir",
+    "target": "--target",
+    "queries_per_step": "--queries-per-step",
+    # NetOptions
+    "swarm": "--swarm",
+    "connect": "--connect",
+    "listen": "--listen",
+    "config_file": "--config",
+    "multicast": "--multicast",
+    "creds": "--creds",
+    # other commands' settings (``bench paper``, ``creds``)
+    "seeds": "--seeds",
+    "workers": "--workers",
+    "name": "--name",
 }
+
+# Where one field name means another flag in one command ("" for none): the rogue's ``strategy``
+# setting is its ``--strategy``, not the run config's ``--attack``; the run folders of a sweep are
+# chosen by the sweep, not by ``--out`` (their errors name the folder).
+FLAG_OVERRIDES: dict[str, dict[str, str]] = {
+    "rogue": {"strategy": "--strategy"},
+    "bench paper": {"out": ""},
+}
+
+
+def flag_of(field: str, command: str = "") -> str | None:
+    """The flag that sets ``field`` in ``command`` (e.g. ``"swarm up"``); ``""`` when none does, ``None`` when unknown."""
+    return FLAG_OVERRIDES.get(command, {}).get(field, FLAG_OF_FIELD.get(field))
+
+
+def user_message(error: BrnesError, command: str = "") -> str:
+    """``"<flag>: <message>"`` for a library error naming a field (the field itself when no flag is known for it)."""
+    if error.field is None:
+        return error.message
+    flag = flag_of(error.field, command)
+    if flag == "":
+        return error.message
+    return f"{flag or error.field}: {error.message}"
 
 
 @dataclass(frozen=True)
@@ -121,30 +181,26 @@ class RunOptions:
         return args
 
     def to_config(self) -> RunConfig:
-        """The resolved :class:`RunConfig`; an :class:`OptionError` names a bad option."""
-        try:
-            grid = scale_grid(self.scale, height=self.height, width=self.width, agents=self.agents, obstacles=self.obstacles)
-            return RunConfig(
-                grid=grid,
-                sharing=SharingConfig(
-                    framework=self.framework,  # type: ignore[arg-type]
-                    weight=self.weight,
-                    epsilon=self.epsilon,
-                    ldp=self.ldp,  # type: ignore[arg-type]
-                    aggregate=self.aggregate,  # type: ignore[arg-type]
-                    trim=self.trim,
-                    clip_radius=self.clip_radius,
-                    ledger=self.ledger or self.privacy_cap is not None,
-                    privacy_cap=self.privacy_cap,
-                    trust_positions=self.trust_positions,
-                ),
-                attack=AttackConfig(fraction=self.attackers, strategy=self.attack),  # type: ignore[arg-type]
-                episodes=self.episodes,
-                seed=self.seed,
-            )
-        except ConfigError as e:
-            option = OPTION_OF_FIELD.get(e.field, e.field)
-            raise OptionError(f"{option}: {e.message}") from e
+        """The resolved :class:`RunConfig`; a :class:`~brnes.errors.ConfigError` names the bad field."""
+        grid = scale_grid(self.scale, height=self.height, width=self.width, agents=self.agents, obstacles=self.obstacles)
+        return RunConfig(
+            grid=grid,
+            sharing=SharingConfig(
+                framework=self.framework,  # type: ignore[arg-type]
+                weight=self.weight,
+                epsilon=self.epsilon,
+                ldp=self.ldp,  # type: ignore[arg-type]
+                aggregate=self.aggregate,  # type: ignore[arg-type]
+                trim=self.trim,
+                clip_radius=self.clip_radius,
+                ledger=self.ledger or self.privacy_cap is not None,
+                privacy_cap=self.privacy_cap,
+                trust_positions=self.trust_positions,
+            ),
+            attack=AttackConfig(fraction=self.attackers, strategy=self.attack),  # type: ignore[arg-type]
+            episodes=self.episodes,
+            seed=self.seed,
+        )
 
 
 # The run options every run-starting command takes, in --help order: (name, annotation).
@@ -169,28 +225,55 @@ _RUN_PARAMETERS: list[tuple[str, Any]] = [
     ("episodes", Episodes),
 ]
 
+Command = Callable[..., Any]
 
-def with_run_options(*, episodes: int = 1000) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
-    """Give a Typer command every run option; it receives them checked, as ``options: RunOptions``.
+
+def add_options(receives: str, options: list[inspect.Parameter], build: Callable[[dict[str, Any]], object]) -> Callable[[Command], Command]:
+    """Give a Typer command the ``options`` and hand it ``build(their values)`` as its parameter ``receives``.
 
     Typer reads a command's options from its signature, so this writes them into the
-    wrapper's signature once instead of repeating them in every command that starts a run.
+    wrapper's signature once instead of repeating them in every command that takes them.
+    The command's own parameters keep their ``Annotated`` metadata (help, envvar, panel):
+    its string annotations (``from __future__ import annotations``) are evaluated here.
     """
-    defaults = {f.name: f.default for f in fields(RunOptions)} | {"episodes": episodes}
+    names = [p.name for p in options]
 
-    def wrap(command: Callable[..., Any]) -> Callable[..., Any]:
-        own = [p for p in inspect.signature(command).parameters.values() if p.name != "options"]
-        added = [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=defaults[name], annotation=ann) for name, ann in _RUN_PARAMETERS]
+    def wrap(command: Command) -> Command:
+        parameters = inspect.signature(command).parameters.values()
+        own = [p.replace(kind=inspect.Parameter.KEYWORD_ONLY, annotation=_evaluated(p.annotation, command)) for p in parameters if p.name != receives]
 
         @functools.wraps(command)
         def run(**kwargs: Any) -> Any:
-            options = RunOptions(**{name: kwargs.pop(name) for name, _ in _RUN_PARAMETERS})
-            options.to_config()  # reject bad options before a seed is drawn, a folder made or a process spawned
-            return command(options=options, **kwargs)
+            value = build({name: kwargs.pop(name) for name in names})
+            return command(**{receives: value}, **kwargs)
 
-        own_kw = [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in own]
-        run.__signature__ = inspect.Signature(added + own_kw)  # type: ignore[attr-defined]
-        run.__annotations__ = {p.name: p.annotation for p in added} | {k: v for k, v in command.__annotations__.items() if k != "options"}
+        signature = inspect.Signature([*options, *own])
+        setattr(run, "__signature__", signature)  # what inspect.signature, and so Typer, reads  # noqa: B010
+        run.__annotations__ = {p.name: p.annotation for p in signature.parameters.values()}
         return run
 
     return wrap
+
+
+def _evaluated(annotation: Any, command: Command) -> Any:
+    """An annotation as an object: a string under ``from __future__ import annotations``, evaluated in the command's module.
+
+    As ``inspect.signature(eval_str=True)`` does, but for the parameters Typer reads only (the
+    received one may be typed with a name the module does not hold).
+    """
+    if not isinstance(annotation, str):
+        return annotation
+    return eval(annotation, vars(inspect.getmodule(inspect.unwrap(command))))
+
+
+def with_run_options(*, episodes: int = 1000) -> Callable[[Command], Command]:
+    """Give a Typer command every run option; it receives them checked, as ``options: RunOptions``."""
+    defaults = {f.name: f.default for f in fields(RunOptions)} | {"episodes": episodes}
+    params = [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=defaults[name], annotation=ann) for name, ann in _RUN_PARAMETERS]
+
+    def build(values: dict[str, Any]) -> RunOptions:
+        options = RunOptions(**values)
+        options.to_config()  # reject bad options before a seed is drawn, a folder made or a process spawned
+        return options
+
+    return add_options("options", params, build)

@@ -9,14 +9,22 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from brnes.cli import display, live
 from brnes.cli.options import RunOptions
 from brnes.cli.sim import default_out
 from brnes.daemons import security
 from brnes.daemons.zconf import NetError, NetOptions, free_tcp_port, open_session
+from brnes.errors import OptionError, SettingsError
 from brnes.records.runfolder import RunFolderError, check_writable, read_run
 from brnes.seeding import draw_seed
+
+if TYPE_CHECKING:  # the daemons load Zenoh and the kernels: imported by the command that runs one
+    from brnes.daemons.agent import AgentSettings
+    from brnes.daemons.environment import EnvSettings
+    from brnes.daemons.rogue import RogueSettings
+    from brnes.daemons.spy import SpySettings
 
 log = logging.getLogger("brnes.cli")
 DEFAULT_PORT = 7447
@@ -36,38 +44,54 @@ def port_is_free(port: int, host: str = "127.0.0.1") -> bool:
 BRNES = [sys.executable, "-m", "brnes.cli.app"]
 
 
-def run_env(options: RunOptions, seed: int | None, out: Path | None, net: NetOptions, *, resume: bool = False, **timing: float | int | None) -> int:
-    """``brnes env``: the environment daemon in this process (``resume``: go on with the run in ``out``)."""
-    from brnes.daemons.environment import EnvironmentDaemon, EnvSettings
+def env_settings(options: RunOptions, seed: int | None, out: Path | None, net: NetOptions, *, resume: bool = False,
+                 min_agents: int | None = None, step_timeout: float = 2.0, join_timeout: float = 120.0, guests: int = 4) -> EnvSettings:  # fmt: skip
+    """The environment daemon's settings from ``brnes env``'s options (``resume``: the run's own config, from ``out``)."""
+    from brnes.daemons.environment import EnvSettings
 
     if resume:
-        assert out is not None
+        if out is None:
+            raise OptionError("--resume: needs --out, the run folder to go on with")
         config = read_run(out).config  # the run's own config, seed included
     else:
         if seed is None:
             seed = draw_seed()
             log.info("seed %d (pass --seed %d to repeat this run)", seed, seed)
         config = RunOptions(**{**options.__dict__, "seed": seed}).to_config()
-    guests = int(timing.get("guests") or EnvSettings.guests)
+    if min_agents is not None and not 1 <= min_agents <= config.grid.agents:
+        raise SettingsError(f"must be in [1, {config.grid.agents}], got {min_agents}", field="min_agents")
     net = security.secured(net, security.ENV, config.grid.agents + guests)
-    settings = EnvSettings(config=config, net=net, out=out or default_out("swarm", config.seed), command=sys.argv, resume=resume,
-                           **{k: v for k, v in timing.items() if v is not None})  # type: ignore[arg-type]  # fmt: skip
-    if settings.min_agents is not None and not 1 <= settings.min_agents <= config.grid.agents:
-        raise NetError(f"--min-agents: must be in [1, {config.grid.agents}], got {settings.min_agents}")
-    return EnvironmentDaemon(settings).run()
+    return EnvSettings(config=config, net=net, out=out or default_out("swarm", config.seed), command=sys.argv, resume=resume,
+                       min_agents=min_agents, step_timeout=step_timeout, join_timeout=join_timeout, guests=guests)  # fmt: skip
+
+
+def run_env(options: RunOptions, seed: int | None, out: Path | None, net: NetOptions, *, resume: bool = False,
+            min_agents: int | None = None, step_timeout: float = 2.0, join_timeout: float = 120.0, guests: int = 4) -> int:  # fmt: skip
+    """``brnes env``: the environment daemon in this process (``resume``: go on with the run in ``out``)."""
+    from brnes.daemons.environment import EnvironmentDaemon
+
+    settings = env_settings(options, seed, out, net, resume=resume, min_agents=min_agents, step_timeout=step_timeout,
+                            join_timeout=join_timeout, guests=guests)  # fmt: skip
+    return int(EnvironmentDaemon(settings).run())
+
+
+def agent_settings(agent: int, net: NetOptions, checkpoint_dir: Path | None, join_timeout: float) -> AgentSettings:
+    """One agent daemon's settings from ``brnes agent``'s options."""
+    from brnes.daemons.agent import AgentSettings
+
+    if agent < 0:
+        raise SettingsError(f"must be an integer >= 0, got {agent}", field="agent")
+    if checkpoint_dir is not None:
+        check_writable(checkpoint_dir, "checkpoint_dir")  # before joining: a checkpoint that cannot be written loses learning
+    return AgentSettings(agent=agent, net=security.secured(net, security.agent_name(agent)), checkpoint_dir=checkpoint_dir,
+                         join_timeout=join_timeout)  # fmt: skip
 
 
 def run_agent(agent: int, net: NetOptions, checkpoint_dir: Path | None, join_timeout: float) -> int:
     """``brnes agent``: one agent daemon in this process."""
-    from brnes.daemons.agent import AgentDaemon, AgentSettings
+    from brnes.daemons.agent import AgentDaemon
 
-    if agent < 0:
-        raise NetError(f"--id: must be an integer >= 0, got {agent}")
-    if checkpoint_dir is not None:
-        check_writable(checkpoint_dir, "--checkpoint-dir")  # before joining: a checkpoint that cannot be written loses learning
-    net = security.secured(net, security.agent_name(agent))
-    settings = AgentSettings(agent=agent, net=net, checkpoint_dir=checkpoint_dir, join_timeout=join_timeout)
-    return AgentDaemon(settings).run()
+    return int(AgentDaemon(agent_settings(agent, net, checkpoint_dir, join_timeout)).run())
 
 
 def _secured_guest(net: NetOptions, agent: int | None) -> NetOptions:
@@ -75,22 +99,28 @@ def _secured_guest(net: NetOptions, agent: int | None) -> NetOptions:
     if net.creds is None:
         return net
     if agent is None:
-        raise NetError("--id: in a secured swarm a guest's id is the K of its certificate agent-K (see brnes creds --id K): pass --id K")
+        raise SettingsError("in a secured swarm a guest's id is the K of its certificate agent-K (see brnes creds): give it", field="agent")
     return security.secured(net, security.agent_name(agent))
+
+
+def rogue_settings(strategy: str, target: int, agent: int | None, out: Path | None, net: NetOptions, join_timeout: float) -> RogueSettings:
+    """A rogue daemon's settings from ``brnes rogue``'s options."""
+    from brnes.daemons.rogue import ROGUE_STRATEGIES, RogueSettings
+
+    if strategy not in ROGUE_STRATEGIES:
+        raise SettingsError(f"must be one of {', '.join(ROGUE_STRATEGIES)}, got {strategy!r}", field="strategy")
+    if strategy == "spoof" and target < 0:
+        raise SettingsError("the spoof strategy needs the id of the agent to shadow", field="target")
+    return RogueSettings(net=_secured_guest(net, agent), strategy=strategy, target=target, agent=agent, out=out, join_timeout=join_timeout)
 
 
 def run_rogue(strategy: str, target: int, agent: int | None, out: Path | None, net: NetOptions, join_timeout: float) -> int:
     """``brnes rogue``: a Byzantine advisor process that joins a running swarm."""
-    from brnes.daemons.rogue import ROGUE_STRATEGIES, RogueDaemon, RogueSettings
+    from brnes.daemons.rogue import RogueDaemon
 
-    if strategy not in ROGUE_STRATEGIES:
-        raise NetError(f"--strategy: must be one of {', '.join(ROGUE_STRATEGIES)}, got {strategy!r}")
-    if strategy == "spoof" and target < 0:
-        raise NetError("--target: the spoof strategy needs the id of the agent to shadow")
-    net = _secured_guest(net, agent)
-    daemon = RogueDaemon(RogueSettings(net=net, strategy=strategy, target=target, agent=agent, out=out, join_timeout=join_timeout))
+    daemon = RogueDaemon(rogue_settings(strategy, target, agent, out, net, join_timeout))
     try:
-        return daemon.run()
+        return int(daemon.run())
     except KeyboardInterrupt:
         log.info("rogue leaving")
         return 130
@@ -98,20 +128,27 @@ def run_rogue(strategy: str, target: int, agent: int | None, out: Path | None, n
         daemon.write_record()
 
 
-def run_spy(target: int, out: Path | None, agent: int | None, queries: int, net: NetOptions, join_timeout: float) -> int:
-    """``brnes spy``: an inference attacker that joins a running swarm; live success rate."""
-    from brnes.daemons.spy import SpyDaemon, SpySettings
+def spy_settings(target: int, out: Path | None, agent: int | None, queries: int, net: NetOptions, join_timeout: float) -> SpySettings:
+    """A spy daemon's settings from ``brnes spy``'s options."""
+    from brnes.daemons.spy import SpySettings
 
     out = out or Path("runs") / f"spy-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
-    net = _secured_guest(net, agent)
+    return SpySettings(net=_secured_guest(net, agent), target=target, out=out, agent=agent, queries_per_step=queries, join_timeout=join_timeout)
+
+
+def run_spy(target: int, out: Path | None, agent: int | None, queries: int, net: NetOptions, join_timeout: float) -> int:
+    """``brnes spy``: an inference attacker that joins a running swarm; live success rate."""
+    from brnes.daemons.spy import SpyDaemon
+
+    settings = spy_settings(target, out, agent, queries, net, join_timeout)
 
     def show(episode: int, e: object, rate: float) -> None:
         hits, preds = getattr(e, "hits", 0), getattr(e, "predictions", 0)
         display.console.print(f"spy: episode {episode}: {hits}/{preds} predicted right; success rate so far {rate:.1%}", highlight=False)
 
-    daemon = SpyDaemon(SpySettings(net=net, target=target, out=out, agent=agent, queries_per_step=queries, join_timeout=join_timeout), show)
-    code = daemon.run()
-    display.console.print(f"spy: success rate {daemon.success_rate:.1%} over {daemon.total.predictions} predictions; see {out}")
+    daemon = SpyDaemon(settings, show)
+    code = int(daemon.run())
+    display.console.print(f"spy: success rate {daemon.success_rate:.1%} over {daemon.total.predictions} predictions; see {settings.out}")
     return code
 
 

@@ -34,6 +34,7 @@ from brnes.config import RunConfig
 from brnes.daemons import protocol as p
 from brnes.daemons.agent import AgentDaemon, AgentSettings
 from brnes.daemons.join import Joined, guest_id
+from brnes.errors import SettingsError
 from brnes.learner import Learner
 from brnes.records.runfolder import atomic_write_json
 from brnes.sharing import in_zone
@@ -137,7 +138,8 @@ class RogueDaemon(AgentDaemon):
     def _check_id(self, session: zenoh.Session, joined: Joined) -> None:
         self.me = guest_id(session, self.keys, self.rs.agent, "rogue")
         if self.rs.strategy == "spoof" and not 0 <= self.rs.target < joined.config.grid.agents:
-            raise ValueError(f"--target: spoof needs the id of an agent to shadow (0..{joined.config.grid.agents - 1})")
+            n = joined.config.grid.agents
+            raise SettingsError(f"spoof needs the id of an agent to shadow, in 0..{n - 1}; got {self.rs.target}", field="target")
 
     def _hello(self) -> p.Hello:
         return p.Hello(self.run_id, self.me, "rogue", self.rs.strategy, self.rs.target, True)

@@ -54,23 +54,32 @@ def save_checkpoint(path: Path, checkpoint: dict[str, Any], run_id: str) -> None
 
 
 def load_checkpoint(path: Path, *, run_id: str, agent: int) -> dict[str, Any]:
-    """The checkpoint in ``path`` as ``Learner.restore`` takes it, checked to be run ``run_id``'s agent ``agent``'s."""
+    """The checkpoint in ``path`` as ``Learner.restore`` takes it, checked to be run ``run_id``'s agent ``agent``'s.
+
+    Errors name the ``checkpoint_dir`` setting: the folder the agent was told to keep its checkpoints in.
+    """
+    field = "checkpoint_dir"
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {name: data[name] for name in _ARRAYS}
             meta = json.loads(str(data["meta"]))
     except FileNotFoundError:
-        raise CheckpointError(f"checkpoint {path}: no such file") from None
+        raise CheckpointError(f"checkpoint {path}: no such file", field=field) from None
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as e:
-        raise CheckpointError(f"checkpoint {path} is corrupt or truncated ({type(e).__name__}: {e}); "
-                              "move it away to start this agent from nothing") from e  # fmt: skip
+        raise CheckpointError(
+            f"checkpoint {path} is corrupt or truncated ({type(e).__name__}: {e}); move it away to start this agent from nothing",
+            field=field,
+        ) from e
     if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_VERSION:
-        raise CheckpointError(f"checkpoint {path}: not a BRNES agent checkpoint of format {CHECKPOINT_VERSION}")
+        raise CheckpointError(f"checkpoint {path}: not a BRNES agent checkpoint of format {CHECKPOINT_VERSION}", field=field)
     if meta.get("run") != run_id:
-        raise CheckpointError(f"checkpoint {path} is of run {meta.get('run')}, not of this run {run_id}: "
-                              "move it away, or give this agent another --checkpoint-dir")  # fmt: skip
+        raise CheckpointError(
+            f"checkpoint {path} is of run {meta.get('run')}, not of this run {run_id}: "
+            "move it away, or give this agent another checkpoint folder",
+            field=field,
+        )
     if meta.get("agent") != agent:
-        raise CheckpointError(f"checkpoint {path} is agent {meta.get('agent')}'s, not agent {agent}'s")
+        raise CheckpointError(f"checkpoint {path} is agent {meta.get('agent')}'s, not agent {agent}'s", field=field)
     try:
         return {
             "agent": int(meta["agent"]), "episode": int(meta["episode"]), "q": arrays["q"], "visits": arrays["visits"],
@@ -80,7 +89,7 @@ def load_checkpoint(path: Path, *, run_id: str, agent: int) -> dict[str, Any]:
                        "versions": arrays["ledger_versions"], "answers": arrays["ledger_answers"]},
         }  # fmt: skip
     except (KeyError, TypeError, ValueError) as e:
-        raise CheckpointError(f"checkpoint {path}: its metadata is incomplete ({e})") from e
+        raise CheckpointError(f"checkpoint {path}: its metadata is incomplete ({e})", field=field) from e
 
 
 ENV_STATE = "env-state.npz"
@@ -99,9 +108,9 @@ def load_env_state(folder: Path) -> tuple[dict[str, Any], np.ndarray]:
             pending = data["pending"]
             meta = json.loads(str(data["meta"]))
     except FileNotFoundError:
-        raise CheckpointError(f"--resume: {folder} has no {ENV_STATE}: no episode of it was completed by a swarm environment") from None
+        raise CheckpointError(f"{folder} has no {ENV_STATE}: no episode of it was completed by a swarm environment", field="resume") from None
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as e:
-        raise CheckpointError(f"--resume: {path} is corrupt or truncated ({type(e).__name__}: {e})") from e
+        raise CheckpointError(f"{path} is corrupt or truncated ({type(e).__name__}: {e})", field="resume") from e
     if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_VERSION:
-        raise CheckpointError(f"--resume: {path} is not a BRNES environment state of format {CHECKPOINT_VERSION}")
+        raise CheckpointError(f"{path} is not a BRNES environment state of format {CHECKPOINT_VERSION}", field="resume")
     return meta, pending

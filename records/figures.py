@@ -11,16 +11,22 @@ import csv
 import json
 from collections import defaultdict
 from pathlib import Path
+from types import ModuleType
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from brnes.records.report import CANONICAL, FRAMEWORK_ORDER, RunFigures
+from brnes.records.runstats import CANONICAL, FRAMEWORK_ORDER, RunFigures, Table3Row
+
+if TYPE_CHECKING:  # matplotlib is optional (the ``figures`` extra) and loaded by the first figure drawn
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 DPI = 100
 LABELS = {"adhoctd": "AdhocTD", "darl": "DA-RL", "brnes": "BRNES", "independent": "independent"}
 
 
-def _plt():  # type: ignore[no-untyped-def]
+def _plt() -> ModuleType:
     import matplotlib
 
     matplotlib.use("Agg")  # files only: no display needed
@@ -29,7 +35,7 @@ def _plt():  # type: ignore[no-untyped-def]
     return plt
 
 
-def smooth(values: list[float], window: int) -> np.ndarray:
+def smooth(values: list[float], window: int) -> np.ndarray[tuple[int], np.dtype[np.float64]]:
     """Moving average (shorter at the start)."""
     x = np.asarray(values, dtype=float)
     c = np.cumsum(np.insert(x, 0, 0.0))
@@ -40,8 +46,10 @@ def smooth(values: list[float], window: int) -> np.ndarray:
     return out
 
 
-def _band(ax, runs: list[RunFigures], attr: str, label: str) -> None:  # type: ignore[no-untyped-def]
+def _band(ax: Axes, runs: list[RunFigures], attr: str, label: str) -> None:
     length = min(r.episodes for r in runs)
+    if length == 0:
+        return  # nothing to draw (report leaves runs of no episodes out)
     window = max(1, length // 20)
     curves = np.array([smooth(getattr(r, attr)[:length], window) for r in runs])
     mean, sd = curves.mean(axis=0), curves.std(axis=0)
@@ -53,7 +61,8 @@ def _band(ax, runs: list[RunFigures], attr: str, label: str) -> None:  # type: i
 def _groups(runs: list[RunFigures]) -> dict[tuple[str, float, str, str], list[RunFigures]]:
     g: dict[tuple[str, float, str, str], list[RunFigures]] = defaultdict(list)
     for r in runs:
-        g[(r.scale, r.fraction, r.framework, r.privacy)].append(r)
+        if r.episodes:  # a run of no episodes has no curve
+            g[(r.scale, r.fraction, r.framework, r.privacy)].append(r)
     return g
 
 
@@ -125,23 +134,21 @@ def fig5_convergence(runs: list[RunFigures], out: Path) -> Path | None:
     return _save(fig, out / "fig5_convergence.png")
 
 
-def fig6a_tg(rows: list[dict[str, object]], out: Path) -> Path | None:
+def fig6a_tg(rows: list[Table3Row], out: Path) -> Path | None:
     """Fig. 6a: TG (environment steps, machine-independent) per case and framework, with 95 % intervals."""
-    rows = [r for r in rows if CANONICAL.get(str(r["framework"])) == r["privacy"] and r["framework"] != "independent"]
-    cases = sorted(
-        {(str(r["scale"]), float(r["attackers"])) for r in rows},
-        key=lambda c: (["small", "medium", "large"].index(c[0]) if c[0] in ("small", "medium", "large") else 9, c[1]),
-    )  # type: ignore[arg-type]
+    shown = [r for r in rows if r.canonical and r.framework != "independent" and r.env_steps > 0]  # > 0: a log axis
+    scales = ("small", "medium", "large")
+    cases = sorted({(r.scale, r.attackers) for r in shown}, key=lambda c: (scales.index(c[0]) if c[0] in scales else 9, c[1]))
     if not cases:
         return None
     plt = _plt()
     fig, ax = plt.subplots(figsize=(max(6, 1.3 * len(cases)), 3.8), dpi=DPI)
     width = 0.27
     for k, fw in enumerate(("adhoctd", "darl", "brnes")):
-        vals = {(str(r["scale"]), float(r["attackers"])): r for r in rows if r["framework"] == fw}  # type: ignore[arg-type]
+        vals = {(r.scale, r.attackers): r for r in shown if r.framework == fw}
         xs = [i + (k - 1) * width for i, c in enumerate(cases) if c in vals]
-        ys = [float(vals[c]["env_steps"]) for c in cases if c in vals]  # type: ignore[arg-type]
-        es = [float(vals[c]["env_steps_ci95"]) for c in cases if c in vals]  # type: ignore[arg-type]
+        ys = [vals[c].env_steps for c in cases if c in vals]
+        es = [vals[c].env_steps_ci95 for c in cases if c in vals]
         ax.bar(xs, ys, width, yerr=es, label=LABELS[fw], capsize=2)
     ax.set_xticks(range(len(cases)), [f"{s}\n{f:.0%}" for s, f in cases])
     ax.set_yscale("log")
@@ -197,7 +204,7 @@ def fig3_heatmap(run_dir: Path, out: Path) -> Path | None:
     return _save(fig, out / "fig3_heatmap.png")
 
 
-def _save(fig, path: Path) -> Path:  # type: ignore[no-untyped-def]
+def _save(fig: Figure, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path)
     import matplotlib.pyplot as plt
@@ -206,7 +213,7 @@ def _save(fig, path: Path) -> Path:  # type: ignore[no-untyped-def]
     return path
 
 
-def all_figures(runs: list[RunFigures], rows: list[dict[str, object]], spy_dirs: list[Path], out: Path) -> list[Path]:
+def all_figures(runs: list[RunFigures], rows: list[Table3Row], spy_dirs: list[Path], out: Path) -> list[Path]:
     """Every figure the runs allow; returns the files written."""
     made = [fig4_curves(runs, out, scale) for scale in sorted({r.scale for r in runs})]
     made += [fig4e_privacy(runs, out), fig5_convergence(runs, out), fig6a_tg(rows, out), fig6b_inference(spy_dirs, out)]

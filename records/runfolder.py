@@ -97,8 +97,13 @@ def expected_bytes(config: RunConfig) -> int:
     return config.episodes * g.agents * 200 + g.agents * g.cells * 64 + (1 << 20)
 
 
-def check_writable(path: Path, option: str, *, need: int = 1 << 20) -> None:
-    """Fail now, not an hour into a run, if ``path`` cannot be created and written or lacks ``need`` bytes of room."""
+def check_writable(path: Path, field: str, *, need: int = 1 << 20) -> None:
+    """Fail now, not an hour into a run, if ``path`` cannot be created and written or lacks ``need`` bytes of room.
+
+    ``field`` names the setting that chose ``path`` (e.g. ``"out"``, ``"checkpoint_dir"``), for the error.
+    """
+    if path.exists() and not path.is_dir():
+        raise RunFolderError(f"{path} is a file, not a folder", field=field)
     try:
         path.mkdir(parents=True, exist_ok=True)
         # A probe of its own: several agents may check one checkpoint folder at the same moment.
@@ -107,9 +112,9 @@ def check_writable(path: Path, option: str, *, need: int = 1 << 20) -> None:
             probe.flush()
         free = shutil.disk_usage(path).free
     except OSError as e:
-        raise RunFolderError(f"{option}: cannot write to {path}: {e.strerror or e}") from e
+        raise RunFolderError(f"cannot write to {path}: {e.strerror or e}", field=field) from e
     if free < need:
-        raise RunFolderError(f"{option}: only {free / 1e6:.2f} MB free on {path}; this run needs about {need / 1e6:.1f} MB")
+        raise RunFolderError(f"only {free / 1e6:.2f} MB free on {path}; this run needs about {need / 1e6:.1f} MB", field=field)
 
 
 class RunFolder:
@@ -128,8 +133,8 @@ class RunFolder:
         """
         path = Path(path)
         if (path / "config.json").exists():
-            raise RunFolderError(f"--out: {path} already holds a run; choose another folder")
-        check_writable(path, "--out", need=expected_bytes(config))
+            raise RunFolderError(f"{path} already holds a run; choose another folder", field="out")
+        check_writable(path, "out", need=expected_bytes(config))
         meta: dict[str, Any] = {
             "config": config.to_dict(),
             "seed": config.seed,
@@ -159,12 +164,13 @@ class RunFolder:
         try:
             size = csv_path.stat().st_size
             if size < csv_bytes:
-                raise RunFolderError(f"--resume: {csv_path} is shorter ({size} bytes) than when its last episode was recorded ({csv_bytes})")
+                why = f"{csv_path} is shorter ({size} bytes) than when its last episode was recorded ({csv_bytes})"
+                raise RunFolderError(why, field="resume")
             f = csv_path.open("r+", newline="")
             f.truncate(csv_bytes)
             f.seek(csv_bytes)
         except OSError as e:
-            raise RunFolderError(f"--resume: cannot reopen {csv_path}: {e.strerror or e}") from e
+            raise RunFolderError(f"cannot reopen {csv_path}: {e.strerror or e}", field="resume") from e
         meta = {"status": STATUS_RUNNING, "resumed": _now()}
         atomic_write_json(path / "summary.json", meta)
         return cls(path, f)

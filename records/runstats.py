@@ -1,0 +1,112 @@
+"""What the paper's tables and figures need of each run, recomputed from its run folder.
+
+Shared by :mod:`brnes.records.report` (the tables, which also lays the figures out) and
+:mod:`brnes.records.figures` (the plots), so neither imports the other's internals: report
+imports figures, and both import this.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+from brnes.config import SCALE_GRIDS, RunConfig
+from brnes.records.runfolder import RunRecord
+
+# The privacy setting of each framework as the paper ran it (Table III uses epsilon = 1).
+CANONICAL = {"adhoctd": "none", "independent": "none", "darl": "eps=1", "brnes": "eps=1"}
+FRAMEWORK_ORDER = ("adhoctd", "darl", "brnes", "independent")
+
+
+def is_canonical(framework: str, privacy: str) -> bool:
+    """Whether ``privacy`` is ``framework``'s setting as the paper ran it (not a privacy-sweep variant)."""
+    return CANONICAL.get(framework) == privacy
+
+
+def scale_of(cfg: RunConfig) -> str:
+    """``small``/``medium``/``large`` when the grid is a paper preset, else ``HxW-Nagents``."""
+    g = cfg.grid
+    for name, preset in SCALE_GRIDS.items():
+        if [g.height, g.width, g.agents, g.obstacles] == [preset[k] for k in ("height", "width", "agents", "obstacles")]:
+            return name
+    return f"{g.height}x{g.width}-{g.agents}agents"
+
+
+@dataclass(frozen=True)
+class RunFigures:
+    """What the tables need of one run, recomputed from its ``episodes.csv``."""
+
+    path: Path
+    scale: str
+    fraction: float
+    framework: str
+    privacy: str
+    seed: int
+    tg_seconds: float
+    env_steps: int
+    episodes: int
+    honest_sg: list[float]
+    honest_reward: list[float]
+    honest_dq: list[float]
+
+    @classmethod
+    def of(cls, run: RunRecord) -> RunFigures:
+        """Figures of a run folder."""
+        cfg = run.config
+        wall: dict[int, float] = {}
+        length: dict[int, int] = {}
+        sg: dict[int, list[float]] = defaultdict(list)
+        reward: dict[int, list[float]] = defaultdict(list)
+        dq: dict[int, list[float]] = defaultdict(list)
+        for r in run.episodes:
+            e = int(r["episode"])
+            wall[e], length[e] = float(r["wall_s"]), int(r["episode_steps"])
+            if r["role"] == "honest":
+                sg[e].append(float(r["steps"]))
+                reward[e].append(float(r["reward"]))
+                dq[e].append(float(r["dq_mean"]))
+        s = cfg.sharing
+        privacy = "none" if s.framework in ("adhoctd", "independent") or s.ldp == "none" else f"eps={s.epsilon:g}"
+        order = sorted(wall)
+        return cls(
+            path=run.path,
+            scale=scale_of(cfg),
+            fraction=cfg.attack.fraction,
+            framework=s.framework,
+            privacy=privacy,
+            seed=cfg.seed,
+            tg_seconds=sum(wall.values()),
+            env_steps=sum(length.values()),
+            episodes=len(order),
+            honest_sg=[_mean(sg[e]) for e in order],
+            honest_reward=[_mean(reward[e]) for e in order],
+            honest_dq=[_mean(dq[e]) for e in order],
+        )
+
+
+def _mean(values: list[float]) -> float:
+    return sum(values) / max(len(values), 1)
+
+
+@dataclass(frozen=True)
+class Table3Row:
+    """One row of the Table III analogue: a case's TG and environment steps over its seeds (a row of ``table3.csv``)."""
+
+    scale: str
+    attackers: float
+    framework: str
+    privacy: str
+    seeds: int
+    episodes: int
+    tg_s: float
+    tg_ci95: float
+    env_steps: float
+    env_steps_ci95: float
+    paper_tg_s: float | None
+    """The paper's TG for this case (its Table III), where it ran it."""
+
+    @property
+    def canonical(self) -> bool:
+        """Whether the row is its framework as the paper ran it (not a privacy-sweep variant)."""
+        return is_canonical(self.framework, self.privacy)
