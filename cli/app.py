@@ -211,7 +211,7 @@ def spy(
     creds=False,
     connect_help="Also connect every process to this endpoint, e.g. a router.",
     listen_help="Also let the environment listen here, so agents on other machines can join.",
-    listen_shown="tcp/127.0.0.1:<free port> only",
+    listen_shown="tcp/127.0.0.1:7447 (or a free port) only",
 )
 def swarm_up(
     options: RunOptions,
@@ -369,7 +369,8 @@ def main(argv: list[str] | None = None) -> None:
     except typer.TyperException as e:  # Click's usage errors: an unknown option, a bad value, a missing one
         show = getattr(e, "show", None)
         if type(e).__name__ == "NoArgsIsHelpError" and callable(show):
-            show()  # bare ``brnes`` or ``brnes swarm``: the help, not an error
+            if e.format_message().strip():  # with Rich, the help is already on stdout and the message is empty
+                show()  # bare ``brnes`` or ``brnes swarm``: the help, not an error
             sys.exit(0)
         command = command_of(args)
         display.error(f"{_one_line(e.format_message())} (see brnes {command + ' ' if command else ''}--help)")

@@ -1,0 +1,228 @@
+"""Errors with one discipline: a user's mistake is one red line naming the flag and exit code 1; a bug says so.
+
+``main()`` runs in-process here (its output captured); the library calls that would start
+processes or join a network are replaced by ones that raise what the library raises.
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+import pytest
+
+from brnes.cli import app as cli_app
+from brnes.cli import bench as cli_bench
+from brnes.cli import net as cli_net
+from brnes.cli import sim as cli_sim
+from brnes.cli import swarm as cli_swarm
+from brnes.cli.app import main
+from brnes.daemons.zconf import NetError
+from brnes.errors import ConfigError, SettingsError
+from brnes.records.checkpoint import CheckpointError
+from brnes.records.runfolder import RunFolderError
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_main(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, list[str], str]:
+    """Exit code, non-blank stderr lines and stdout of ``brnes <args>``."""
+    try:
+        main(list(args))
+        code = 0
+    except SystemExit as e:
+        code = e.code if isinstance(e.code, int) else 1
+    out, err = capsys.readouterr()
+    return code, [line for line in err.splitlines() if line.strip()], out
+
+
+def raising(error: BaseException):  # type: ignore[no-untyped-def]
+    def call(*args: object, **kwargs: object) -> int:
+        raise error
+
+    return call
+
+
+@pytest.fixture(autouse=True)
+def no_process_setup(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(cli_net, "setup_daemon_process", lambda name: None)
+    monkeypatch.setattr(cli_net, "stop_like_ctrl_c", lambda: None)
+    monkeypatch.delenv("BRNES_DEBUG", raising=False)
+
+
+def one_error_line(capsys: pytest.CaptureFixture[str], *args: str) -> str:
+    code, lines, _ = run_main(capsys, *args)
+    assert code == 1 and len(lines) == 1, lines
+    assert lines[0].startswith("error: ") and "Traceback" not in lines[0]
+    return lines[0]
+
+
+# ---------------------------------------------------------------- library errors name the flag the user typed
+
+
+@pytest.mark.parametrize(
+    ("args", "patch", "error", "line"),
+    [
+        # the rogue finds out the swarm's size only after joining: the daemon raises with field="target"
+        (["rogue", "--strategy", "spoof", "--target", "42"], "run_rogue", SettingsError("spoof needs ...", field="target"), "error: --target: "),
+        (["rogue", "--strategy", "x"], "run_rogue", SettingsError("must be one of ...", field="strategy"), "error: --strategy: "),
+        (["agent", "--id", "3"], "run_agent", NetError("cannot reach ...", field="connect"), "error: --connect: cannot reach"),
+        (["agent", "--id", "3"], "run_agent", SettingsError("outside 0..2", field="agent"), "error: --id: outside 0..2"),
+        (["agent", "--id", "3"], "run_agent", CheckpointError("corrupt", field="checkpoint_dir"), "error: --checkpoint-dir: corrupt"),
+        (["env"], "run_env", SettingsError("must be in [1, 5]", field="min_agents"), "error: --min-agents: must be in [1, 5]"),
+        (["env"], "run_env", RunFolderError("x already holds a run", field="out"), "error: --out: x already holds a run"),
+        (["env"], "run_env", NetError("bad", field="config_file"), "error: --config: bad"),
+        (["spy", "--target", "0"], "run_spy", SettingsError("must be >= 1", field="queries_per_step"), "error: --queries-per-step: "),
+        (["watch"], "run_watch", NetError("no environment answered for swarm 'x'"), "error: no environment answered for swarm 'x'"),
+    ],
+)
+def test_a_library_error_is_one_line_naming_the_flag(capsys, monkeypatch, args, patch, error, line):
+    monkeypatch.setattr(cli_swarm, patch, raising(error))
+    assert one_error_line(capsys, *args).startswith(line)
+
+
+def test_a_config_field_is_named_by_the_run_option_that_sets_it(capsys, tmp_path):
+    assert one_error_line(capsys, "sim", "--attackers", "2", "--out", str(tmp_path / "r")).startswith("error: --attackers: must be")
+    assert one_error_line(capsys, "sim", "--attack", "nope", "--out", str(tmp_path / "r")).startswith("error: --attack: must be")
+    assert not (tmp_path / "r").exists()
+
+
+def test_a_field_no_flag_sets_is_named_as_the_field(capsys, monkeypatch):
+    monkeypatch.setattr(cli_sim, "run_sim", raising(ConfigError("goal_x", "must be an integer in [0, 4]")))
+    assert one_error_line(capsys, "sim") == "error: goal_x: must be an integer in [0, 4]"
+
+
+def test_a_sweeps_own_run_folders_are_not_called_out(capsys, monkeypatch):
+    # A worker's run folder is chosen by the sweep: its error names the folder, not --out.
+    monkeypatch.setattr(cli_bench, "bench_paper", raising(RunFolderError("runs/paper/runs/x already holds a run", field="out")))
+    assert one_error_line(capsys, "bench", "paper") == "error: runs/paper/runs/x already holds a run"
+
+
+def test_rich_markup_in_a_message_is_printed_as_is(capsys, monkeypatch):
+    monkeypatch.setattr(cli_swarm, "run_watch", raising(NetError("[bold]not markup[/bold]")))
+    assert one_error_line(capsys, "watch") == "error: [bold]not markup[/bold]"
+
+
+# ---------------------------------------------------------------- the named cases, for real
+
+
+def test_report_on_a_run_of_no_episodes_is_one_line_and_writes_nothing(capsys, tmp_path):
+    code, _, _ = run_main(capsys, "sim", "--episodes", "0", "--seed", "1", "--out", str(tmp_path / "empty"))
+    assert code == 0
+    line = one_error_line(capsys, "report", str(tmp_path / "empty"), "--out", str(tmp_path / "rep"))
+    assert "no complete run folder with an episode" in line and "have no episodes" in line
+    assert not (tmp_path / "rep").exists() and not (tmp_path / "empty" / "table3.csv").exists()
+
+
+def test_report_leaves_a_run_of_no_episodes_out_of_tables_and_figures(capsys, tmp_path):
+    pytest.importorskip("matplotlib")
+    for seed, episodes in ((1, 0), (2, 6)):
+        code, _, _ = run_main(capsys, "sim", "--episodes", str(episodes), "--seed", str(seed), "--out", str(tmp_path / "runs" / f"s{seed}"))
+        assert code == 0
+    code, lines, out = run_main(capsys, "report", str(tmp_path / "runs"), "--out", str(tmp_path / "rep"))
+    assert code == 0, lines
+    report = (tmp_path / "rep" / "report.md").read_text()
+    assert "| small | 0% | brnes | eps=1 | 1 | 6 |" in report and "Left out: 1 complete run(s) with no episodes" in report
+    assert (tmp_path / "rep" / "fig6a_tg.png").exists() and "Table III analogue" in out
+
+
+def test_bench_paper_into_a_file_is_one_line(capsys, tmp_path):
+    (tmp_path / "a-file").write_text("")
+    line = one_error_line(capsys, "bench", "paper", "--quick", "--out", str(tmp_path / "a-file"))
+    assert line == f"error: --out: {tmp_path / 'a-file'} is a file, not a folder"
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (["sim", "--bogus"], "--bogus"),
+        (["sim", "--episodes", "many"], "--episodes"),
+        (["agent"], "--id"),
+        (["swarm", "down"], "down"),
+        (["report"], "paths"),
+    ],
+)
+def test_a_parse_error_is_one_line_and_exit_code_1(capsys, args, named):
+    line = one_error_line(capsys, *args)
+    assert named in line and "--help" in line
+
+
+def test_no_arguments_shows_the_help(capsys):
+    code, _, out = run_main(capsys)
+    assert code == 0 and "Usage" in out and "sim" in out
+    code, _, out = run_main(capsys, "swarm")
+    assert code == 0 and "up" in out
+
+
+# ---------------------------------------------------------------- bugs are not user errors
+
+
+def test_an_unexpected_error_is_an_internal_error_with_its_traceback_in_a_file(capsys, monkeypatch, tmp_path):
+    monkeypatch.setattr(cli_sim, "run_sim", raising(ValueError("a bug, not a user's mistake")))
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", None)  # read TMPDIR again
+    code, lines, _ = run_main(capsys, "sim")
+    assert code == 1 and len(lines) == 1, lines
+    match = re.fullmatch(r"internal error: ValueError: a bug, not a user's mistake \(traceback in (.+)\)", lines[0])
+    assert match, lines
+    log = Path(match.group(1))
+    assert log.parent == tmp_path
+    text = log.read_text()
+    assert "Traceback (most recent call last)" in text and "a bug, not a user's mistake" in text and "'sim'" in text
+
+
+def test_debug_shows_the_traceback(capsys, monkeypatch):
+    monkeypatch.setattr(cli_sim, "run_sim", raising(KeyError("oops")))
+    with pytest.raises(SystemExit) as e:
+        main(["--debug", "sim"])
+    err = capsys.readouterr().err
+    assert e.value.code == 1 and "Traceback (most recent call last)" in err and "internal error: KeyError: 'oops'" in err
+
+
+def test_a_value_error_during_a_sweep_is_a_bug_not_a_user_error(capsys, monkeypatch):
+    monkeypatch.setattr(cli_bench, "bench_paper", raising(ValueError("an hour in, a real bug")))
+    code, lines, _ = run_main(capsys, "bench", "paper", "--quick")
+    assert code == 1 and lines[0].startswith("internal error: ValueError: an hour in, a real bug (traceback in ")
+
+
+def test_the_command_is_found_past_root_options():
+    assert cli_app.command_of(["--debug", "swarm", "up", "--scale", "small"]) == "swarm up"
+    assert cli_app.command_of(["rogue", "--strategy", "spoof"]) == "rogue"
+    assert cli_app.command_of(["--version"]) == ""
+
+
+# ---------------------------------------------------------------- layers
+
+
+def records_imports() -> dict[str, set[str]]:
+    """For each module of records/, the records modules it imports anywhere in the file (function-local too)."""
+    graph: dict[str, set[str]] = {}
+    for path in sorted((ROOT / "records").glob("*.py")):
+        names: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names.add(node.module)
+            elif isinstance(node, ast.Import):
+                names.update(a.name for a in node.names)
+        graph[path.stem] = {n.removeprefix("brnes.records.") for n in names if n.startswith("brnes.records.")}
+    return graph
+
+
+def test_records_modules_import_each_other_without_a_cycle():
+    graph = records_imports()
+    assert "report" not in graph["figures"] and "figures" in graph["report"]
+    done: set[str] = set()
+
+    def visit(module: str, stack: tuple[str, ...]) -> None:
+        assert module not in stack, f"import cycle: {' -> '.join((*stack, module))}"
+        if module in done:
+            return
+        for dep in graph.get(module, set()):
+            visit(dep, (*stack, module))
+        done.add(module)
+
+    for module in graph:
+        visit(module, ())
