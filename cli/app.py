@@ -52,11 +52,16 @@ def _version(value: bool) -> None:
 
 @app.callback()
 def _root(
-    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version and exit."
+    ),
     debug: Annotated[
         bool,
         typer.Option(
-            "--debug", envvar="BRNES_DEBUG", show_default=OFF, help="On an internal error, print its traceback (not only the file it went to)."
+            "--debug",
+            envvar="BRNES_DEBUG",
+            show_default=OFF,
+            help="On an internal error, print its traceback (not only the file it went to).",
         ),
     ] = False,
 ) -> None:
@@ -84,8 +89,12 @@ app.add_typer(bench_app, name="bench")
 TIMING = "Timing options"
 GUEST_ID = "the first free guest id"
 
-JoinTimeout = Annotated[float, typer.Option("--join-timeout", help="How long to look for the environment, seconds.", rich_help_panel=TIMING)]
-StepTimeout = Annotated[float, typer.Option("--step-timeout", help="Per-step deadline, seconds.", rich_help_panel=TIMING)]
+JoinTimeout = Annotated[
+    float, typer.Option("--join-timeout", help="How long to look for the environment, seconds.", rich_help_panel=TIMING)
+]
+StepTimeout = Annotated[
+    float, typer.Option("--step-timeout", help="Per-step deadline, seconds.", rich_help_panel=TIMING)
+]
 
 
 @app.command()
@@ -102,12 +111,15 @@ def env(
         typer.Option("--min-agents", help="Start with this many agents.", show_default="all", rich_help_panel=TIMING),
     ] = None,
     step_timeout: StepTimeout = 2.0,
-    join_timeout: Annotated[float, typer.Option("--join-timeout", help="How long to wait for agents, seconds.", rich_help_panel=TIMING)] = 120.0,
+    join_timeout: Annotated[
+        float, typer.Option("--join-timeout", help="How long to wait for agents, seconds.", rich_help_panel=TIMING)
+    ] = 120.0,
     resume: Annotated[
         bool,
         typer.Option(
             "--resume",
-            help="Go on with the run in --out from its last complete episode (its own config; run options are ignored).",
+            help="Go on with the run in --out from its last complete episode "
+            "(its own config; run options are ignored).",
             show_default=OFF,
         ),
     ] = False,
@@ -133,7 +145,11 @@ def agent(
     agent_id: Annotated[int, typer.Option("--id", help="This agent's id, 0..N-1.")],
     checkpoint_dir: Annotated[
         Path | None,
-        typer.Option("--checkpoint-dir", help="Where to write checkpoints at every episode end.", show_default="none: no checkpoints"),
+        typer.Option(
+            "--checkpoint-dir",
+            help="Where to write checkpoints at every episode end.",
+            show_default="none: no checkpoints",
+        ),
     ] = None,
     join_timeout: JoinTimeout = 30.0,
 ) -> None:
@@ -176,10 +192,17 @@ def rogue(
         ),
     ] = "liar",
     target: Annotated[
-        int, typer.Option("--target", help="The agent a spoof rogue shadows (and whose requests are tallied).", show_default="none")
+        int,
+        typer.Option(
+            "--target", help="The agent a spoof rogue shadows (and whose requests are tallied).", show_default="none"
+        ),
     ] = -1,
-    rogue_id: Annotated[int | None, typer.Option("--id", help="A guest id N..N+guests-1.", show_default=GUEST_ID)] = None,
-    out: Annotated[Path | None, typer.Option("--out", help="Folder for rogue.json (its tally of the attack).", show_default="none")] = None,
+    rogue_id: Annotated[
+        int | None, typer.Option("--id", help="A guest id N..N+guests-1.", show_default=GUEST_ID)
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Folder for rogue.json (its tally of the attack).", show_default="none")
+    ] = None,
     join_timeout: JoinTimeout = 30.0,
 ) -> None:
     """Join a running swarm as a Byzantine advisor that answers with false Q-values."""
@@ -193,8 +216,12 @@ def rogue(
 @net.with_net_options()
 def spy(
     network: NetOptions,
-    target: Annotated[int, typer.Option("--target", help="The agent whose Q-table to rebuild and whose actions to predict.")],
-    out: Annotated[Path | None, typer.Option("--out", help="Run folder of the spy.", show_default="runs/spy-<UTC time>")] = None,
+    target: Annotated[
+        int, typer.Option("--target", help="The agent whose Q-table to rebuild and whose actions to predict.")
+    ],
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Run folder of the spy.", show_default="runs/spy-<UTC time>")
+    ] = None,
     spy_id: Annotated[int | None, typer.Option("--id", help="A guest id N..N+guests-1.", show_default=GUEST_ID)] = None,
     queries: Annotated[int, typer.Option("--queries-per-step", help="Requests sent to the target each step.")] = 8,
     join_timeout: JoinTimeout = 30.0,
@@ -233,7 +260,9 @@ def swarm_up(
     resume: Annotated[
         bool,
         typer.Option(
-            "--resume", help="Go on with the interrupted run in --out (its own config; each agent from its checkpoint).", show_default=OFF
+            "--resume",
+            help="Go on with the interrupted run in --out (its own config; each agent from its checkpoint).",
+            show_default=OFF,
         ),
     ] = False,
 ) -> None:
@@ -251,16 +280,31 @@ def swarm_up(
 
 @app.command("creds")
 def creds_cmd(
-    authority: Annotated[Path, typer.Argument(help="The swarm's authority folder (ca.pem, ca.key): <run>/creds of `swarm up --secure`.")],
+    authority: Annotated[
+        Path, typer.Argument(help="The swarm's authority folder (ca.pem, ca.key): <run>/creds of `swarm up --secure`.")
+    ],
     agent_id: Annotated[
-        int | None, typer.Option("--id", help="Credentials for agent (or guest) id K: certificate name agent-K.", show_default="none")
+        int | None,
+        typer.Option(
+            "--id", help="Credentials for agent (or guest) id K: certificate name agent-K.", show_default="none"
+        ),
     ] = None,
-    name: Annotated[str | None, typer.Option("--name", help="Or for another participant: env or watch.", show_default="none")] = None,
+    name: Annotated[
+        str | None, typer.Option("--name", help="Or for another participant: env or watch.", show_default="none")
+    ] = None,
     out: Annotated[
-        Path | None, typer.Option("--out", help="Folder to write them to, to copy to the other machine.", show_default="./creds-<name>")
+        Path | None,
+        typer.Option(
+            "--out", help="Folder to write them to, to copy to the other machine.", show_default="./creds-<name>"
+        ),
     ] = None,
     new: Annotated[
-        bool, typer.Option("--new", help="Create the authority first (for a swarm started by hand with brnes env --creds).", show_default=OFF)
+        bool,
+        typer.Option(
+            "--new",
+            help="Create the authority first (for a swarm started by hand with brnes env --creds).",
+            show_default=OFF,
+        ),
     ] = False,
 ) -> None:
     """Issue credentials for a participant of a secured swarm, e.g. an agent on another machine."""
@@ -273,13 +317,24 @@ def creds_cmd(
 
 @bench_app.command("paper")
 def bench_paper(
-    out: Annotated[Path | None, typer.Option("--out", help="Sweep folder.", show_default="runs/paper, or runs/paper-quick with --quick")] = None,
-    quick: Annotated[bool, typer.Option("--quick", help="100 episodes, 2 seeds, small and medium scales only.", show_default=OFF)] = False,
-    episodes: Annotated[int | None, typer.Option("--episodes", help="Episodes per run.", show_default="1000; 100 with --quick")] = None,
-    seeds: Annotated[int | None, typer.Option("--seeds", help="Seeds per case.", show_default="5; 2 with --quick")] = None,
-    workers: Annotated[int | None, typer.Option("--workers", help="Worker processes.", show_default="every core")] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Sweep folder.", show_default="runs/paper, or runs/paper-quick with --quick"),
+    ] = None,
+    quick: Annotated[
+        bool, typer.Option("--quick", help="100 episodes, 2 seeds, small and medium scales only.", show_default=OFF)
+    ] = False,
+    episodes: Annotated[
+        int | None, typer.Option("--episodes", help="Episodes per run.", show_default="1000; 100 with --quick")
+    ] = None,
+    seeds: Annotated[
+        int | None, typer.Option("--seeds", help="Seeds per case.", show_default="5; 2 with --quick")
+    ] = None,
+    workers: Annotated[
+        int | None, typer.Option("--workers", help="Worker processes.", show_default="every core")
+    ] = None,
 ) -> None:
-    """Run the paper's grid (scales x Table III attacker fractions x frameworks x seeds, and the privacy sweep); resumable."""
+    """Run the paper's grid (scales x Table III attacker fractions x frameworks x seeds, privacy sweep); resumable."""
     from brnes.cli.bench import bench_paper as run
 
     if workers is not None and workers < 1:
@@ -293,7 +348,10 @@ def bench_paper(
 @app.command("report")
 def report_cmd(
     paths: Annotated[list[Path], typer.Argument(help="Run folders or sweep folders (searched recursively).")],
-    out: Annotated[Path | None, typer.Option("--out", help="Where to write report.md and table3.csv.", show_default="the first path")] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Where to write report.md and table3.csv.", show_default="the first path"),
+    ] = None,
 ) -> None:
     """Rebuild the paper's tables from existing run folders alone (sim, sweep or swarm runs)."""
     from brnes.cli.bench import report

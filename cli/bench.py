@@ -19,7 +19,9 @@ from brnes.records.sweep import QUICK, paper_specs, pending, run_sweep
 
 def bench_paper(out: Path | None, quick: bool, episodes: int | None, seeds: int | None, workers: int | None) -> int:
     """Run (or resume) the paper's sweep into ``out`` and write its report (``episodes``, ``seeds`` >= 1 when given)."""
-    preset: dict[str, Any] = dict(QUICK) if quick else {"episodes": 1000, "seeds": 5, "scales": ("small", "medium", "large")}
+    preset: dict[str, Any] = (
+        dict(QUICK) if quick else {"episodes": 1000, "seeds": 5, "scales": ("small", "medium", "large")}
+    )
     if episodes is not None:
         preset["episodes"] = episodes
     if seeds is not None:
@@ -53,8 +55,12 @@ def bench_paper(out: Path | None, quick: bool, episodes: int | None, seeds: int 
     inferred = run_inference(out, episodes=30 if quick else 200)
     wall = time.perf_counter() - t0
     report = write_report([out], out)
-    display.console.print(f"inference swarms run: {len(inferred)} ({', '.join(inferred) or 'all done before'})", highlight=False)
-    display.console.print(f"ran {len(ran)} runs in {wall:.1f} s ({steps['agent']:,} agent-steps); report: {report}", highlight=False)
+    display.console.print(
+        f"inference swarms run: {len(inferred)} ({', '.join(inferred) or 'all done before'})", highlight=False
+    )
+    display.console.print(
+        f"ran {len(ran)} runs in {wall:.1f} s ({steps['agent']:,} agent-steps); report: {report}", highlight=False
+    )
     return 0
 
 

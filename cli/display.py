@@ -64,7 +64,11 @@ class EpisodeProgress:
         if self._live:
             self._progress.update(self._task, advance=1, sg=sg, reward=reward)
         elif self._done % self._every == 0 or self._done == self.total:
-            print(f"{self.title}: episode {self._done}/{self.total}  SG {sg:.1f}  reward {reward:.2f}", file=sys.stderr, flush=True)
+            print(
+                f"{self.title}: episode {self._done}/{self.total}  SG {sg:.1f}  reward {reward:.2f}",
+                file=sys.stderr,
+                flush=True,
+            )
 
 
 def summary_table(title: str, rows: list[tuple[str, str]]) -> Table:

@@ -24,28 +24,50 @@ ZENOH_LISTEN = "Zenoh's default"
 
 NET = "Network options"
 
-Swarm = Annotated[str, typer.Option("--swarm", envvar="BRNES_SWARM", help="Swarm name: keys live under brnes/<swarm>/.", rich_help_panel=NET)]
+Swarm = Annotated[
+    str,
+    typer.Option(
+        "--swarm", envvar="BRNES_SWARM", help="Swarm name: keys live under brnes/<swarm>/.", rich_help_panel=NET
+    ),
+]
 Connect = Annotated[
     list[str] | None,
-    typer.Option("--connect", help="Endpoint to connect to, e.g. tcp/10.0.0.1:7447 (repeatable).", show_default="none", rich_help_panel=NET),
+    typer.Option(
+        "--connect",
+        help="Endpoint to connect to, e.g. tcp/10.0.0.1:7447 (repeatable).",
+        show_default="none",
+        rich_help_panel=NET,
+    ),
 ]
 Listen = Annotated[
     list[str] | None,
-    typer.Option("--listen", help="Endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).", show_default=ZENOH_LISTEN, rich_help_panel=NET),
+    typer.Option(
+        "--listen",
+        help="Endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).",
+        show_default=ZENOH_LISTEN,
+        rich_help_panel=NET,
+    ),
 ]
 ZConfig = Annotated[
-    Path | None, typer.Option("--config", help="A Zenoh config file (JSON5), applied first.", show_default="none", rich_help_panel=NET)
+    Path | None,
+    typer.Option(
+        "--config", help="A Zenoh config file (JSON5), applied first.", show_default="none", rich_help_panel=NET
+    ),
 ]
 Creds = Annotated[
     Path | None,
     typer.Option(
         "--creds",
-        help="Folder with this participant's credentials: a secured swarm (mutual TLS, access control). See brnes creds.",
+        help="Folder with this participant's credentials: a secured swarm (mutual TLS, access control). "
+        "See brnes creds.",
         show_default="none: not secured",
         rich_help_panel=NET,
     ),
 ]
-Multicast = Annotated[bool, typer.Option("--multicast/--no-multicast", help="Multicast scouting (off unless asked for).", rich_help_panel=NET)]
+Multicast = Annotated[
+    bool,
+    typer.Option("--multicast/--no-multicast", help="Multicast scouting (off unless asked for).", rich_help_panel=NET),
+]
 
 
 def with_net_options(
@@ -66,7 +88,9 @@ def with_net_options(
     ``--listen``'s default.
     """
     if listen_shown is None:
-        listen_shown = ZENOH_LISTEN if listen_at is None else f"tcp/{listen_at}" + (", tls/ with --creds" if creds else "")
+        listen_shown = (
+            ZENOH_LISTEN if listen_at is None else f"tcp/{listen_at}" + (", tls/ with --creds" if creds else "")
+        )
     annotations: dict[str, object] = {
         "swarm": Swarm,
         "connect": Connect if connect_help is None else _reworded(Connect, connect_help),
@@ -75,14 +99,26 @@ def with_net_options(
         "multicast": Multicast,
         "creds": Creds,
     }
-    defaults: dict[str, object] = {"swarm": "default", "connect": None, "listen": None, "config": None, "multicast": False, "creds": None}
+    defaults: dict[str, object] = {
+        "swarm": "default",
+        "connect": None,
+        "listen": None,
+        "config": None,
+        "multicast": False,
+        "creds": None,
+    }
     taken = [name for name in annotations if (swarm or name != "swarm") and (creds or name != "creds")]
-    params = [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=defaults[name], annotation=annotations[name]) for name in taken]
+    params = [
+        inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=defaults[name], annotation=annotations[name])
+        for name in taken
+    ]
 
     def build(values: dict[str, Any]) -> NetOptions:
         folder = values.get("creds")
         listen = values["listen"] or ([f"{'tls' if folder else 'tcp'}/{listen_at}"] if listen_at else None)
-        return net_options(values.get("swarm", "default"), values["connect"], listen, values["config"], values["multicast"], folder)
+        return net_options(
+            values.get("swarm", "default"), values["connect"], listen, values["config"], values["multicast"], folder
+        )
 
     return add_options("network", params, build)
 
@@ -101,7 +137,12 @@ def _reworded(annotation: Any, help_text: str, **changes: object) -> Any:
 
 
 def net_options(
-    swarm: str, connect: list[str] | None, listen: list[str] | None, config: Path | None, multicast: bool, creds: Path | None = None
+    swarm: str,
+    connect: list[str] | None,
+    listen: list[str] | None,
+    config: Path | None,
+    multicast: bool,
+    creds: Path | None = None,
 ) -> NetOptions:
     """Checked :class:`NetOptions` from the command line."""
     try:
@@ -116,7 +157,14 @@ def net_options(
         raise OptionError(f"--creds: {creds} is not a folder (make one with brnes creds)")
     if creds is None and not listen and connect and all(_loopback(e) for e in connect):
         listen = ["tcp/127.0.0.1:0"]  # a swarm on this machine: peers must reach us on loopback too
-    return NetOptions(swarm=swarm, connect=tuple(connect or ()), listen=tuple(listen or ()), config_file=config, multicast=multicast, creds=creds)
+    return NetOptions(
+        swarm=swarm,
+        connect=tuple(connect or ()),
+        listen=tuple(listen or ()),
+        config_file=config,
+        multicast=multicast,
+        creds=creds,
+    )
 
 
 def _loopback(endpoint: str) -> bool:

@@ -16,7 +16,17 @@ from typing import Annotated, Any
 
 import typer
 
-from brnes.config import AGGREGATORS, ATTACK_STRATEGIES, FRAMEWORKS, LDP_MECHANISMS, SCALES, AttackConfig, RunConfig, SharingConfig, scale_grid
+from brnes.config import (
+    AGGREGATORS,
+    ATTACK_STRATEGIES,
+    FRAMEWORKS,
+    LDP_MECHANISMS,
+    SCALES,
+    AttackConfig,
+    RunConfig,
+    SharingConfig,
+    scale_grid,
+)
 from brnes.errors import BrnesError
 
 RUN = "Run options"
@@ -28,23 +38,51 @@ OFF = "off"
 Scale = Annotated[str, typer.Option("--scale", help=f"Paper scale preset: {', '.join(SCALES)}.", rich_help_panel=RUN)]
 Height = Annotated[int | None, typer.Option("--height", help="Grid rows.", show_default=PRESET, rich_help_panel=RUN)]
 Width = Annotated[int | None, typer.Option("--width", help="Grid columns.", show_default=PRESET, rich_help_panel=RUN)]
-Agents = Annotated[int | None, typer.Option("--agents", help="Number of agents.", show_default=PRESET, rich_help_panel=RUN)]
-Obstacles = Annotated[int | None, typer.Option("--obstacles", help="Number of obstacles.", show_default=PRESET, rich_help_panel=RUN)]
-FrameworkOpt = Annotated[str, typer.Option("--framework", help=f"Sharing framework: {', '.join(FRAMEWORKS)}.", rich_help_panel=RUN)]
-Attackers = Annotated[float, typer.Option("--attackers", help="Fraction of Byzantine agents, in [0, 1].", rich_help_panel=RUN)]
-Attack = Annotated[str, typer.Option("--attack", help=f"Byzantine strategy: {', '.join(ATTACK_STRATEGIES)}.", rich_help_panel=RUN)]
-Epsilon = Annotated[float, typer.Option("--epsilon", help="LDP privacy budget per answer (> 0).", rich_help_panel=RUN)]
-Ldp = Annotated[str, typer.Option("--ldp", help=f"LDP of brnes and darl answers: {', '.join(LDP_MECHANISMS)}.", rich_help_panel=RUN)]
-Aggregate = Annotated[
-    str, typer.Option("--aggregate", help=f"How an advisee combines answers, per action: {', '.join(AGGREGATORS)}.", rich_help_panel=RUN)
+Agents = Annotated[
+    int | None, typer.Option("--agents", help="Number of agents.", show_default=PRESET, rich_help_panel=RUN)
 ]
-Trim = Annotated[float, typer.Option("--trim", help="trimmed-mean: fraction dropped at each end, in [0, 0.5].", rich_help_panel=RUN)]
+Obstacles = Annotated[
+    int | None, typer.Option("--obstacles", help="Number of obstacles.", show_default=PRESET, rich_help_panel=RUN)
+]
+FrameworkOpt = Annotated[
+    str, typer.Option("--framework", help=f"Sharing framework: {', '.join(FRAMEWORKS)}.", rich_help_panel=RUN)
+]
+Attackers = Annotated[
+    float, typer.Option("--attackers", help="Fraction of Byzantine agents, in [0, 1].", rich_help_panel=RUN)
+]
+Attack = Annotated[
+    str, typer.Option("--attack", help=f"Byzantine strategy: {', '.join(ATTACK_STRATEGIES)}.", rich_help_panel=RUN)
+]
+Epsilon = Annotated[float, typer.Option("--epsilon", help="LDP privacy budget per answer (> 0).", rich_help_panel=RUN)]
+Ldp = Annotated[
+    str, typer.Option("--ldp", help=f"LDP of brnes and darl answers: {', '.join(LDP_MECHANISMS)}.", rich_help_panel=RUN)
+]
+Aggregate = Annotated[
+    str,
+    typer.Option(
+        "--aggregate",
+        help=f"How an advisee combines answers, per action: {', '.join(AGGREGATORS)}.",
+        rich_help_panel=RUN,
+    ),
+]
+Trim = Annotated[
+    float, typer.Option("--trim", help="trimmed-mean: fraction dropped at each end, in [0, 0.5].", rich_help_panel=RUN)
+]
 ClipRadius = Annotated[
-    float, typer.Option("--clip-radius", help="clipped-mean: how far an answer may pull from the own value (Q units).", rich_help_panel=RUN)
+    float,
+    typer.Option(
+        "--clip-radius",
+        help="clipped-mean: how far an answer may pull from the own value (Q units).",
+        rich_help_panel=RUN,
+    ),
 ]
 Ledger = Annotated[
     bool,
-    typer.Option("--ledger/--no-ledger", help="Privacy ledger: epsilon per requester; repeated requests get the same answer.", rich_help_panel=RUN),
+    typer.Option(
+        "--ledger/--no-ledger",
+        help="Privacy ledger: epsilon per requester; repeated requests get the same answer.",
+        rich_help_panel=RUN,
+    ),
 ]
 PrivacyCap = Annotated[
     float | None,
@@ -59,17 +97,20 @@ TrustPositions = Annotated[
     bool,
     typer.Option(
         "--trust-positions/--check-positions",
-        help="Draw neighbour zones from the positions peers claim (the paper's rule; spoofable), or check claims against the environment's.",
+        help="Draw neighbour zones from the positions peers claim (the paper's rule; spoofable), "
+        "or check claims against the environment's.",
         rich_help_panel=RUN,
     ),
 ]
 Weight = Annotated[float, typer.Option("--weight", help="BRNES aggregation weight w, in [0, 1].", rich_help_panel=RUN)]
 Episodes = Annotated[int, typer.Option("--episodes", help="Episodes to learn for (>= 0).", rich_help_panel=RUN)]
 Seed = Annotated[
-    int | None, typer.Option("--seed", help="Root seed; drawn and printed when absent.", show_default="drawn", rich_help_panel=RUN)
+    int | None,
+    typer.Option("--seed", help="Root seed; drawn and printed when absent.", show_default="drawn", rich_help_panel=RUN),
 ]
 Out = Annotated[
-    Path | None, typer.Option("--out", help="Run folder.", show_default="runs/<command>-<UTC time>-s<seed>", rich_help_panel=RUN)
+    Path | None,
+    typer.Option("--out", help="Run folder.", show_default="runs/<command>-<UTC time>-s<seed>", rich_help_panel=RUN),
 ]
 
 # The field an error names -> the flag a user types (the library names fields, only the CLI names flags).
@@ -128,7 +169,7 @@ FLAG_OVERRIDES: dict[str, dict[str, str]] = {
 
 
 def flag_of(field: str, command: str = "") -> str | None:
-    """The flag that sets ``field`` in ``command`` (e.g. ``"swarm up"``); ``""`` when none does, ``None`` when unknown."""
+    """The flag that sets ``field`` in ``command`` (e.g. ``"swarm up"``): ``""`` when none does, ``None`` if unknown."""
     return FLAG_OVERRIDES.get(command, {}).get(field, FLAG_OF_FIELD.get(field))
 
 
@@ -175,14 +216,18 @@ class RunOptions:
                 continue
             flag = "--" + f.name.replace("_", "-")
             if isinstance(value, bool):
-                args.append(flag if value else {"ledger": "--no-ledger", "trust_positions": "--check-positions"}[f.name])
+                args.append(
+                    flag if value else {"ledger": "--no-ledger", "trust_positions": "--check-positions"}[f.name]
+                )
             else:
                 args += [flag, repr(value) if isinstance(value, float) else str(value)]
         return args
 
     def to_config(self) -> RunConfig:
         """The resolved :class:`RunConfig`; a :class:`~brnes.errors.ConfigError` names the bad field."""
-        grid = scale_grid(self.scale, height=self.height, width=self.width, agents=self.agents, obstacles=self.obstacles)
+        grid = scale_grid(
+            self.scale, height=self.height, width=self.width, agents=self.agents, obstacles=self.obstacles
+        )
         return RunConfig(
             grid=grid,
             sharing=SharingConfig(
@@ -228,7 +273,9 @@ _RUN_PARAMETERS: list[tuple[str, Any]] = [
 Command = Callable[..., Any]
 
 
-def add_options(receives: str, options: list[inspect.Parameter], build: Callable[[dict[str, Any]], object]) -> Callable[[Command], Command]:
+def add_options(
+    receives: str, options: list[inspect.Parameter], build: Callable[[dict[str, Any]], object]
+) -> Callable[[Command], Command]:
     """Give a Typer command the ``options`` and hand it ``build(their values)`` as its parameter ``receives``.
 
     Typer reads a command's options from its signature, so this writes them into the
@@ -240,7 +287,11 @@ def add_options(receives: str, options: list[inspect.Parameter], build: Callable
 
     def wrap(command: Command) -> Command:
         parameters = inspect.signature(command).parameters.values()
-        own = [p.replace(kind=inspect.Parameter.KEYWORD_ONLY, annotation=_evaluated(p.annotation, command)) for p in parameters if p.name != receives]
+        own = [
+            p.replace(kind=inspect.Parameter.KEYWORD_ONLY, annotation=_evaluated(p.annotation, command))
+            for p in parameters
+            if p.name != receives
+        ]
 
         @functools.wraps(command)
         def run(**kwargs: Any) -> Any:
@@ -256,7 +307,7 @@ def add_options(receives: str, options: list[inspect.Parameter], build: Callable
 
 
 def _evaluated(annotation: Any, command: Command) -> Any:
-    """An annotation as an object: a string under ``from __future__ import annotations``, evaluated in the command's module.
+    """An annotation as an object: a string (``from __future__ import annotations``) is evaluated in its module.
 
     As ``inspect.signature(eval_str=True)`` does, but for the parameters Typer reads only (the
     received one may be typed with a name the module does not hold).
@@ -269,7 +320,10 @@ def _evaluated(annotation: Any, command: Command) -> Any:
 def with_run_options(*, episodes: int = 1000) -> Callable[[Command], Command]:
     """Give a Typer command every run option; it receives them checked, as ``options: RunOptions``."""
     defaults = {f.name: f.default for f in fields(RunOptions)} | {"episodes": episodes}
-    params = [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=defaults[name], annotation=ann) for name, ann in _RUN_PARAMETERS]
+    params = [
+        inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=defaults[name], annotation=ann)
+        for name, ann in _RUN_PARAMETERS
+    ]
 
     def build(values: dict[str, Any]) -> RunOptions:
         options = RunOptions(**values)

@@ -44,9 +44,19 @@ def port_is_free(port: int, host: str = "127.0.0.1") -> bool:
 BRNES = [sys.executable, "-m", "brnes.cli.app"]
 
 
-def env_settings(options: RunOptions, seed: int | None, out: Path | None, net: NetOptions, *, resume: bool = False,
-                 min_agents: int | None = None, step_timeout: float = 2.0, join_timeout: float = 120.0, guests: int = 4) -> EnvSettings:  # fmt: skip
-    """The environment daemon's settings from ``brnes env``'s options (``resume``: the run's own config, from ``out``)."""
+def env_settings(
+    options: RunOptions,
+    seed: int | None,
+    out: Path | None,
+    net: NetOptions,
+    *,
+    resume: bool = False,
+    min_agents: int | None = None,
+    step_timeout: float = 2.0,
+    join_timeout: float = 120.0,
+    guests: int = 4,
+) -> EnvSettings:
+    """The environment daemon's settings from ``brnes env``'s options (``resume``: the run's own config, in ``out``)."""
     from brnes.daemons.environment import EnvSettings
 
     if resume:
@@ -61,17 +71,45 @@ def env_settings(options: RunOptions, seed: int | None, out: Path | None, net: N
     if min_agents is not None and not 1 <= min_agents <= config.grid.agents:
         raise SettingsError(f"must be in [1, {config.grid.agents}], got {min_agents}", field="min_agents")
     net = security.secured(net, security.ENV, config.grid.agents + guests)
-    return EnvSettings(config=config, net=net, out=out or default_out("swarm", config.seed), command=sys.argv, resume=resume,
-                       min_agents=min_agents, step_timeout=step_timeout, join_timeout=join_timeout, guests=guests)  # fmt: skip
+    return EnvSettings(
+        config=config,
+        net=net,
+        out=out or default_out("swarm", config.seed),
+        command=sys.argv,
+        resume=resume,
+        min_agents=min_agents,
+        step_timeout=step_timeout,
+        join_timeout=join_timeout,
+        guests=guests,
+    )
 
 
-def run_env(options: RunOptions, seed: int | None, out: Path | None, net: NetOptions, *, resume: bool = False,
-            min_agents: int | None = None, step_timeout: float = 2.0, join_timeout: float = 120.0, guests: int = 4) -> int:  # fmt: skip
+def run_env(
+    options: RunOptions,
+    seed: int | None,
+    out: Path | None,
+    net: NetOptions,
+    *,
+    resume: bool = False,
+    min_agents: int | None = None,
+    step_timeout: float = 2.0,
+    join_timeout: float = 120.0,
+    guests: int = 4,
+) -> int:
     """``brnes env``: the environment daemon in this process (``resume``: go on with the run in ``out``)."""
     from brnes.daemons.environment import EnvironmentDaemon
 
-    settings = env_settings(options, seed, out, net, resume=resume, min_agents=min_agents, step_timeout=step_timeout,
-                            join_timeout=join_timeout, guests=guests)  # fmt: skip
+    settings = env_settings(
+        options,
+        seed,
+        out,
+        net,
+        resume=resume,
+        min_agents=min_agents,
+        step_timeout=step_timeout,
+        join_timeout=join_timeout,
+        guests=guests,
+    )
     return int(EnvironmentDaemon(settings).run())
 
 
@@ -82,9 +120,14 @@ def agent_settings(agent: int, net: NetOptions, checkpoint_dir: Path | None, joi
     if agent < 0:
         raise SettingsError(f"must be an integer >= 0, got {agent}", field="agent")
     if checkpoint_dir is not None:
-        check_writable(checkpoint_dir, "checkpoint_dir")  # before joining: a checkpoint that cannot be written loses learning
-    return AgentSettings(agent=agent, net=security.secured(net, security.agent_name(agent)), checkpoint_dir=checkpoint_dir,
-                         join_timeout=join_timeout)  # fmt: skip
+        # before joining: a checkpoint that cannot be written loses learning
+        check_writable(checkpoint_dir, "checkpoint_dir")
+    return AgentSettings(
+        agent=agent,
+        net=security.secured(net, security.agent_name(agent)),
+        checkpoint_dir=checkpoint_dir,
+        join_timeout=join_timeout,
+    )
 
 
 def run_agent(agent: int, net: NetOptions, checkpoint_dir: Path | None, join_timeout: float) -> int:
@@ -99,11 +142,14 @@ def _secured_guest(net: NetOptions, agent: int | None) -> NetOptions:
     if net.creds is None:
         return net
     if agent is None:
-        raise SettingsError("in a secured swarm a guest's id is the K of its certificate agent-K (see brnes creds): give it", field="agent")
+        why = "in a secured swarm a guest's id is the K of its certificate agent-K (see brnes creds): give it"
+        raise SettingsError(why, field="agent")
     return security.secured(net, security.agent_name(agent))
 
 
-def rogue_settings(strategy: str, target: int, agent: int | None, out: Path | None, net: NetOptions, join_timeout: float) -> RogueSettings:
+def rogue_settings(
+    strategy: str, target: int, agent: int | None, out: Path | None, net: NetOptions, join_timeout: float
+) -> RogueSettings:
     """A rogue daemon's settings from ``brnes rogue``'s options."""
     from brnes.daemons.rogue import ROGUE_STRATEGIES, RogueSettings
 
@@ -111,10 +157,19 @@ def rogue_settings(strategy: str, target: int, agent: int | None, out: Path | No
         raise SettingsError(f"must be one of {', '.join(ROGUE_STRATEGIES)}, got {strategy!r}", field="strategy")
     if strategy == "spoof" and target < 0:
         raise SettingsError("the spoof strategy needs the id of the agent to shadow", field="target")
-    return RogueSettings(net=_secured_guest(net, agent), strategy=strategy, target=target, agent=agent, out=out, join_timeout=join_timeout)
+    return RogueSettings(
+        net=_secured_guest(net, agent),
+        strategy=strategy,
+        target=target,
+        agent=agent,
+        out=out,
+        join_timeout=join_timeout,
+    )
 
 
-def run_rogue(strategy: str, target: int, agent: int | None, out: Path | None, net: NetOptions, join_timeout: float) -> int:
+def run_rogue(
+    strategy: str, target: int, agent: int | None, out: Path | None, net: NetOptions, join_timeout: float
+) -> int:
     """``brnes rogue``: a Byzantine advisor process that joins a running swarm."""
     from brnes.daemons.rogue import RogueDaemon
 
@@ -128,15 +183,26 @@ def run_rogue(strategy: str, target: int, agent: int | None, out: Path | None, n
         daemon.write_record()
 
 
-def spy_settings(target: int, out: Path | None, agent: int | None, queries: int, net: NetOptions, join_timeout: float) -> SpySettings:
+def spy_settings(
+    target: int, out: Path | None, agent: int | None, queries: int, net: NetOptions, join_timeout: float
+) -> SpySettings:
     """A spy daemon's settings from ``brnes spy``'s options."""
     from brnes.daemons.spy import SpySettings
 
     out = out or Path("runs") / f"spy-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
-    return SpySettings(net=_secured_guest(net, agent), target=target, out=out, agent=agent, queries_per_step=queries, join_timeout=join_timeout)
+    return SpySettings(
+        net=_secured_guest(net, agent),
+        target=target,
+        out=out,
+        agent=agent,
+        queries_per_step=queries,
+        join_timeout=join_timeout,
+    )
 
 
-def run_spy(target: int, out: Path | None, agent: int | None, queries: int, net: NetOptions, join_timeout: float) -> int:
+def run_spy(
+    target: int, out: Path | None, agent: int | None, queries: int, net: NetOptions, join_timeout: float
+) -> int:
     """``brnes spy``: an inference attacker that joins a running swarm; live success rate."""
     from brnes.daemons.spy import SpyDaemon
 
@@ -144,11 +210,13 @@ def run_spy(target: int, out: Path | None, agent: int | None, queries: int, net:
 
     def show(episode: int, e: object, rate: float) -> None:
         hits, preds = getattr(e, "hits", 0), getattr(e, "predictions", 0)
-        display.console.print(f"spy: episode {episode}: {hits}/{preds} predicted right; success rate so far {rate:.1%}", highlight=False)
+        line = f"spy: episode {episode}: {hits}/{preds} predicted right; success rate so far {rate:.1%}"
+        display.console.print(line, highlight=False)
 
     daemon = SpyDaemon(settings, show)
     code = int(daemon.run())
-    display.console.print(f"spy: success rate {daemon.success_rate:.1%} over {daemon.total.predictions} predictions; see {settings.out}")
+    rate, predictions = daemon.success_rate, daemon.total.predictions
+    display.console.print(f"spy: success rate {rate:.1%} over {predictions} predictions; see {settings.out}")
     return code
 
 

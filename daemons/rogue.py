@@ -139,7 +139,8 @@ class RogueDaemon(AgentDaemon):
         self.me = guest_id(session, self.keys, self.rs.agent, "rogue")
         if self.rs.strategy == "spoof" and not 0 <= self.rs.target < joined.config.grid.agents:
             n = joined.config.grid.agents
-            raise SettingsError(f"spoof needs the id of an agent to shadow, in 0..{n - 1}; got {self.rs.target}", field="target")
+            why = f"spoof needs the id of an agent to shadow, in 0..{n - 1}; got {self.rs.target}"
+            raise SettingsError(why, field="target")
 
     def _hello(self) -> p.Hello:
         return p.Hello(self.run_id, self.me, "rogue", self.rs.strategy, self.rs.target, True)

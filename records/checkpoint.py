@@ -67,11 +67,13 @@ def load_checkpoint(path: Path, *, run_id: str, agent: int) -> dict[str, Any]:
         raise CheckpointError(f"checkpoint {path}: no such file", field=field) from None
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as e:
         raise CheckpointError(
-            f"checkpoint {path} is corrupt or truncated ({type(e).__name__}: {e}); move it away to start this agent from nothing",
+            f"checkpoint {path} is corrupt or truncated ({type(e).__name__}: {e}); "
+            "move it away to start this agent from nothing",
             field=field,
         ) from e
     if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_VERSION:
-        raise CheckpointError(f"checkpoint {path}: not a BRNES agent checkpoint of format {CHECKPOINT_VERSION}", field=field)
+        why = f"checkpoint {path}: not a BRNES agent checkpoint of format {CHECKPOINT_VERSION}"
+        raise CheckpointError(why, field=field)
     if meta.get("run") != run_id:
         raise CheckpointError(
             f"checkpoint {path} is of run {meta.get('run')}, not of this run {run_id}: "
@@ -108,7 +110,8 @@ def load_env_state(folder: Path) -> tuple[dict[str, Any], np.ndarray]:
             pending = data["pending"]
             meta = json.loads(str(data["meta"]))
     except FileNotFoundError:
-        raise CheckpointError(f"{folder} has no {ENV_STATE}: no episode of it was completed by a swarm environment", field="resume") from None
+        why = f"{folder} has no {ENV_STATE}: no episode of it was completed by a swarm environment"
+        raise CheckpointError(why, field="resume") from None
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as e:
         raise CheckpointError(f"{path} is corrupt or truncated ({type(e).__name__}: {e})", field="resume") from e
     if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_VERSION:

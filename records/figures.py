@@ -114,7 +114,11 @@ def fig5_convergence(runs: list[RunFigures], out: Path) -> Path | None:
     """Fig. 5: mean |dQ| over episodes, (a) for two privacy budgets, (b) for the three frameworks (medium, 30 %)."""
     groups = _groups(runs)
     by_eps = {k[3]: v for k, v in groups.items() if k[:3] == ("medium", 0.3, "brnes") and k[3] in ("eps=0.01", "eps=1")}
-    by_fw = {k[2]: v for k, v in groups.items() if k[:2] == ("medium", 0.3) and k[2] in ("adhoctd", "darl", "brnes") and CANONICAL[k[2]] == k[3]}
+    by_fw = {
+        k[2]: v
+        for k, v in groups.items()
+        if k[:2] == ("medium", 0.3) and k[2] in ("adhoctd", "darl", "brnes") and CANONICAL[k[2]] == k[3]
+    }
     if not by_eps and not by_fw:
         return None
     plt = _plt()
@@ -138,7 +142,9 @@ def fig6a_tg(rows: list[Table3Row], out: Path) -> Path | None:
     """Fig. 6a: TG (environment steps, machine-independent) per case and framework, with 95 % intervals."""
     shown = [r for r in rows if r.canonical and r.framework != "independent" and r.env_steps > 0]  # > 0: a log axis
     scales = ("small", "medium", "large")
-    cases = sorted({(r.scale, r.attackers) for r in shown}, key=lambda c: (scales.index(c[0]) if c[0] in scales else 9, c[1]))
+    cases = sorted(
+        {(r.scale, r.attackers) for r in shown}, key=lambda c: (scales.index(c[0]) if c[0] in scales else 9, c[1])
+    )
     if not cases:
         return None
     plt = _plt()
@@ -163,7 +169,11 @@ def fig6b_inference(spy_dirs: list[Path], out: Path) -> Path | None:
     for d in spy_dirs:
         meta = json.loads((d / "config.json").read_text())
         s = meta["swarm_config"]["sharing"]
-        label = "non-LDP" if s["framework"] in ("adhoctd", "independent") or s.get("ldp") == "none" else f"epsilon={s['epsilon']:g}"
+        label = (
+            "non-LDP"
+            if s["framework"] in ("adhoctd", "independent") or s.get("ldp") == "none"
+            else f"epsilon={s['epsilon']:g}"
+        )
         with (d / "spy.csv").open() as f:
             rows = list(csv.DictReader(f))
         hits = np.cumsum([int(r["hits"]) for r in rows])

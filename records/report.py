@@ -96,7 +96,9 @@ def table3_rows(runs: list[RunFigures]) -> list[Table3Row]:
     for (scale, fraction, framework, privacy), rs in sorted(groups.items(), key=lambda kv: _order(kv[0])):
         tg, tg_ci = mean_ci([r.tg_seconds for r in rs])
         steps, steps_ci = mean_ci([float(r.env_steps) for r in rs])
-        paper = PAPER_TG.get((scale, round(fraction, 2)), {}).get(framework) if is_canonical(framework, privacy) else None
+        paper = (
+            PAPER_TG.get((scale, round(fraction, 2)), {}).get(framework) if is_canonical(framework, privacy) else None
+        )
         row = Table3Row(
             scale=scale,
             attackers=fraction,
@@ -141,7 +143,11 @@ def claims(rows: list[Table3Row]) -> list[tuple[str, bool | None, str]]:
     attacked = sorted({(s, f) for s, f, _ in steps if f > 0}, key=str)
     for rival, label in (("adhoctd", "AdhocTD"), ("darl", "DA-RL")):
         claim = f"BRNES reaches the goal faster than {label} under attackers"
-        cases = [(s, f, steps[(s, f, "brnes")], steps[(s, f, rival)]) for s, f in attacked if {(s, f, "brnes"), (s, f, rival)} <= steps.keys()]
+        cases = [
+            (s, f, steps[(s, f, "brnes")], steps[(s, f, rival)])
+            for s, f in attacked
+            if {(s, f, "brnes"), (s, f, rival)} <= steps.keys()
+        ]
         if not cases:
             out.append((claim, None, "no runs to judge by"))
             continue
@@ -160,7 +166,7 @@ def claims(rows: list[Table3Row]) -> list[tuple[str, bool | None, str]]:
 
 
 def write_report(paths: list[Path], out: Path) -> Path:
-    """Write ``report.md`` and ``table3.csv`` into ``out`` from the runs at or below ``paths``; return the report's path.
+    """Write ``report.md`` and ``table3.csv`` into ``out`` from the runs at or below ``paths``; return report.md's path.
 
     Nothing is written when no run can be reported on (a :class:`RunFolderError` says why).
     """
@@ -184,8 +190,9 @@ def write_report(paths: list[Path], out: Path) -> Path:
              "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in rows:
         paper = "" if r.paper_tg_s is None else f"{r.paper_tg_s:,.1f}"
-        lines.append(f"| {r.scale} | {r.attackers:.0%} | {r.framework} | {r.privacy} | {r.seeds} | {r.episodes} | "
-                     f"{r.tg_s:.2f} ± {r.tg_ci95:.2f} | {r.env_steps:,.0f} ± {r.env_steps_ci95:,.0f} | {paper} |")  # fmt: skip
+        case = f"{r.scale} | {r.attackers:.0%} | {r.framework} | {r.privacy} | {r.seeds} | {r.episodes}"
+        measured = f"{r.tg_s:.2f} ± {r.tg_ci95:.2f} | {r.env_steps:,.0f} ± {r.env_steps_ci95:,.0f}"
+        lines.append(f"| {case} | {measured} | {paper} |")
     if empty:
         lines += ["", f"Left out: {len(empty)} complete run(s) with no episodes ({', '.join(map(str, empty))})."]
     lines += ["", "## Headline ratios (medium scale, 40 % attackers)", ""]
@@ -208,7 +215,10 @@ def write_report(paths: list[Path], out: Path) -> Path:
         lines.append("matplotlib is not installed (`pip install -e '.[figures]'`): no figures drawn.")
     lines += [f"- ![{f.stem}]({f.name})" for f in figures]
     if not spies:
-        lines.append("- Fig. 6b (inference success) needs spy runs: `brnes spy --target K --out DIR` against swarms at several epsilons.")
+        lines.append(
+            "- Fig. 6b (inference success) needs spy runs: `brnes spy --target K --out DIR` "
+            "against swarms at several epsilons."
+        )
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
     return path

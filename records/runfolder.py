@@ -114,7 +114,8 @@ def check_writable(path: Path, field: str, *, need: int = 1 << 20) -> None:
     except OSError as e:
         raise RunFolderError(f"cannot write to {path}: {e.strerror or e}", field=field) from e
     if free < need:
-        raise RunFolderError(f"only {free / 1e6:.2f} MB free on {path}; this run needs about {need / 1e6:.1f} MB", field=field)
+        why = f"only {free / 1e6:.2f} MB free on {path}; this run needs about {need / 1e6:.1f} MB"
+        raise RunFolderError(why, field=field)
 
 
 class RunFolder:

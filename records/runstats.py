@@ -28,7 +28,9 @@ def scale_of(cfg: RunConfig) -> str:
     """``small``/``medium``/``large`` when the grid is a paper preset, else ``HxW-Nagents``."""
     g = cfg.grid
     for name, preset in SCALE_GRIDS.items():
-        if [g.height, g.width, g.agents, g.obstacles] == [preset[k] for k in ("height", "width", "agents", "obstacles")]:
+        if [g.height, g.width, g.agents, g.obstacles] == [
+            preset[k] for k in ("height", "width", "agents", "obstacles")
+        ]:
             return name
     return f"{g.height}x{g.width}-{g.agents}agents"
 

@@ -45,7 +45,9 @@ class Recorder:
 @pytest.fixture
 def record(monkeypatch: pytest.MonkeyPatch):
     """``record(module, name)`` replaces ``module.name`` by a :class:`Recorder`; daemons' process setup is skipped."""
-    monkeypatch.setattr(cli_net, "setup_daemon_process", lambda name: None)  # no logging setup or signal handlers in pytest
+    monkeypatch.setattr(
+        cli_net, "setup_daemon_process", lambda name: None
+    )  # no logging setup or signal handlers in pytest
     monkeypatch.setattr(cli_net, "stop_like_ctrl_c", lambda: None)
     monkeypatch.delenv("BRNES_SWARM", raising=False)
 
@@ -91,7 +93,9 @@ def test_sim_hands_its_options_to_run_sim(record):
         "there",
     )
     options, seed, out = rec.args
-    assert options == RunOptions(scale="medium", framework="darl", attackers=0.3, attack="mimic", ldp="duchi", privacy_cap=3.0, episodes=7)
+    assert options == RunOptions(
+        scale="medium", framework="darl", attackers=0.3, attack="mimic", ldp="duchi", privacy_cap=3.0, episodes=7
+    )
     assert (seed, out) == (5, Path("there"))
 
 
@@ -129,7 +133,9 @@ def test_env_hands_run_net_and_timing_options_to_run_env(record):
     )
     options, seed, out, network = rec.args
     assert options == RunOptions(agents=3, episodes=4) and (seed, out) == (2, Path("o"))
-    assert network == NetOptions(swarm="lab", connect=("tcp/10.0.0.1:7447",), listen=("tcp/0.0.0.0:7447",), multicast=True)
+    assert network == NetOptions(
+        swarm="lab", connect=("tcp/10.0.0.1:7447",), listen=("tcp/0.0.0.0:7447",), multicast=True
+    )
     assert rec.kwargs == {"resume": False, "min_agents": 2, "step_timeout": 0.5, "join_timeout": 9.0, "guests": 2}
 
 
@@ -140,9 +146,18 @@ def test_env_listens_on_tls_when_given_credentials(record, tmp_path):
     assert network.listen == ("tls/0.0.0.0:7447",) and network.creds == tmp_path
 
 
-@pytest.mark.parametrize("command", [["env"], ["swarm", "up"], ["agent", "--id", "0"], ["watch"], ["rogue"], ["spy", "--target", "0"]])
+@pytest.mark.parametrize(
+    "command", [["env"], ["swarm", "up"], ["agent", "--id", "0"], ["watch"], ["rogue"], ["spy", "--target", "0"]]
+)
 def test_every_swarm_command_honours_brnes_swarm(record, command):
-    names = {"env": "run_env", "swarm": "swarm_up", "agent": "run_agent", "watch": "run_watch", "rogue": "run_rogue", "spy": "run_spy"}
+    names = {
+        "env": "run_env",
+        "swarm": "swarm_up",
+        "agent": "run_agent",
+        "watch": "run_watch",
+        "rogue": "run_rogue",
+        "spy": "run_spy",
+    }
     rec = record(cli_swarm, names[command[0]])
     invoke(*command, env={"BRNES_SWARM": "from-env"})
     (network,) = [a for a in rec.args if isinstance(a, NetOptions)]
@@ -154,7 +169,17 @@ def test_every_swarm_command_honours_brnes_swarm(record, command):
 
 def test_agent_hands_its_id_checkpoints_and_a_loopback_listen_to_run_agent(record, tmp_path):
     rec = record(cli_swarm, "run_agent")
-    invoke("agent", "--id", "3", "--connect", "tcp/127.0.0.1:7447", "--checkpoint-dir", str(tmp_path), "--join-timeout", "4")
+    invoke(
+        "agent",
+        "--id",
+        "3",
+        "--connect",
+        "tcp/127.0.0.1:7447",
+        "--checkpoint-dir",
+        str(tmp_path),
+        "--join-timeout",
+        "4",
+    )
     agent, network, checkpoint_dir, join_timeout = rec.args
     assert (agent, checkpoint_dir, join_timeout) == (3, tmp_path, 4.0)
     # a swarm on this machine: the agent must be reachable on loopback too
@@ -198,7 +223,14 @@ def test_swarm_up_hands_its_options_to_swarm_up(record):
         "1.5",
         "--secure",
     )
-    assert rec.args == (RunOptions(framework="adhoctd", episodes=100), 9, Path("u"), NetOptions(listen=("tcp/0.0.0.0:7448",)), 1.5, False)
+    assert rec.args == (
+        RunOptions(framework="adhoctd", episodes=100),
+        9,
+        Path("u"),
+        NetOptions(listen=("tcp/0.0.0.0:7448",)),
+        1.5,
+        False,
+    )
     assert rec.kwargs == {"secure": True, "resume": False}
     assert runner.invoke(app, ["swarm", "up", "--creds", "x"]).exit_code != 0  # secured with --secure, not --creds
 
@@ -220,10 +252,24 @@ def test_creds_bench_and_report_hand_their_options_on(record, tmp_path):
 
 def test_env_settings_carry_the_run_config_and_timing():
     settings = cli_swarm.env_settings(
-        RunOptions(agents=3, episodes=4), 11, Path("o"), NetOptions(swarm="lab"), min_agents=2, step_timeout=0.5, join_timeout=9.0, guests=1
+        RunOptions(agents=3, episodes=4),
+        11,
+        Path("o"),
+        NetOptions(swarm="lab"),
+        min_agents=2,
+        step_timeout=0.5,
+        join_timeout=9.0,
+        guests=1,
     )
     assert settings.config == RunOptions(agents=3, episodes=4, seed=11).to_config()
-    assert (settings.out, settings.net, settings.min_agents, settings.step_timeout, settings.join_timeout, settings.guests) == (
+    assert (
+        settings.out,
+        settings.net,
+        settings.min_agents,
+        settings.step_timeout,
+        settings.join_timeout,
+        settings.guests,
+    ) == (
         Path("o"),
         NetOptions(swarm="lab"),
         2,
@@ -235,7 +281,9 @@ def test_env_settings_carry_the_run_config_and_timing():
 
 def test_agent_rogue_and_spy_settings(tmp_path):
     agent = cli_swarm.agent_settings(2, NetOptions(), tmp_path / "ck", 5.0)
-    assert (agent.agent, agent.checkpoint_dir, agent.join_timeout) == (2, tmp_path / "ck", 5.0) and (tmp_path / "ck").is_dir()
+    assert (agent.agent, agent.checkpoint_dir, agent.join_timeout) == (2, tmp_path / "ck", 5.0) and (
+        tmp_path / "ck"
+    ).is_dir()
     rogue = cli_swarm.rogue_settings("mimic", -1, None, None, NetOptions(), 3.0)
     assert (rogue.strategy, rogue.target, rogue.agent, rogue.out, rogue.join_timeout) == ("mimic", -1, None, None, 3.0)
     spy = cli_swarm.spy_settings(1, tmp_path, 7, 4, NetOptions(), 2.0)
@@ -259,9 +307,15 @@ def test_bad_settings_are_settings_errors_naming_their_field(build, field):
 
 
 def test_network_checks_name_their_option(tmp_path):
-    for args, flag in ((["--swarm", "no spaces"], "--swarm"), (["--config", str(tmp_path)], "--config"), (["--creds", "nowhere"], "--creds")):
+    for args, flag in (
+        (["--swarm", "no spaces"], "--swarm"),
+        (["--config", str(tmp_path)], "--config"),
+        (["--creds", "nowhere"], "--creds"),
+    ):
         result = runner.invoke(app, ["watch", *args])
-        assert result.exit_code != 0 and isinstance(result.exception, OptionError) and flag in str(result.exception), args
+        assert result.exit_code != 0 and isinstance(result.exception, OptionError) and flag in str(result.exception), (
+            args
+        )
 
 
 # ---------------------------------------------------------------- fields -> flags
@@ -269,7 +323,10 @@ def test_network_checks_name_their_option(tmp_path):
 
 SETTINGS_FIELDS = {
     # command: (settings class, the fields of it a user sets)
-    "env": ("brnes.daemons.environment:EnvSettings", ("min_agents", "step_timeout", "join_timeout", "guests", "out", "resume")),
+    "env": (
+        "brnes.daemons.environment:EnvSettings",
+        ("min_agents", "step_timeout", "join_timeout", "guests", "out", "resume"),
+    ),
     "agent": ("brnes.daemons.agent:AgentSettings", ("agent", "checkpoint_dir", "join_timeout")),
     "rogue": ("brnes.daemons.rogue:RogueSettings", ("strategy", "target", "agent", "out", "join_timeout")),
     "spy": ("brnes.daemons.spy:SpySettings", ("target", "queries_per_step", "agent", "out", "join_timeout")),
@@ -352,7 +409,19 @@ def option_row(help_text: str, flag: str) -> str:
 
 def test_the_walk_finds_every_command():
     names = {name for name, _ in all_commands()}
-    assert names == {"sim", "env", "agent", "router", "watch", "rogue", "spy", "swarm up", "creds", "bench paper", "report"}
+    assert names == {
+        "sim",
+        "env",
+        "agent",
+        "router",
+        "watch",
+        "rogue",
+        "spy",
+        "swarm up",
+        "creds",
+        "bench paper",
+        "report",
+    }
 
 
 @pytest.mark.parametrize(("name", "command"), all_commands(), ids=[name for name, _ in all_commands()])

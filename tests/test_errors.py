@@ -65,16 +65,61 @@ def one_error_line(capsys: pytest.CaptureFixture[str], *args: str) -> str:
     ("args", "patch", "error", "line"),
     [
         # the rogue finds out the swarm's size only after joining: the daemon raises with field="target"
-        (["rogue", "--strategy", "spoof", "--target", "42"], "run_rogue", SettingsError("spoof needs ...", field="target"), "error: --target: "),
-        (["rogue", "--strategy", "x"], "run_rogue", SettingsError("must be one of ...", field="strategy"), "error: --strategy: "),
-        (["agent", "--id", "3"], "run_agent", NetError("cannot reach ...", field="connect"), "error: --connect: cannot reach"),
-        (["agent", "--id", "3"], "run_agent", SettingsError("outside 0..2", field="agent"), "error: --id: outside 0..2"),
-        (["agent", "--id", "3"], "run_agent", CheckpointError("corrupt", field="checkpoint_dir"), "error: --checkpoint-dir: corrupt"),
-        (["env"], "run_env", SettingsError("must be in [1, 5]", field="min_agents"), "error: --min-agents: must be in [1, 5]"),
-        (["env"], "run_env", RunFolderError("x already holds a run", field="out"), "error: --out: x already holds a run"),
+        (
+            ["rogue", "--strategy", "spoof", "--target", "42"],
+            "run_rogue",
+            SettingsError("spoof needs ...", field="target"),
+            "error: --target: ",
+        ),
+        (
+            ["rogue", "--strategy", "x"],
+            "run_rogue",
+            SettingsError("must be one of ...", field="strategy"),
+            "error: --strategy: ",
+        ),
+        (
+            ["agent", "--id", "3"],
+            "run_agent",
+            NetError("cannot reach ...", field="connect"),
+            "error: --connect: cannot reach",
+        ),
+        (
+            ["agent", "--id", "3"],
+            "run_agent",
+            SettingsError("outside 0..2", field="agent"),
+            "error: --id: outside 0..2",
+        ),
+        (
+            ["agent", "--id", "3"],
+            "run_agent",
+            CheckpointError("corrupt", field="checkpoint_dir"),
+            "error: --checkpoint-dir: corrupt",
+        ),
+        (
+            ["env"],
+            "run_env",
+            SettingsError("must be in [1, 5]", field="min_agents"),
+            "error: --min-agents: must be in [1, 5]",
+        ),
+        (
+            ["env"],
+            "run_env",
+            RunFolderError("x already holds a run", field="out"),
+            "error: --out: x already holds a run",
+        ),
         (["env"], "run_env", NetError("bad", field="config_file"), "error: --config: bad"),
-        (["spy", "--target", "0"], "run_spy", SettingsError("must be >= 1", field="queries_per_step"), "error: --queries-per-step: "),
-        (["watch"], "run_watch", NetError("no environment answered for swarm 'x'"), "error: no environment answered for swarm 'x'"),
+        (
+            ["spy", "--target", "0"],
+            "run_spy",
+            SettingsError("must be >= 1", field="queries_per_step"),
+            "error: --queries-per-step: ",
+        ),
+        (
+            ["watch"],
+            "run_watch",
+            NetError("no environment answered for swarm 'x'"),
+            "error: no environment answered for swarm 'x'",
+        ),
     ],
 )
 def test_a_library_error_is_one_line_naming_the_flag(capsys, monkeypatch, args, patch, error, line):
@@ -83,8 +128,12 @@ def test_a_library_error_is_one_line_naming_the_flag(capsys, monkeypatch, args, 
 
 
 def test_a_config_field_is_named_by_the_run_option_that_sets_it(capsys, tmp_path):
-    assert one_error_line(capsys, "sim", "--attackers", "2", "--out", str(tmp_path / "r")).startswith("error: --attackers: must be")
-    assert one_error_line(capsys, "sim", "--attack", "nope", "--out", str(tmp_path / "r")).startswith("error: --attack: must be")
+    assert one_error_line(capsys, "sim", "--attackers", "2", "--out", str(tmp_path / "r")).startswith(
+        "error: --attackers: must be"
+    )
+    assert one_error_line(capsys, "sim", "--attack", "nope", "--out", str(tmp_path / "r")).startswith(
+        "error: --attack: must be"
+    )
     assert not (tmp_path / "r").exists()
 
 
@@ -95,7 +144,9 @@ def test_a_field_no_flag_sets_is_named_as_the_field(capsys, monkeypatch):
 
 def test_a_sweeps_own_run_folders_are_not_called_out(capsys, monkeypatch):
     # A worker's run folder is chosen by the sweep: its error names the folder, not --out.
-    monkeypatch.setattr(cli_bench, "bench_paper", raising(RunFolderError("runs/paper/runs/x already holds a run", field="out")))
+    monkeypatch.setattr(
+        cli_bench, "bench_paper", raising(RunFolderError("runs/paper/runs/x already holds a run", field="out"))
+    )
     assert one_error_line(capsys, "bench", "paper") == "error: runs/paper/runs/x already holds a run"
 
 
@@ -118,12 +169,23 @@ def test_report_on_a_run_of_no_episodes_is_one_line_and_writes_nothing(capsys, t
 def test_report_leaves_a_run_of_no_episodes_out_of_tables_and_figures(capsys, tmp_path):
     pytest.importorskip("matplotlib")
     for seed, episodes in ((1, 0), (2, 6)):
-        code, _, _ = run_main(capsys, "sim", "--episodes", str(episodes), "--seed", str(seed), "--out", str(tmp_path / "runs" / f"s{seed}"))
+        code, _, _ = run_main(
+            capsys,
+            "sim",
+            "--episodes",
+            str(episodes),
+            "--seed",
+            str(seed),
+            "--out",
+            str(tmp_path / "runs" / f"s{seed}"),
+        )
         assert code == 0
     code, lines, out = run_main(capsys, "report", str(tmp_path / "runs"), "--out", str(tmp_path / "rep"))
     assert code == 0, lines
     report = (tmp_path / "rep" / "report.md").read_text()
-    assert "| small | 0% | brnes | eps=1 | 1 | 6 |" in report and "Left out: 1 complete run(s) with no episodes" in report
+    assert (
+        "| small | 0% | brnes | eps=1 | 1 | 6 |" in report and "Left out: 1 complete run(s) with no episodes" in report
+    )
     assert (tmp_path / "rep" / "fig6a_tg.png").exists() and "Table III analogue" in out
 
 
@@ -179,7 +241,9 @@ def test_debug_shows_the_traceback(capsys, monkeypatch):
     with pytest.raises(SystemExit) as e:
         main(["--debug", "sim"])
     err = capsys.readouterr().err
-    assert e.value.code == 1 and "Traceback (most recent call last)" in err and "internal error: KeyError: 'oops'" in err
+    assert (
+        e.value.code == 1 and "Traceback (most recent call last)" in err and "internal error: KeyError: 'oops'" in err
+    )
 
 
 def test_a_value_error_during_a_sweep_is_a_bug_not_a_user_error(capsys, monkeypatch):
