@@ -125,7 +125,7 @@ def env(
     ] = False,
 ) -> None:
     """Run the environment daemon: it holds the run's config and steps the shared grid."""
-    from brnes.cli.swarm import run_env
+    from brnes.cli.swarm import env_settings, run_env
 
     net.setup_daemon_process("env")
     _swarm_can_run(options)
@@ -133,9 +133,18 @@ def env(
         raise OptionError("--step-timeout and --join-timeout: must be > 0")
     if not 0 <= guests <= 1000:
         raise OptionError(f"--guests: must be an integer in [0, 1000], got {guests}")
-    code = run_env(options, seed, out, network, resume=resume, min_agents=min_agents, step_timeout=step_timeout,
-                   join_timeout=join_timeout, guests=guests)  # fmt: skip
-    raise typer.Exit(code)
+    settings = env_settings(
+        options,
+        seed,
+        out,
+        network,
+        resume=resume,
+        min_agents=min_agents,
+        step_timeout=step_timeout,
+        join_timeout=join_timeout,
+        guests=guests,
+    )
+    raise typer.Exit(run_env(settings))
 
 
 @app.command()
@@ -154,10 +163,10 @@ def agent(
     join_timeout: JoinTimeout = 30.0,
 ) -> None:
     """Run one agent daemon; it learns the run's config from the environment."""
-    from brnes.cli.swarm import run_agent
+    from brnes.cli.swarm import agent_settings, run_agent
 
     net.setup_daemon_process(f"agent-{agent_id}")
-    raise typer.Exit(run_agent(agent_id, network, checkpoint_dir, join_timeout))
+    raise typer.Exit(run_agent(agent_settings(agent_id, network, checkpoint_dir, join_timeout)))
 
 
 @app.command()
@@ -206,10 +215,10 @@ def rogue(
     join_timeout: JoinTimeout = 30.0,
 ) -> None:
     """Join a running swarm as a Byzantine advisor that answers with false Q-values."""
-    from brnes.cli.swarm import run_rogue
+    from brnes.cli.swarm import rogue_settings, run_rogue
 
     net.setup_daemon_process("rogue")
-    raise typer.Exit(run_rogue(strategy, target, rogue_id, out, network, join_timeout))
+    raise typer.Exit(run_rogue(rogue_settings(strategy, target, rogue_id, out, network, join_timeout)))
 
 
 @app.command()
@@ -227,9 +236,9 @@ def spy(
     join_timeout: JoinTimeout = 30.0,
 ) -> None:
     """Join a running swarm as an inference attacker: rebuild an agent's Q-table, predict its moves."""
-    from brnes.cli.swarm import run_spy
+    from brnes.cli.swarm import run_spy, spy_settings
 
-    raise typer.Exit(run_spy(target, out, spy_id, queries, network, join_timeout))
+    raise typer.Exit(run_spy(spy_settings(target, out, spy_id, queries, network, join_timeout)))
 
 
 @swarm_app.command("up")

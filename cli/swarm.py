@@ -84,32 +84,10 @@ def env_settings(
     )
 
 
-def run_env(
-    options: RunOptions,
-    seed: int | None,
-    out: Path | None,
-    net: NetOptions,
-    *,
-    resume: bool = False,
-    min_agents: int | None = None,
-    step_timeout: float = 2.0,
-    join_timeout: float = 120.0,
-    guests: int = 4,
-) -> int:
-    """``brnes env``: the environment daemon in this process (``resume``: go on with the run in ``out``)."""
+def run_env(settings: EnvSettings) -> int:
+    """``brnes env``: the environment daemon in this process, until its run ends."""
     from brnes.daemons.environment import EnvironmentDaemon
 
-    settings = env_settings(
-        options,
-        seed,
-        out,
-        net,
-        resume=resume,
-        min_agents=min_agents,
-        step_timeout=step_timeout,
-        join_timeout=join_timeout,
-        guests=guests,
-    )
     return int(EnvironmentDaemon(settings).run())
 
 
@@ -130,11 +108,11 @@ def agent_settings(agent: int, net: NetOptions, checkpoint_dir: Path | None, joi
     )
 
 
-def run_agent(agent: int, net: NetOptions, checkpoint_dir: Path | None, join_timeout: float) -> int:
+def run_agent(settings: AgentSettings) -> int:
     """``brnes agent``: one agent daemon in this process."""
     from brnes.daemons.agent import AgentDaemon
 
-    return int(AgentDaemon(agent_settings(agent, net, checkpoint_dir, join_timeout)).run())
+    return int(AgentDaemon(settings).run())
 
 
 def _secured_guest(net: NetOptions, agent: int | None) -> NetOptions:
@@ -167,13 +145,11 @@ def rogue_settings(
     )
 
 
-def run_rogue(
-    strategy: str, target: int, agent: int | None, out: Path | None, net: NetOptions, join_timeout: float
-) -> int:
+def run_rogue(settings: RogueSettings) -> int:
     """``brnes rogue``: a Byzantine advisor process that joins a running swarm."""
     from brnes.daemons.rogue import RogueDaemon
 
-    daemon = RogueDaemon(rogue_settings(strategy, target, agent, out, net, join_timeout))
+    daemon = RogueDaemon(settings)
     try:
         return int(daemon.run())
     except KeyboardInterrupt:
@@ -200,13 +176,9 @@ def spy_settings(
     )
 
 
-def run_spy(
-    target: int, out: Path | None, agent: int | None, queries: int, net: NetOptions, join_timeout: float
-) -> int:
+def run_spy(settings: SpySettings) -> int:
     """``brnes spy``: an inference attacker that joins a running swarm; live success rate."""
     from brnes.daemons.spy import SpyDaemon
-
-    settings = spy_settings(target, out, agent, queries, net, join_timeout)
 
     def show(episode: int, e: object, rate: float) -> None:
         hits, preds = getattr(e, "hits", 0), getattr(e, "predictions", 0)

@@ -59,8 +59,9 @@ def record(monkeypatch: pytest.MonkeyPatch):
     return replace
 
 
-def invoke(*args: str, env: dict[str, str] | None = None) -> Any:
-    result = runner.invoke(app, list(args), env=env)
+def invoke(line: str, *extra: str, env: dict[str, str] | None = None) -> Any:
+    """``brnes <line> <extra>`` in-process; it must succeed."""
+    result = runner.invoke(app, [*line.split(), *extra], env=env)
     assert result.exit_code == 0, (result.output, result.exception)
     return result
 
@@ -71,32 +72,14 @@ def invoke(*args: str, env: dict[str, str] | None = None) -> Any:
 def test_sim_hands_its_options_to_run_sim(record):
     rec = record(cli_sim, "run_sim")
     invoke(
-        "sim",
-        "--scale",
-        "medium",
-        "--framework",
-        "darl",
-        "--attackers",
-        "0.3",
-        "--attack",
-        "mimic",
-        "--ldp",
-        "duchi",
-        "--privacy-cap",
-        "3",
-        "--check-positions",
-        "--episodes",
-        "7",
-        "--seed",
-        "5",
-        "--out",
-        "there",
+        "sim --scale medium --framework darl --attackers 0.3 --attack mimic --ldp duchi --privacy-cap 3 --check-positions"
+        " --episodes 7 --seed 5 --out there"
     )
     options, seed, out = rec.args
-    assert options == RunOptions(
+    expected = RunOptions(
         scale="medium", framework="darl", attackers=0.3, attack="mimic", ldp="duchi", privacy_cap=3.0, episodes=7
     )
-    assert (seed, out) == (5, Path("there"))
+    assert options == expected and (seed, out) == (5, Path("there"))
 
 
 def test_sim_defaults_reach_run_sim_unchanged(record):
@@ -108,142 +91,116 @@ def test_sim_defaults_reach_run_sim_unchanged(record):
 def test_env_hands_run_net_and_timing_options_to_run_env(record):
     rec = record(cli_swarm, "run_env")
     invoke(
-        "env",
-        "--agents",
-        "3",
-        "--episodes",
-        "4",
-        "--seed",
-        "2",
-        "--out",
-        "o",
-        "--swarm",
-        "lab",
-        "--connect",
-        "tcp/10.0.0.1:7447",
-        "--guests",
-        "2",
-        "--min-agents",
-        "2",
-        "--step-timeout",
-        "0.5",
-        "--join-timeout",
-        "9",
-        "--multicast",
+        "env --agents 3 --episodes 4 --seed 2 --out o --swarm lab --connect tcp/10.0.0.1:7447 --multicast"
+        " --guests 2 --min-agents 2 --step-timeout 0.5 --join-timeout 9"
     )
-    options, seed, out, network = rec.args
-    assert options == RunOptions(agents=3, episodes=4) and (seed, out) == (2, Path("o"))
-    assert network == NetOptions(
-        swarm="lab", connect=("tcp/10.0.0.1:7447",), listen=("tcp/0.0.0.0:7447",), multicast=True
-    )
-    assert rec.kwargs == {"resume": False, "min_agents": 2, "step_timeout": 0.5, "join_timeout": 9.0, "guests": 2}
+    (settings,) = rec.args
+    assert settings.config == RunOptions(agents=3, episodes=4, seed=2).to_config() and settings.out == Path("o")
+    listen = ("tcp/0.0.0.0:7447",)
+    assert settings.net == NetOptions(swarm="lab", connect=("tcp/10.0.0.1:7447",), listen=listen, multicast=True)
+    timing = (settings.min_agents, settings.step_timeout, settings.join_timeout, settings.guests, settings.resume)
+    assert timing == (2, 0.5, 9.0, 2, False)
 
 
-def test_env_listens_on_tls_when_given_credentials(record, tmp_path):
+def test_env_listens_on_tls_when_given_credentials(record, monkeypatch, tmp_path):
+    monkeypatch.setattr(cli_swarm.security, "secured", lambda net, *args: net)  # no credentials in tmp_path to load
     rec = record(cli_swarm, "run_env")
-    invoke("env", "--creds", str(tmp_path))
-    network = rec.args[3]
-    assert network.listen == ("tls/0.0.0.0:7447",) and network.creds == tmp_path
+    invoke("env --creds", str(tmp_path))
+    (settings,) = rec.args
+    assert settings.net.listen == ("tls/0.0.0.0:7447",) and settings.net.creds == tmp_path
 
 
-@pytest.mark.parametrize(
-    "command", [["env"], ["swarm", "up"], ["agent", "--id", "0"], ["watch"], ["rogue"], ["spy", "--target", "0"]]
-)
+def network_of(rec: Recorder) -> NetOptions:
+    """The network options a command handed on: an argument, or its settings' ``net``."""
+    (network,) = [
+        a if isinstance(a, NetOptions) else a.net for a in rec.args if isinstance(a, NetOptions) or hasattr(a, "net")
+    ]
+    return network
+
+
+COMMAND_CALLS = {
+    "env": "run_env",
+    "swarm": "swarm_up",
+    "agent": "run_agent",
+    "watch": "run_watch",
+    "rogue": "run_rogue",
+    "spy": "run_spy",
+}
+
+
+@pytest.mark.parametrize("command", ["env", "swarm up", "agent --id 0", "watch", "rogue", "spy --target 0"])
 def test_every_swarm_command_honours_brnes_swarm(record, command):
-    names = {
-        "env": "run_env",
-        "swarm": "swarm_up",
-        "agent": "run_agent",
-        "watch": "run_watch",
-        "rogue": "run_rogue",
-        "spy": "run_spy",
-    }
-    rec = record(cli_swarm, names[command[0]])
-    invoke(*command, env={"BRNES_SWARM": "from-env"})
-    (network,) = [a for a in rec.args if isinstance(a, NetOptions)]
-    assert network.swarm == "from-env"
-    invoke(*command, "--swarm", "typed", env={"BRNES_SWARM": "from-env"})
-    (network,) = [a for a in rec.args if isinstance(a, NetOptions)]
-    assert network.swarm == "typed"
+    rec = record(cli_swarm, COMMAND_CALLS[command.split()[0]])
+    invoke(command, env={"BRNES_SWARM": "from-env"})
+    assert network_of(rec).swarm == "from-env"
+    invoke(command, "--swarm", "typed", env={"BRNES_SWARM": "from-env"})
+    assert network_of(rec).swarm == "typed"
 
 
 def test_agent_hands_its_id_checkpoints_and_a_loopback_listen_to_run_agent(record, tmp_path):
     rec = record(cli_swarm, "run_agent")
-    invoke(
-        "agent",
-        "--id",
-        "3",
-        "--connect",
-        "tcp/127.0.0.1:7447",
-        "--checkpoint-dir",
-        str(tmp_path),
-        "--join-timeout",
-        "4",
-    )
-    agent, network, checkpoint_dir, join_timeout = rec.args
-    assert (agent, checkpoint_dir, join_timeout) == (3, tmp_path, 4.0)
+    invoke("agent --id 3 --connect tcp/127.0.0.1:7447 --join-timeout 4 --checkpoint-dir", str(tmp_path / "ck"))
+    (settings,) = rec.args
+    assert (settings.agent, settings.checkpoint_dir, settings.join_timeout) == (3, tmp_path / "ck", 4.0)
+    assert (tmp_path / "ck").is_dir()  # checked writable before joining
     # a swarm on this machine: the agent must be reachable on loopback too
-    assert network == NetOptions(connect=("tcp/127.0.0.1:7447",), listen=("tcp/127.0.0.1:0",))
+    assert settings.net == NetOptions(connect=("tcp/127.0.0.1:7447",), listen=("tcp/127.0.0.1:0",))
 
 
 def test_router_takes_no_swarm_and_listens_on_the_zenoh_port(record):
     rec = record(cli_swarm, "run_router")
-    invoke("router", "--config", __file__)
+    invoke("router --config", __file__)
     assert rec.args == (NetOptions(listen=("tcp/0.0.0.0:7447",), config_file=Path(__file__)),)
     assert runner.invoke(app, ["router", "--swarm", "x"]).exit_code != 0
 
 
 def test_watch_rogue_and_spy_hand_their_settings_on(record):
     watch = record(cli_swarm, "run_watch")
-    invoke("watch", "--join-timeout", "3", "--listen", "tcp/0.0.0.0:0")
+    invoke("watch --join-timeout 3 --listen tcp/0.0.0.0:0")
     assert watch.args == (NetOptions(listen=("tcp/0.0.0.0:0",)), 3.0)
     rogue = record(cli_swarm, "run_rogue")
-    invoke("rogue", "--strategy", "spoof", "--target", "2", "--id", "6", "--out", "r")
-    assert rogue.args == ("spoof", 2, 6, Path("r"), NetOptions(), 30.0)
+    invoke("rogue --strategy spoof --target 2 --id 6 --out r")
+    (settings,) = rogue.args
+    assert (settings.strategy, settings.target, settings.agent, settings.out, settings.join_timeout) == (
+        "spoof",
+        2,
+        6,
+        Path("r"),
+        30.0,
+    )
+    assert settings.net == NetOptions()
     spy = record(cli_swarm, "run_spy")
-    invoke("spy", "--target", "1", "--queries-per-step", "3", "--out", "s")
-    assert spy.args == (1, Path("s"), None, 3, NetOptions(), 30.0)
+    invoke("spy --target 1 --queries-per-step 3 --out s")
+    (settings,) = spy.args
+    assert (settings.target, settings.out, settings.agent, settings.queries_per_step, settings.net) == (
+        1,
+        Path("s"),
+        None,
+        3,
+        NetOptions(),
+    )
 
 
 def test_swarm_up_hands_its_options_to_swarm_up(record):
     rec = record(cli_swarm, "swarm_up")
     invoke(
-        "swarm",
-        "up",
-        "--framework",
-        "adhoctd",
-        "--seed",
-        "9",
-        "--out",
-        "u",
-        "--listen",
-        "tcp/0.0.0.0:7448",
-        "--no-live",
-        "--step-timeout",
-        "1.5",
-        "--secure",
+        "swarm up --framework adhoctd --seed 9 --out u --listen tcp/0.0.0.0:7448 --no-live --step-timeout 1.5 --secure"
     )
-    assert rec.args == (
-        RunOptions(framework="adhoctd", episodes=100),
-        9,
-        Path("u"),
-        NetOptions(listen=("tcp/0.0.0.0:7448",)),
-        1.5,
-        False,
-    )
+    network = NetOptions(listen=("tcp/0.0.0.0:7448",))
+    assert rec.args == (RunOptions(framework="adhoctd", episodes=100), 9, Path("u"), network, 1.5, False)
     assert rec.kwargs == {"secure": True, "resume": False}
     assert runner.invoke(app, ["swarm", "up", "--creds", "x"]).exit_code != 0  # secured with --secure, not --creds
 
 
 def test_creds_bench_and_report_hand_their_options_on(record, tmp_path):
     creds = record(cli_swarm, "issue_creds")
-    invoke("creds", str(tmp_path), "--id", "4", "--out", "c", "--new")
+    invoke("creds", str(tmp_path), *"--id 4 --out c --new".split())
     assert creds.args == (tmp_path, 4, None, Path("c"), True)
     bench = record(cli_bench, "bench_paper")
-    invoke("bench", "paper", "--quick", "--seeds", "3", "--workers", "2")
+    invoke("bench paper --quick --seeds 3 --workers 2")
     assert bench.args == (None, True, None, 3, 2)
     report = record(cli_bench, "report")
-    invoke("report", "a", "b", "--out", "r")
+    invoke("report a b --out r")
     assert report.args == ([Path("a"), Path("b")], Path("r"))
 
 
@@ -388,12 +345,9 @@ def all_commands() -> list[tuple[str, Any]]:
     found: list[tuple[str, Any]] = []
 
     def walk(prefix: list[str], cmd: Any) -> None:
-        subcommands = getattr(cmd, "commands", None)
-        if subcommands:
-            for name, sub in subcommands.items():
-                walk([*prefix, name], sub)
-        else:
-            found.append((" ".join(prefix), cmd))
+        found.append((" ".join(prefix), cmd))  # groups too: the root has options of its own (--debug)
+        for name, sub in getattr(cmd, "commands", {}).items():
+            walk([*prefix, name], sub)
 
     walk([], typer.main.get_command(app))
     return found
@@ -409,22 +363,11 @@ def option_row(help_text: str, flag: str) -> str:
 
 def test_the_walk_finds_every_command():
     names = {name for name, _ in all_commands()}
-    assert names == {
-        "sim",
-        "env",
-        "agent",
-        "router",
-        "watch",
-        "rogue",
-        "spy",
-        "swarm up",
-        "creds",
-        "bench paper",
-        "report",
-    }
+    leaves = {"sim", "env", "agent", "router", "watch", "rogue", "spy", "swarm up", "creds", "bench paper", "report"}
+    assert names == leaves | {"", "swarm", "bench"}
 
 
-@pytest.mark.parametrize(("name", "command"), all_commands(), ids=[name for name, _ in all_commands()])
+@pytest.mark.parametrize(("name", "command"), all_commands(), ids=[name or "brnes" for name, _ in all_commands()])
 def test_every_option_has_help_and_shows_its_default(name, command):
     # wide enough that no row wraps: each option's help, default and "required" stay on its own line
     result = runner.invoke(app, [*name.split(), "--help"], env={"COLUMNS": "1000", "TERMINAL_WIDTH": "1000"})
