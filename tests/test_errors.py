@@ -62,69 +62,31 @@ def one_error_line(capsys: pytest.CaptureFixture[str], *args: str) -> str:
 
 
 @pytest.mark.parametrize(
-    ("args", "patch", "error", "line"),
+    ("command", "call", "kind", "field", "flag"),
     [
-        # the rogue finds out the swarm's size only after joining: the daemon raises with field="target"
+        ("rogue --strategy spoof --target 42", "run_rogue", SettingsError, "target", "--target"),  # known after joining
         (
-            ["rogue", "--strategy", "spoof", "--target", "42"],
+            "rogue --strategy liar",
             "run_rogue",
-            SettingsError("spoof needs ...", field="target"),
-            "error: --target: ",
-        ),
-        (
-            ["rogue", "--strategy", "x"],
-            "run_rogue",
-            SettingsError("must be one of ...", field="strategy"),
-            "error: --strategy: ",
-        ),
-        (
-            ["agent", "--id", "3"],
-            "run_agent",
-            NetError("cannot reach ...", field="connect"),
-            "error: --connect: cannot reach",
-        ),
-        (
-            ["agent", "--id", "3"],
-            "run_agent",
-            SettingsError("outside 0..2", field="agent"),
-            "error: --id: outside 0..2",
-        ),
-        (
-            ["agent", "--id", "3"],
-            "run_agent",
-            CheckpointError("corrupt", field="checkpoint_dir"),
-            "error: --checkpoint-dir: corrupt",
-        ),
-        (
-            ["env"],
-            "run_env",
-            SettingsError("must be in [1, 5]", field="min_agents"),
-            "error: --min-agents: must be in [1, 5]",
-        ),
-        (
-            ["env"],
-            "run_env",
-            RunFolderError("x already holds a run", field="out"),
-            "error: --out: x already holds a run",
-        ),
-        (["env"], "run_env", NetError("bad", field="config_file"), "error: --config: bad"),
-        (
-            ["spy", "--target", "0"],
-            "run_spy",
-            SettingsError("must be >= 1", field="queries_per_step"),
-            "error: --queries-per-step: ",
-        ),
-        (
-            ["watch"],
-            "run_watch",
-            NetError("no environment answered for swarm 'x'"),
-            "error: no environment answered for swarm 'x'",
-        ),
+            SettingsError,
+            "strategy",
+            "--strategy",
+        ),  # not the run config's --attack
+        ("agent --id 3", "run_agent", NetError, "connect", "--connect"),
+        ("agent --id 3", "run_agent", SettingsError, "agent", "--id"),
+        ("agent --id 3", "run_agent", CheckpointError, "checkpoint_dir", "--checkpoint-dir"),
+        ("env", "run_env", SettingsError, "min_agents", "--min-agents"),
+        ("env", "run_env", RunFolderError, "out", "--out"),
+        ("env", "run_env", NetError, "config_file", "--config"),
+        ("spy --target 0", "run_spy", SettingsError, "queries_per_step", "--queries-per-step"),
+        ("spy --target 0", "run_spy", SettingsError, "agent", "--id"),
+        ("watch", "run_watch", NetError, None, None),
     ],
 )
-def test_a_library_error_is_one_line_naming_the_flag(capsys, monkeypatch, args, patch, error, line):
-    monkeypatch.setattr(cli_swarm, patch, raising(error))
-    assert one_error_line(capsys, *args).startswith(line)
+def test_a_library_error_is_one_line_naming_the_flag(capsys, monkeypatch, command, call, kind, field, flag):
+    monkeypatch.setattr(cli_swarm, call, raising(kind("it went wrong [1, 5]", field=field)))
+    expected = f"error: {flag}: it went wrong [1, 5]" if flag else "error: it went wrong [1, 5]"
+    assert one_error_line(capsys, *command.split()) == expected
 
 
 def test_a_config_field_is_named_by_the_run_option_that_sets_it(capsys, tmp_path):
