@@ -99,17 +99,10 @@ def with_net_options(
         "multicast": Multicast,
         "creds": Creds,
     }
-    defaults: dict[str, object] = {
-        "swarm": "default",
-        "connect": None,
-        "listen": None,
-        "config": None,
-        "multicast": False,
-        "creds": None,
-    }
+    defaults: dict[str, object] = {"swarm": "default", "multicast": False}  # the others: None
     taken = [name for name in annotations if (swarm or name != "swarm") and (creds or name != "creds")]
     params = [
-        inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=defaults[name], annotation=annotations[name])
+        inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=defaults.get(name), annotation=annotations[name])
         for name in taken
     ]
 

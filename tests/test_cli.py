@@ -112,7 +112,7 @@ def test_seed_is_drawn_and_printed_when_absent(tmp_path):
 )
 def test_bad_input_is_one_clear_line_and_no_folder(tmp_path, args, option):
     r = brnes("sim", *args, "--out", "run", cwd=tmp_path)
-    assert r.returncode != 0
+    assert r.returncode == 1  # a parse error ("many") too, as the README promises
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1, r.stderr
     assert option in lines[0] and "Traceback" not in r.stderr

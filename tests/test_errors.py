@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import ast
 import re
+import subprocess
 from pathlib import Path
 
 import pytest
+from swarmkit import BRNES, Swarm
 
 from brnes.cli import app as cli_app
 from brnes.cli import bench as cli_bench
@@ -149,6 +151,21 @@ def test_report_leaves_a_run_of_no_episodes_out_of_tables_and_figures(capsys, tm
         "| small | 0% | brnes | eps=1 | 1 | 6 |" in report and "Left out: 1 complete run(s) with no episodes" in report
     )
     assert (tmp_path / "rep" / "fig6a_tg.png").exists() and "Table III analogue" in out
+
+
+def test_a_spoof_rogue_shadowing_no_agent_of_the_swarm_is_one_line(tmp_path):
+    # Only once it has joined does the rogue know the swarm's size: the daemon's error, through the real CLI.
+    sw = Swarm(tmp_path, ["--scale", "small", "--episodes", "3", "--seed", "1"])
+    try:
+        args = ["rogue", "--strategy", "spoof", "--target", "42", "--swarm", sw.name, "--connect", sw.endpoint]
+        r = subprocess.run([*BRNES, *args, "--join-timeout", "60"], capture_output=True, text=True, timeout=120)
+    finally:
+        sw.close()
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    assert (
+        r.stderr.strip().splitlines()[-1]
+        == "error: --target: spoof needs the id of an agent to shadow, in 0..4; got 42"
+    )
 
 
 def test_bench_paper_into_a_file_is_one_line(capsys, tmp_path):
