@@ -59,17 +59,17 @@ def env_settings(
     """The environment daemon's settings from ``brnes env``'s options (``resume``: the run's own config, in ``out``)."""
     from brnes.daemons.environment import EnvSettings
 
+    drawn = not resume and seed is None
     if resume:
         if out is None:
             raise OptionError("--resume: needs --out, the run folder to go on with")
         config = read_run(out).config  # the run's own config, seed included
     else:
-        if seed is None:
-            seed = draw_seed()
-            log.info("seed %d (pass --seed %d to repeat this run)", seed, seed)
-        config = RunOptions(**{**options.__dict__, "seed": seed}).to_config()
+        config = RunOptions(**{**options.__dict__, "seed": draw_seed() if seed is None else seed}).to_config()
     if min_agents is not None and not 1 <= min_agents <= config.grid.agents:
         raise SettingsError(f"must be in [1, {config.grid.agents}], got {min_agents}", field="min_agents")
+    if drawn:  # said once the options are known to be good
+        log.info("seed %d (pass --seed %d to repeat this run)", config.seed, config.seed)
     net = security.secured(net, security.ENV, config.grid.agents + guests)
     return EnvSettings(
         config=config,
