@@ -8,6 +8,7 @@ from any set of run folders, sweep or swarm.
 from __future__ import annotations
 
 import csv
+import json
 import math
 from collections import defaultdict
 from dataclasses import asdict, fields
@@ -82,9 +83,18 @@ def collect_spies(paths: list[Path]) -> list[Path]:
         if not root.exists():
             continue
         for spy_csv in [root / "spy.csv"] if (root / "spy.csv").exists() else sorted(root.rglob("spy.csv")):
-            if (spy_csv.parent / "config.json").exists():
+            if _is_spy_record(spy_csv.parent):
                 found.append(spy_csv.parent)
     return found
+
+
+def _is_spy_record(folder: Path) -> bool:
+    """Whether ``folder`` holds a spy's record: a ``config.json`` naming the swarm it attacked (what Fig. 6b reads)."""
+    try:
+        meta = json.loads((folder / "config.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return False
+    return isinstance(meta, dict) and isinstance(meta.get("swarm_config"), dict)
 
 
 def table3_rows(runs: list[RunFigures]) -> list[Table3Row]:

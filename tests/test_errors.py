@@ -153,6 +153,17 @@ def test_report_leaves_a_run_of_no_episodes_out_of_tables_and_figures(capsys, tm
     assert (tmp_path / "rep" / "fig6a_tg.png").exists() and "Table III analogue" in out
 
 
+def test_report_passes_over_a_folder_that_only_looks_like_a_spys(capsys, tmp_path):
+    assert run_main(capsys, "sim", "--episodes", "3", "--seed", "2", "--out", str(tmp_path / "runs" / "s2"))[0] == 0
+    junk = tmp_path / "runs" / "not-a-spy"
+    junk.mkdir()
+    (junk / "config.json").write_text("{}")  # no swarm_config: not what a spy writes
+    (junk / "spy.csv").write_text("episode,hits,predictions\n")
+    code, lines, _ = run_main(capsys, "report", str(tmp_path / "runs"), "--out", str(tmp_path / "rep"))
+    assert code == 0, lines
+    assert "needs spy runs" in (tmp_path / "rep" / "report.md").read_text()
+
+
 def test_a_spoof_rogue_shadowing_no_agent_of_the_swarm_is_one_line(tmp_path):
     # Only once it has joined does the rogue know the swarm's size: the daemon's error, through the real CLI.
     sw = Swarm(tmp_path, ["--scale", "small", "--episodes", "3", "--seed", "1"])
