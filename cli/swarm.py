@@ -135,14 +135,8 @@ def rogue_settings(
         raise SettingsError(f"must be one of {', '.join(ROGUE_STRATEGIES)}, got {strategy!r}", field="strategy")
     if strategy == "spoof" and target < 0:
         raise SettingsError("the spoof strategy needs the id of the agent to shadow", field="target")
-    return RogueSettings(
-        net=_secured_guest(net, agent),
-        strategy=strategy,
-        target=target,
-        agent=agent,
-        out=out,
-        join_timeout=join_timeout,
-    )
+    net = _secured_guest(net, agent)
+    return RogueSettings(net=net, strategy=strategy, target=target, agent=agent, out=out, join_timeout=join_timeout)
 
 
 def run_rogue(settings: RogueSettings) -> int:
