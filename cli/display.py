@@ -7,6 +7,7 @@ from collections import deque
 from types import TracebackType
 
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
@@ -17,9 +18,9 @@ console = Console(stderr=True)
 out = Console()
 
 
-def error(message: str) -> None:
-    """One red line on stderr."""
-    console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+def error(message: str, *, label: str = "error") -> None:
+    """One red line on stderr: ``<label>: <message>`` (the message is shown as is, never read as Rich markup)."""
+    console.print(f"[bold red]{label}:[/] {escape(message)}", highlight=False, soft_wrap=True)
 
 
 class EpisodeProgress:
@@ -63,7 +64,11 @@ class EpisodeProgress:
         if self._live:
             self._progress.update(self._task, advance=1, sg=sg, reward=reward)
         elif self._done % self._every == 0 or self._done == self.total:
-            print(f"{self.title}: episode {self._done}/{self.total}  SG {sg:.1f}  reward {reward:.2f}", file=sys.stderr, flush=True)
+            print(
+                f"{self.title}: episode {self._done}/{self.total}  SG {sg:.1f}  reward {reward:.2f}",
+                file=sys.stderr,
+                flush=True,
+            )
 
 
 def summary_table(title: str, rows: list[tuple[str, str]]) -> Table:

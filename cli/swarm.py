@@ -9,14 +9,22 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from brnes.cli import display, live
 from brnes.cli.options import RunOptions
 from brnes.cli.sim import default_out
 from brnes.daemons import security
 from brnes.daemons.zconf import NetError, NetOptions, free_tcp_port, open_session
+from brnes.errors import OptionError, SettingsError
 from brnes.records.runfolder import RunFolderError, check_writable, read_run
 from brnes.seeding import draw_seed
+
+if TYPE_CHECKING:  # the daemons load Zenoh and the kernels: imported by the command that runs one
+    from brnes.daemons.agent import AgentSettings
+    from brnes.daemons.environment import EnvSettings
+    from brnes.daemons.rogue import RogueSettings
+    from brnes.daemons.spy import SpySettings
 
 log = logging.getLogger("brnes.cli")
 DEFAULT_PORT = 7447
@@ -36,37 +44,74 @@ def port_is_free(port: int, host: str = "127.0.0.1") -> bool:
 BRNES = [sys.executable, "-m", "brnes.cli.app"]
 
 
-def run_env(options: RunOptions, seed: int | None, out: Path | None, net: NetOptions, *, resume: bool = False, **timing: float | int | None) -> int:
-    """``brnes env``: the environment daemon in this process (``resume``: go on with the run in ``out``)."""
-    from brnes.daemons.environment import EnvSettings, main
+def env_settings(
+    options: RunOptions,
+    seed: int | None,
+    out: Path | None,
+    net: NetOptions,
+    *,
+    resume: bool = False,
+    min_agents: int | None = None,
+    step_timeout: float = 2.0,
+    join_timeout: float = 120.0,
+    guests: int = 4,
+) -> EnvSettings:
+    """The environment daemon's settings from ``brnes env``'s options (``resume``: the run's own config, in ``out``)."""
+    from brnes.daemons.environment import EnvSettings
 
+    drawn = not resume and seed is None
     if resume:
-        assert out is not None
+        if out is None:
+            raise OptionError("--resume: needs --out, the run folder to go on with")
         config = read_run(out).config  # the run's own config, seed included
     else:
-        if seed is None:
-            seed = draw_seed()
-            log.info("seed %d (pass --seed %d to repeat this run)", seed, seed)
-        config = RunOptions(**{**options.__dict__, "seed": seed}).to_config()
-    guests = int(timing.get("guests") or EnvSettings.guests)
+        config = RunOptions(**{**options.__dict__, "seed": draw_seed() if seed is None else seed}).to_config()
+    if min_agents is not None and not 1 <= min_agents <= config.grid.agents:
+        raise SettingsError(f"must be in [1, {config.grid.agents}], got {min_agents}", field="min_agents")
+    if drawn:  # said once the options are known to be good
+        log.info("seed %d (pass --seed %d to repeat this run)", config.seed, config.seed)
     net = security.secured(net, security.ENV, config.grid.agents + guests)
-    settings = EnvSettings(config=config, net=net, out=out or default_out("swarm", config.seed), command=sys.argv, resume=resume,
-                           **{k: v for k, v in timing.items() if v is not None})  # type: ignore[arg-type]  # fmt: skip
-    if settings.min_agents is not None and not 1 <= settings.min_agents <= config.grid.agents:
-        raise NetError(f"--min-agents: must be in [1, {config.grid.agents}], got {settings.min_agents}")
+    return EnvSettings(
+        config=config,
+        net=net,
+        out=out or default_out("swarm", config.seed),
+        command=sys.argv,
+        resume=resume,
+        min_agents=min_agents,
+        step_timeout=step_timeout,
+        join_timeout=join_timeout,
+        guests=guests,
+    )
+
+
+def run_env(settings: EnvSettings) -> int:
+    """``brnes env``: the environment daemon in this process, until its run ends."""
+    from brnes.daemons.environment import main
+
     return main(settings)
 
 
-def run_agent(agent: int, net: NetOptions, checkpoint_dir: Path | None, join_timeout: float) -> int:
-    """``brnes agent``: one agent daemon in this process."""
-    from brnes.daemons.agent import AgentSettings, main
+def agent_settings(agent: int, net: NetOptions, checkpoint_dir: Path | None, join_timeout: float) -> AgentSettings:
+    """One agent daemon's settings from ``brnes agent``'s options."""
+    from brnes.daemons.agent import AgentSettings
 
     if agent < 0:
-        raise NetError(f"--id: must be an integer >= 0, got {agent}")
+        raise SettingsError(f"must be an integer >= 0, got {agent}", field="agent")
     if checkpoint_dir is not None:
-        check_writable(checkpoint_dir, "--checkpoint-dir")  # before joining: a checkpoint that cannot be written loses learning
-    net = security.secured(net, security.agent_name(agent))
-    settings = AgentSettings(agent=agent, net=net, checkpoint_dir=checkpoint_dir, join_timeout=join_timeout)
+        # before joining: a checkpoint that cannot be written loses learning
+        check_writable(checkpoint_dir, "checkpoint_dir")
+    return AgentSettings(
+        agent=agent,
+        net=security.secured(net, security.agent_name(agent)),
+        checkpoint_dir=checkpoint_dir,
+        join_timeout=join_timeout,
+    )
+
+
+def run_agent(settings: AgentSettings) -> int:
+    """``brnes agent``: one agent daemon in this process."""
+    from brnes.daemons.agent import main
+
     return main(settings)
 
 
@@ -75,42 +120,63 @@ def _secured_guest(net: NetOptions, agent: int | None) -> NetOptions:
     if net.creds is None:
         return net
     if agent is None:
-        raise NetError("--id: in a secured swarm a guest's id is the K of its certificate agent-K (see brnes creds --id K): pass --id K")
+        why = "in a secured swarm a guest's id is the K of its certificate agent-K (see brnes creds): give it"
+        raise SettingsError(why, field="agent")
     return security.secured(net, security.agent_name(agent))
 
 
-def run_rogue(strategy: str, target: int, agent: int | None, out: Path | None, net: NetOptions, join_timeout: float) -> int:
-    """``brnes rogue``: a Byzantine advisor process that joins a running swarm."""
-    from brnes.daemons.rogue import ROGUE_STRATEGIES, RogueSettings, main
+def rogue_settings(
+    strategy: str, target: int, agent: int | None, out: Path | None, net: NetOptions, join_timeout: float
+) -> RogueSettings:
+    """A rogue daemon's settings from ``brnes rogue``'s options."""
+    from brnes.daemons.rogue import ROGUE_STRATEGIES, RogueSettings
 
     if strategy not in ROGUE_STRATEGIES:
-        raise NetError(f"--strategy: must be one of {', '.join(ROGUE_STRATEGIES)}, got {strategy!r}")
+        raise SettingsError(f"must be one of {', '.join(ROGUE_STRATEGIES)}, got {strategy!r}", field="strategy")
     if strategy == "spoof" and target < 0:
-        raise NetError("--target: the spoof strategy needs the id of the agent to shadow")
+        raise SettingsError("the spoof strategy needs the id of the agent to shadow", field="target")
     net = _secured_guest(net, agent)
-    return main(
-        RogueSettings(net=net, strategy=strategy, target=target, agent=agent, out=out, join_timeout=join_timeout)
+    return RogueSettings(net=net, strategy=strategy, target=target, agent=agent, out=out, join_timeout=join_timeout)
+
+
+def run_rogue(settings: RogueSettings) -> int:
+    """``brnes rogue``: a Byzantine advisor process that joins a running swarm."""
+    from brnes.daemons.rogue import main
+
+    return main(settings)
+
+
+def spy_settings(
+    target: int, out: Path | None, agent: int | None, queries: int, net: NetOptions, join_timeout: float
+) -> SpySettings:
+    """A spy daemon's settings from ``brnes spy``'s options."""
+    from brnes.daemons.spy import SpySettings
+
+    out = out or Path("runs") / f"spy-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
+    return SpySettings(
+        net=_secured_guest(net, agent),
+        target=target,
+        out=out,
+        agent=agent,
+        queries_per_step=queries,
+        join_timeout=join_timeout,
     )
 
 
-def run_spy(target: int, out: Path | None, agent: int | None, queries: int, net: NetOptions, join_timeout: float) -> int:
+def run_spy(settings: SpySettings) -> int:
     """``brnes spy``: an inference attacker that joins a running swarm; live success rate."""
-    from brnes.daemons.spy import SpySettings, main
+    from brnes.daemons.spy import main
     from brnes.records.guest import read_guest_summary
-
-    out = out or Path("runs") / f"spy-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
-    net = _secured_guest(net, agent)
 
     def show(episode: int, e: object, rate: float) -> None:
         hits, preds = getattr(e, "hits", 0), getattr(e, "predictions", 0)
-        display.console.print(f"spy: episode {episode}: {hits}/{preds} predicted right; success rate so far {rate:.1%}", highlight=False)
+        line = f"spy: episode {episode}: {hits}/{preds} predicted right; success rate so far {rate:.1%}"
+        display.console.print(line, highlight=False)
 
-    settings = SpySettings(net=net, target=target, out=out, agent=agent, queries_per_step=queries,
-                           join_timeout=join_timeout)
     code = main(settings, show)
-    summary = read_guest_summary(out)
+    summary = read_guest_summary(settings.out)
     rate, predictions = summary["success_rate"], summary["predictions"]
-    display.console.print(f"spy: success rate {rate:.1%} over {predictions} predictions; see {out}")
+    display.console.print(f"spy: success rate {rate:.1%} over {predictions} predictions; see {settings.out}")
     return code
 
 
