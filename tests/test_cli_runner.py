@@ -22,9 +22,9 @@ from brnes.cli import net as cli_net
 from brnes.cli import sim as cli_sim
 from brnes.cli import swarm as cli_swarm
 from brnes.cli.app import app
-from brnes.cli.options import RunOptions, flag_of
+from brnes.cli.options import RunOptions, flag_of, user_message
 from brnes.daemons.zconf import NetOptions
-from brnes.errors import OptionError, SettingsError
+from brnes.errors import BrnesError, OptionError, SettingsError
 
 runner = CliRunner()
 
@@ -270,9 +270,10 @@ def test_network_checks_name_their_option(tmp_path):
         (["--creds", "nowhere"], "--creds"),
     ):
         result = runner.invoke(app, ["watch", *args])
-        assert result.exit_code != 0 and isinstance(result.exception, OptionError) and flag in str(result.exception), (
-            args
-        )
+        # The CLI's own checks raise an OptionError naming the flag; the library's name a field that maps to it.
+        error = result.exception
+        assert result.exit_code != 0 and isinstance(error, BrnesError), args
+        assert flag in (str(error) if isinstance(error, OptionError) else user_message(error, "watch")), args
 
 
 # ---------------------------------------------------------------- fields -> flags

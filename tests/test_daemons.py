@@ -181,7 +181,7 @@ def test_a_spoof_rogue_with_a_target_outside_the_run_is_a_one_line_settings_erro
     assert r.returncode == 1, r.stderr
     assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
     # The library's SettingsError names the field (target); the CLI says it as a flag.
-    assert "target: spoof needs the id of an agent to shadow (0..4), got 42" in lines[0], r.stderr
+    assert lines[0] == "error: --target: spoof needs the id of an agent to shadow (0..4), got 42", r.stderr
     assert not [
         e for e in read_events(sw.out / "events.jsonl") if e["event"] == ev.GUEST_ID
     ]  # no guest slot taken for it

@@ -8,11 +8,9 @@ from __future__ import annotations
 
 import ast
 import re
-import subprocess
 from pathlib import Path
 
 import pytest
-from swarmkit import BRNES, Swarm
 
 from brnes.cli import app as cli_app
 from brnes.cli import bench as cli_bench
@@ -162,21 +160,6 @@ def test_report_passes_over_a_folder_that_only_looks_like_a_spys(capsys, tmp_pat
     code, lines, _ = run_main(capsys, "report", str(tmp_path / "runs"), "--out", str(tmp_path / "rep"))
     assert code == 0, lines
     assert "needs spy runs" in (tmp_path / "rep" / "report.md").read_text()
-
-
-def test_a_spoof_rogue_shadowing_no_agent_of_the_swarm_is_one_line(tmp_path):
-    # Only once it has joined does the rogue know the swarm's size: the daemon's error, through the real CLI.
-    sw = Swarm(tmp_path, ["--scale", "small", "--episodes", "3", "--seed", "1"])
-    try:
-        args = ["rogue", "--strategy", "spoof", "--target", "42", "--swarm", sw.name, "--connect", sw.endpoint]
-        r = subprocess.run([*BRNES, *args, "--join-timeout", "60"], capture_output=True, text=True, timeout=120)
-    finally:
-        sw.close()
-    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
-    assert (
-        r.stderr.strip().splitlines()[-1]
-        == "error: --target: spoof needs the id of an agent to shadow, in 0..4; got 42"
-    )
 
 
 def test_bench_paper_into_a_file_is_one_line(capsys, tmp_path):
