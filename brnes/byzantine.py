@@ -133,7 +133,6 @@ def mimic_grr_into(row: np.ndarray, u: np.ndarray, low: float, high: float, out:
             out[k] = low
 
 
-mimic_into = mimic_grr_into
 """The GRR mimic under its former name: ``daemons/rogue.py`` imports it until the rogue is a strategy."""
 
 

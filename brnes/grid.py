@@ -138,28 +138,6 @@ def move_bodies(
 
 
 @kernel
-def grid_step(
-    positions: np.ndarray,
-    actions: np.ndarray,
-    done: np.ndarray,
-    next_cell: np.ndarray,
-    off_grid: np.ndarray,
-    obstacle_mask: np.ndarray,
-    freeway_cells: np.ndarray,
-    freeway_used: np.ndarray,
-    gp: GridParams,
-    rewards: np.ndarray,
-    reached: np.ndarray,
-) -> None:
-    """:func:`move_bodies` with the arrays one by one.
-
-    For ``daemons/environment.py``'s ``GuestBodies``, until it uses :class:`GridWorld`'s guests.
-    """
-    world = WorldArrays(positions, done, next_cell, off_grid, obstacle_mask, freeway_cells, freeway_used)
-    move_bodies(world, actions, gp, rewards, reached)
-
-
-@kernel
 def place_obstacles(
     keys: np.ndarray,
     count: int,

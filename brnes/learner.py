@@ -24,7 +24,7 @@ import numpy as np
 from numpy.random import PCG64, Generator
 
 from brnes import qlearning
-from brnes.byzantine import BYZANTINE_STRATEGIES, HONEST, LIAR, MIMIC, PAPER, STRATEGY_CODES, strategy_codes
+from brnes.byzantine import BYZANTINE_STRATEGIES, HONEST, MIMIC, STRATEGY_CODES, strategy_codes
 from brnes.config import RunConfig
 from brnes.draws import ACTION_UNIFORM, EXPLORE_COIN, DrawLayout
 from brnes.errors import SettingsError
@@ -90,9 +90,6 @@ class Learner:
     guest only, one of :data:`brnes.byzantine.BYZANTINE_STRATEGIES` whatever the run's
     ``--attack`` (role ``rogue-<strategy>``). A guest's ``mimic`` values come from a stream
     of its own (:func:`brnes.seeding.rogue_generator`).
-
-    ``byzantine`` / ``liar`` are the former way of saying it (``daemons/rogue.py`` still
-    passes them): Byzantine and a liar is ``liar``, Byzantine only is ``paper``.
     """
 
     def __init__(
@@ -102,8 +99,6 @@ class Learner:
         *,
         guest: bool = False,
         strategy: str | None = None,
-        byzantine: bool | None = None,
-        liar: bool | None = None,
     ) -> None:
         g = config.grid
         if not guest and not 0 <= agent < g.agents:
@@ -123,8 +118,6 @@ class Learner:
         else:
             code = HONEST if guest else int(strategy_codes(config)[agent])
             self.role = "honest" if code == HONEST else "byzantine-" + config.attack.strategy
-        if byzantine is not None or liar is not None:  # the former keywords
-            code = (LIAR if liar else PAPER) if byzantine else HONEST
         self.strategy_code = code
         """How it advises (:data:`brnes.byzantine.STRATEGY_CODES`)."""
         self.byzantine = code != HONEST

@@ -44,7 +44,7 @@ from brnes.daemons.inbound import Inbound
 from brnes.daemons.lifecycle import stop_signals
 from brnes.daemons.zconf import NetError, NetOptions, open_session
 from brnes.errors import SettingsError
-from brnes.grid import NO_ACTION, GridWorld, grid_step
+from brnes.grid import NO_ACTION, GridWorld
 from brnes.metrics import AGENT_FIELDS, PEER_TALLY_FIELDS, EpisodeMetrics, RunTotals
 from brnes.records import events as ev
 from brnes.records.checkpoint import load_env_state, save_env_state
@@ -118,8 +118,8 @@ class EnvironmentDaemon:
         self.lim = p.Limits.of(cfg, settings.guests)
         self.run_id = uuid.uuid4().hex[:12]
         self.roles = roles_of(cfg, choose_byzantine(cfg)) + ["guest"] * settings.guests
-        self.world = GridWorld(cfg.grid, *env_generators(cfg.seed))
-        self.guests = GuestBodies(self.world, settings.guests, guest_generator(cfg.seed))
+        self._guest_rng = guest_generator(cfg.seed)  # the guests' bodies, apart from every agent's stream
+        self.world = GridWorld(cfg.grid, *env_generators(cfg.seed), guests=settings.guests, guest_rng=self._guest_rng)
         self._hellos: dict[int, p.Hello] = {}
         self._reserved: dict[int, float] = {}  # guest id -> when its reservation lapses
         self._agent_dropped: dict[int, int] = {}  # what each agent says it dropped, as of its last report
@@ -269,7 +269,7 @@ class EnvironmentDaemon:
         save_env_state(self.s.out, {
             "run": self.run_id, "epoch": self.epoch, "episodes_done": episodes_done, "csv_bytes": folder.csv_bytes,
             "layout": self.world.layout_rng.bit_generator.state, "obstacles": obstacles["bit_generator"],
-            "guests": self.guests.rng.bit_generator.state, "totals": dataclasses.asdict(self.totals),
+            "guests": self._guest_rng.bit_generator.state, "totals": dataclasses.asdict(self.totals),
             "config": self.cfg.to_dict(), "swarm": self.keys.swarm, "guest_slots": self.s.guests,
         }, obstacles["pending"])  # fmt: skip
 
@@ -288,7 +288,7 @@ class EnvironmentDaemon:
         self.first_episode = int(state["episodes_done"])
         self.world.layout_rng.bit_generator.state = state["layout"]
         self.world.obstacle_stream.restore({"bit_generator": state["obstacles"], "pending": pending})
-        self.guests.rng.bit_generator.state = state["guests"]
+        self._guest_rng.bit_generator.state = state["guests"]
         self.totals = RunTotals(**state["totals"])
         log.info("resuming run %s at episode %d (restart %d)", self.run_id, self.first_episode, self.epoch)
         return folder
@@ -320,11 +320,10 @@ class EnvironmentDaemon:
 
     def _episode(self, episode: int, members: list[int]) -> tuple[EpisodeMetrics, dict[int, p.Report]]:
         t0 = time.perf_counter()
-        world, st, n = self.world, self.world.state, self.cfg.grid.agents
-        world.reset()
+        world, n = self.world, self.cfg.grid.agents
         playing = set(members)
-        st.done[[i for i in range(n) if i not in playing]] = True  # absent agents have no body this episode
-        self.guests.reset([i - n for i in members if i >= n])
+        # Absent agents have no body this episode; guest slots in play get one.
+        world.reset(guests=[i - n for i in members if i >= n], absent=[i for i in range(n) if i not in playing])
         self._event("episode", episode=episode, members=members)
 
         # Start: every member answers "ready" once it can reach every other member.
@@ -351,10 +350,8 @@ class EnvironmentDaemon:
             for agent in acting - set(acts):
                 m.deadline_misses[agent] += 1
                 self._event("missed", episode=episode, step=step, agent=agent)
-            # Guests move first, on the same obstacles; the grid then moves the agents and re-places the obstacles.
-            g_rewards, g_reached = self.guests.step(actions[n:])
-            _, rewards, reached = world.step(actions[:n])
-            rewards, reached = np.concatenate([rewards, g_rewards]), np.concatenate([reached, g_reached])
+            _, step_rewards, step_reached = world.step(actions)  # every body: agents and guests (brnes.grid)
+            rewards, reached = step_rewards.copy(), step_reached.copy()
             acted = [bool(actions[i] >= 0) and i in acting for i in range(bodies)]
             steps[[i for i in range(bodies) if acted[i]]] += 1
             reward += rewards
@@ -384,14 +381,10 @@ class EnvironmentDaemon:
 
     def _done(self) -> list[bool]:
         """Done flags of every body: agents, then guest slots."""
-        return self.world.state.done.tolist() + self.guests.done.tolist()
+        return self.world.body_done.tolist()
 
     def _drop(self, agent: int, episode: int, step: int, why: str) -> None:
-        n = self.cfg.grid.agents
-        if agent < n:
-            self.world.state.done[agent] = True  # its body leaves the grid for this episode
-        else:
-            self.guests.done[agent - n] = True
+        self.world.remove(agent)  # its body leaves the grid for this episode
         self._event(why, episode=episode, step=step, agent=agent)
         log.warning("agent %d %s in episode %d; the run goes on without it", agent, why, episode)
 
@@ -431,7 +424,7 @@ class EnvironmentDaemon:
         st = self.world.state
         return p.Tick(
             run=self.run_id, episode=episode, step=step, phase=phase, members=members,
-            cells=st.positions.tolist() + self.guests.positions.tolist(), done=self._done(),
+            cells=self.world.body_positions.tolist(), done=self._done(),
             obstacles=np.flatnonzero(st.obstacle_mask).tolist(), freeways=st.freeway_cells.tolist(),
             last=last, final=final, deadline_ms=int(self.s.step_timeout * 1000), epoch=self.epoch,
         )  # fmt: skip
@@ -469,38 +462,3 @@ class EnvironmentDaemon:
         )  # fmt: skip
         if self.events is not None:
             self.events.close()
-
-
-class GuestBodies:
-    """Bodies of adversaries on the shared grid, apart from the agents' own (so guests never shift the agents' draws).
-
-    They start at random free cells from their own seeded stream and move by the grid's own
-    kernel on the same obstacles; obstacles avoid only the agents.
-    """
-
-    def __init__(self, world: GridWorld, count: int, rng: np.random.Generator) -> None:
-        cfg = world.config
-        self.world = world
-        self.rng = rng
-        self.positions = np.zeros(count, dtype=np.int64)
-        self.done = np.ones(count, dtype=np.bool_)
-        self.freeway_used = np.zeros((count, cfg.freeways), dtype=np.bool_)
-        self.rewards = np.zeros(count)
-        self.reached = np.zeros(count, dtype=np.bool_)
-
-    def reset(self, playing: list[int]) -> None:
-        """Place the bodies of the guest slots in ``playing`` (the others have none)."""
-        cfg, st = self.world.config, self.world.state
-        free = np.setdiff1d(np.delete(np.arange(cfg.cells), cfg.goal_state), st.freeway_cells)
-        self.done[:] = True
-        self.freeway_used[:] = False
-        for k in playing:
-            self.positions[k] = free[self.rng.integers(0, free.size)]
-            self.done[k] = False
-
-    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Move the guests; ``(rewards, reached)``."""
-        w, st = self.world, self.world.state
-        grid_step(self.positions, np.ascontiguousarray(actions, dtype=np.int64), self.done, w.next_cell, w.off_grid,
-                  st.obstacle_mask, st.freeway_cells, self.freeway_used, w.params, self.rewards, self.reached)  # fmt: skip
-        return self.rewards.copy(), self.reached.copy()

@@ -10,14 +10,17 @@ learns) but answers advice requests with false Q-values. Strategies:
   answers every request;
 * ``spoof``: a liar that also publishes false positions, always the target's cell, so
   it sits in the target's neighbour zone wherever it really is;
-* ``mimic``: values on the lattice the paper's GRR outputs (so they look like LDP noise),
-  chosen to push the advisee towards the action the rogue itself rates worst.
+* ``mimic``: values that look like the swarm's own LDP noise (on the paper's GRR lattice,
+  Duchi's two outputs, the Piecewise range, ...; :func:`brnes.byzantine.mimic_answer`), chosen
+  to push the advisee towards the action the rogue itself rates worst.
 
-A rogue is the agent daemon (:mod:`brnes.daemons.agent`) given a rogue's :class:`~brnes.daemons.agent.Role`:
-a guest slot the environment grants, a :class:`RogueLearner`, for ``spoof`` its target's cell
-as its published one, and a :class:`RogueTally` that keeps statistics of the requests it got
-(from the target in particular, and whether its true cell would have put it in the target's
-zone) in ``rogue.json`` in its ``out`` folder (:class:`brnes.records.guest.RogueRecord`).
+Its answers follow its own strategy, whatever the run's ``--attack``. A rogue is the agent
+daemon (:mod:`brnes.daemons.agent`) given a rogue's :class:`~brnes.daemons.agent.Role`: a
+guest slot the environment grants, a :class:`~brnes.learner.Learner` given its strategy, for
+``spoof`` its target's cell as its published one, and a :class:`RogueTally` that keeps
+statistics of the requests it got (from the target in particular, and whether its true cell
+would have put it in the target's zone) in ``rogue.json`` in its ``out`` folder
+(:class:`brnes.records.guest.RogueRecord`).
 """
 
 from __future__ import annotations
@@ -28,10 +31,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-from numpy.random import PCG64, Generator, SeedSequence
-
-from brnes.byzantine import mimic_into
 from brnes.config import RunConfig
 from brnes.daemons import protocol as p
 from brnes.daemons.agent import SHADOW_CELL, TRUE_CELL, Role, serve
@@ -45,14 +44,6 @@ from brnes.sharing import in_zone
 log = logging.getLogger("brnes.rogue")
 
 ROGUE_STRATEGIES = ("paper", "liar", "spoof", "mimic")
-ROGUE_STREAM_KEY = 4
-
-
-def mimic_row(row: np.ndarray, low: float, high: float, rng: Generator) -> np.ndarray:
-    """False values on the paper's GRR output lattice, the worst action looking best (:func:`brnes.byzantine.mimic_into`)."""
-    out = np.empty(row.size)
-    mimic_into(np.asarray(row, dtype=float), rng.random(row.size), low, high, out)
-    return out
 
 
 def zone_share(cell: int, height: int, width: int, radius: int) -> float:
@@ -63,26 +54,9 @@ def zone_share(cell: int, height: int, width: int, radius: int) -> float:
     return cols * rows / (width * height)
 
 
-class RogueLearner(Learner):
-    """A learner whose answers are false, by strategy."""
-
-    def __init__(self, config: RunConfig, agent: int, strategy: str) -> None:
-        super().__init__(config, agent, guest=True, byzantine=strategy != "mimic", liar=strategy in ("liar", "spoof"))
-        self.strategy = strategy
-        self.role = f"rogue-{strategy}"
-        self._mimic = Generator(PCG64(SeedSequence(config.seed, spawn_key=(ROGUE_STREAM_KEY, agent))))
-
-    def answer(self, advisee: int, state: int, advisee_visits: int) -> np.ndarray | None:
-        """False advice (``None`` when the strategy's EGC says no)."""
-        out = super().answer(advisee, state, advisee_visits)
-        if out is None or self.strategy != "mimic":
-            return out
-        return mimic_row(self.q[state], self.params.low, self.params.high, self._mimic)
-
-
 def rogue_learner(config: RunConfig, agent: int, strategy: str) -> Learner:
-    """The learner of a rogue of ``strategy`` in guest slot ``agent``: its answers are false."""
-    return RogueLearner(config, agent, strategy)
+    """The learner of a rogue of ``strategy`` in guest slot ``agent``: its answers are false, by its own strategy."""
+    return Learner(config, agent, guest=True, strategy=strategy)
 
 
 @dataclass(frozen=True)

@@ -251,19 +251,6 @@ def test_hostile_traffic_does_not_break_honest_peers(tmp_path, capsys):
     assert all(int(v) > 1000 for v in dropped["by_agents"].values()) and len(dropped["by_agents"]) == 5
 
 
-def test_mimic_values_look_like_grr_outputs_and_favour_the_worst_action():
-    from brnes.daemons.rogue import mimic_row
-    from brnes.ldp import PaperGRR
-
-    grr = PaperGRR(1.0)  # the lattice of the paper's GRR over [-2, 10.5]
-    rng = np.random.default_rng(0)
-    for _ in range(500):
-        row = rng.uniform(-2, 10, size=4)
-        out = mimic_row(row, -2.0, 10.5, rng)
-        assert all(grr.in_domain(float(v), float(x)) for v, x in zip(out, row, strict=True))
-        assert int(np.argmax(out)) == int(np.argmin(row))
-
-
 def test_zone_share_hand_values():
     from brnes.daemons.rogue import zone_share
 

@@ -73,16 +73,10 @@ def test_inbound_accepts_valid_messages_and_counts_every_drop_by_reason(caplog):
         ):
             assert inbound.read("pos", p.Position.decode, junk, KEYS.position(2)) is None
         # Of another run.
-        assert (
-            inbound.read("pos", p.Position.decode, p.Position("run-b", 2, 0, 1, 7, False).encode(), KEYS.position(2))
-            is None
-        )
+        assert inbound.read("pos", p.Position.decode, p.Position("run-b", 2, 0, 1, 7, False).encode(), KEYS.position(2)) is None
         assert inbound.read("tick", p.Tick.decode, tick("run-b").encode(), KEYS.tick) is None
         # Spoofed: agent 3's id on agent 2's key; an advice whose advisor is not the replier.
-        assert (
-            inbound.read("pos", p.Position.decode, p.Position(RUN, 3, 0, 1, 7, False).encode(), KEYS.position(2))
-            is None
-        )
+        assert inbound.read("pos", p.Position.decode, p.Position(RUN, 3, 0, 1, 7, False).encode(), KEYS.position(2)) is None
         advice = p.Advice(RUN, 2, 0, 1, [0.0, 1.0, 2.0, 3.0]).encode()
         assert inbound.read("advice", p.Advice.decode, advice, KEYS.advice(1)) is None
         assert inbound.read("advice", p.Advice.decode, advice, KEYS.advice(2)) is not None
@@ -174,17 +168,13 @@ def test_the_monitor_drops_and_counts_bad_messages(lone_env: Swarm):
 
 def test_a_spoof_rogue_with_a_target_outside_the_run_is_a_one_line_settings_error(lone_env: Swarm):
     sw = lone_env
-    r = subprocess.run(
-        guest_command(sw, "rogue", "--strategy", "spoof", "--target", "42"), capture_output=True, text=True, timeout=120
-    )
+    r = subprocess.run(guest_command(sw, "rogue", "--strategy", "spoof", "--target", "42"), capture_output=True, text=True, timeout=120)
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 1, r.stderr
     assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
     # The library's SettingsError names the field (target); the CLI says it as a flag.
     assert lines[0] == "error: --target: spoof needs the id of an agent to shadow (0..4), got 42", r.stderr
-    assert not [
-        e for e in read_events(sw.out / "events.jsonl") if e["event"] == ev.GUEST_ID
-    ]  # no guest slot taken for it
+    assert not [e for e in read_events(sw.out / "events.jsonl") if e["event"] == ev.GUEST_ID]  # no guest slot taken for it
 
 
 def test_sigterm_stops_a_spy_cleanly_with_its_record(tmp_path: Path):
@@ -197,22 +187,15 @@ def test_sigterm_stops_a_spy_cleanly_with_its_record(tmp_path: Path):
     spy_out = tmp_path / "spy"
     try:
         with (sw.logs / "spy.log").open("ab") as log:
-            spy = subprocess.Popen(
-                guest_command(sw, "spy", "--target", "0", "--out", str(spy_out)), stdout=log, stderr=subprocess.STDOUT
-            )
+            spy = subprocess.Popen(guest_command(sw, "spy", "--target", "0", "--out", str(spy_out)), stdout=log, stderr=subprocess.STDOUT)
         sw.agents[1000] = spy  # closed with the swarm
         hello = wait_event(sw, 60, event=ev.GUEST, kind="spy")
         for k in range(2):
             sw.agent(k)
         layout = GuestLayout(spy_out)
         deadline = time.monotonic() + 120
-        while not (
-            layout.spy_csv.exists()
-            and sum(int(r["answers"]) for r in csv.DictReader(layout.spy_csv.read_text().splitlines())) > 0
-        ):
-            assert time.monotonic() < deadline and spy.poll() is None, (
-                sw.log_tail()
-            )  # until episodes with answers are recorded
+        while not (layout.spy_csv.exists() and sum(int(r["answers"]) for r in csv.DictReader(layout.spy_csv.read_text().splitlines())) > 0):
+            assert time.monotonic() < deadline and spy.poll() is None, sw.log_tail()  # until episodes with answers are recorded
             time.sleep(0.1)
         spy.send_signal(signal.SIGTERM)
         assert spy.wait(timeout=60) == 130, sw.log_tail()
@@ -224,3 +207,65 @@ def test_sigterm_stops_a_spy_cleanly_with_its_record(tmp_path: Path):
     assert summary["status"] == STATUS_INTERRUPTED and summary["queries"] > 0
     with np.load(layout.rebuilt) as z:
         assert z["q"].shape == (25, 4) and int(z["answers"].sum()) == summary["answers"] > 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("strategy", ["liar", "mimic"])
+def test_a_rogue_answers_by_its_own_strategy_in_a_mimic_run(tmp_path: Path, strategy: str):
+    """A liar rogue in a run started with ``--attack mimic`` sends liar values, not the run's mimic ones.
+
+    The paper's falsification shifts a GRR-noised row by +-phi_G/2 = 5, so most liar answers hold a
+    value outside the GRR lattice's range [-2, 11.5); a mimic (the control) never leaves it. Before
+    each advisor carried its own falsifier, the liar sent mimic values here.
+    """
+    sw = Swarm(
+        tmp_path,
+        ["--scale", "small", "--attackers", "0.4", "--attack", "mimic", "--episodes", "100000", "--seed", "1"],
+    )
+    try:
+        with (sw.logs / "rogue.log").open("ab") as log:
+            rogue = subprocess.Popen(guest_command(sw, "rogue", "--strategy", strategy), stdout=log, stderr=subprocess.STDOUT)
+        sw.agents[1000] = rogue  # closed with the swarm
+        me = int(str(wait_event(sw, 60, event=ev.GUEST, kind="rogue", strategy=strategy)["agent"]))
+        for k in range(5):
+            sw.agent(k)
+        rows = ask_every_step(sw, me, answers=30, timeout=180)
+    finally:
+        sw.close()
+    outside = [r for r in rows if any(not -2.0 <= v < 11.5 for v in r)]
+    print(f"\n{strategy} rogue: {len(outside)} of {len(rows)} answers hold a value outside [-2, 11.5)")
+    if strategy == "liar":
+        assert len(outside) >= len(rows) // 2
+    else:
+        assert outside == []
+
+
+def ask_every_step(sw: Swarm, advisor: int, *, answers: int, timeout: float) -> list[list[float]]:
+    """Ask ``advisor`` about the advisee's state at each step it plays, as agent 0 would, until ``answers`` rows came."""
+    import queue
+
+    net = NetOptions(swarm=sw.name, connect=(sw.endpoint,), listen=("tcp/127.0.0.1:0",))
+    keys, ticks = p.Keys(sw.name), queue.Queue[bytes]()
+    rows: list[list[float]] = []
+    with open_session(net) as session:
+        cfg = session.get(keys.config, timeout=10.0)
+        reply = next(r.ok for r in cfg if r.ok is not None)
+        joined = p.ConfigReply.decode(reply.payload.to_bytes())
+        from brnes.config import RunConfig
+
+        lim = p.Limits.of(RunConfig.from_dict(joined.config), joined.guests)
+        sub = session.declare_subscriber(keys.tick, lambda s: ticks.put(s.payload.to_bytes()))
+        deadline = time.monotonic() + timeout
+        while len(rows) < answers:
+            assert time.monotonic() < deadline and sw.env.poll() is None, (len(rows), sw.log_tail())
+            t = p.Tick.decode(ticks.get(timeout=30), lim)
+            if not ticks.empty() or t.phase != p.PHASE_STEP or advisor not in t.members or t.done[advisor]:
+                continue  # only the newest tick: the advisor answers for the step it is at
+            ask = p.Ask(joined.run, 0, t.episode, t.step, t.cells[0], 0)
+            for r in session.get(keys.advice(advisor), payload=ask.encode(), timeout=2.0):
+                if r.ok is not None:
+                    advice = p.Advice.decode(r.ok.payload.to_bytes(), lim)
+                    if advice.row is not None:
+                        rows.append(advice.row)
+        sub.undeclare()
+    return rows

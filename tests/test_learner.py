@@ -158,21 +158,6 @@ def test_a_liar_guest_answers_liar_values_whatever_the_runs_attack(attack):
         assert got.tolist() != mimicked.tolist()
 
 
-@pytest.mark.parametrize("strategy", ["paper", "liar", "spoof", "mimic"])
-@pytest.mark.parametrize("attack", ["paper", "mimic"])
-def test_a_guest_with_a_strategy_answers_as_a_rogue_does(strategy, attack):
-    """``Learner(..., guest=True, strategy=s)`` gives exactly ``brnes rogue --strategy s``'s answers (its stream key 4 too)."""
-    from brnes.daemons.rogue import RogueLearner
-
-    cfg = run_config("small", "brnes", 0.4, attack, episodes=5, seed=3)
-    me = cfg.grid.agents + 1
-    guest, rogue = Learner(cfg, me, guest=True, strategy=strategy), RogueLearner(cfg, me, strategy)
-    assert guest.role == rogue.role == f"rogue-{strategy}"
-    answers = guest_answers(guest)
-    assert answers == guest_answers(rogue)
-    assert any(a is not None for a in answers) and (strategy in ("paper", "mimic")) == (None in answers)
-
-
 def test_only_a_guest_picks_its_strategy_and_a_guest_is_honest_by_default():
     cfg = run_config("small", "brnes", 0.4, "mimic", episodes=5)
     with pytest.raises(SettingsError, match="strategy"):
