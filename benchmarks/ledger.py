@@ -18,7 +18,7 @@ import json
 import time
 from pathlib import Path
 
-from brnes.records.inference import reconstruction, spy_swarm
+from brnes.experiments.inference import reconstruction, spy_swarm
 
 SETTINGS = {
     "no ledger": [],

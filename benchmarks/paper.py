@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from brnes.records.report import write_report
-from brnes.records.sweep import paper_specs, run_sweep
+from brnes.experiments.sweep import paper_specs, run_sweep
 
 TARGET_MIN = 60.0
 

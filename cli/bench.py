@@ -10,9 +10,9 @@ from typing import Any
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from brnes.cli import display
-from brnes.records.inference import run_inference
+from brnes.experiments.inference import run_inference
 from brnes.records.report import write_report
-from brnes.records.sweep import QUICK, paper_specs, pending, run_sweep
+from brnes.experiments.sweep import QUICK, paper_specs, pending, run_sweep
 
 
 def bench_paper(out: Path | None, quick: bool, episodes: int | None, seeds: int | None, workers: int | None) -> int:

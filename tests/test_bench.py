@@ -14,7 +14,7 @@ import pytest
 from conftest import run_config
 
 from brnes.records.report import collect, mean_ci, write_report
-from brnes.records.sweep import RunSpec, paper_specs, pending, run_sweep
+from brnes.experiments.sweep import RunSpec, paper_specs, pending, run_sweep
 
 BRNES = [sys.executable, "-m", "brnes.cli.app"]
 
