@@ -15,8 +15,8 @@ import shutil
 import time
 from pathlib import Path
 
-from brnes.records.report import write_report
 from brnes.experiments.sweep import paper_specs, run_sweep
+from brnes.records.report import write_report
 
 TARGET_MIN = 60.0
 

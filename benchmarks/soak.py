@@ -1,8 +1,8 @@
 """Soak: a 10-agent swarm on loopback for a long time; throughput, deadline misses and memory over time.
 
 Starts `brnes env` (medium scale: 10x10, 10 agents, BRNES, 40 % attackers, more episodes than can
-run) and 10 `brnes agent` processes, samples every ``--every`` seconds, and stops everything
-cleanly (SIGINT) after ``--minutes``. Prints, per sample: environment steps per second over the
+run) and 10 `brnes agent` processes with the launcher (``LocalSwarm``), samples every ``--every``
+seconds, and stops everything cleanly (the launcher's SIGINT and grace) after ``--minutes``. Prints, per sample: environment steps per second over the
 interval, episodes done, deadline misses so far, and the resident memory (RSS) of the
 environment and of the largest agent; at the end, each process's RSS at the first sample and at
 the last, and the growth. Targets (issue 7): no deadline misses on an idle machine, memory
@@ -17,15 +17,10 @@ import argparse
 import csv
 import os
 import shutil
-import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
-from brnes.daemons.zconf import free_tcp_port
-
-BRNES = [sys.executable, "-m", "brnes.cli.app"]
+from brnes.experiments.launcher import LocalSwarm
 
 
 def rss_kib(pid: int) -> int:
@@ -62,34 +57,23 @@ def main() -> None:
     args = ap.parse_args()
     if args.out.exists():
         shutil.rmtree(args.out)
-    logs = args.out / "logs"
-    logs.mkdir(parents=True)
     run = args.out / "run"
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    swarm = ["--swarm", f"soak{os.getpid()}"]
-    env_args = ["env", "--scale", "medium", "--framework", "brnes", "--attackers", "0.4", "--episodes", "1000000", "--seed", "1",
-                "--out", str(run), *swarm, "--listen", endpoint, "--step-timeout", repr(args.step_timeout)]  # fmt: skip
-    procs: dict[str, subprocess.Popen[bytes]] = {}
-
-    def spawn(label: str, cmd: list[str]) -> None:
-        with (logs / f"{label}.log").open("wb") as log:
-            procs[label] = subprocess.Popen([*BRNES, *cmd], stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-
-    spawn("env", env_args)
-    time.sleep(2)
-    for k in range(10):
-        spawn(f"agent-{k}", ["agent", "--id", str(k), *swarm, "--connect", endpoint, "--checkpoint-dir", str(args.out / "agents")])
-    t0 = time.monotonic()
-    first: dict[str, int] = {}
-    last_steps, last_t = 0, t0
-    print(f"soak: 10 agents, medium scale, {args.minutes:g} min, sample every {args.every:g} s; run folder {run}")
-    print(f"{'minute':>7} {'steps/s':>8} {'episodes':>9} {'env steps':>10} {'misses':>7} {'env RSS MiB':>12} {'max agent RSS MiB':>18}")
-    try:
+    run_args = ["--scale", "medium", "--framework", "brnes", "--attackers", "0.4", "--episodes", "1000000", "--seed", "1"]
+    swarm = LocalSwarm(run, run_args, swarm=f"soak{os.getpid()}", step_timeout=args.step_timeout, logs=args.out / "logs",
+                       checkpoints=args.out / "agents")  # fmt: skip
+    with swarm:
+        swarm.start_agents()  # the environment is up, then every agent is in the swarm: no sleep
+        procs = swarm.procs
+        t0 = time.monotonic()
+        first: dict[str, int] = {}
+        last_steps, last_t = 0, t0
+        print(f"soak: 10 agents, medium scale, {args.minutes:g} min, sample every {args.every:g} s; run folder {run}")
+        print(f"{'minute':>7} {'steps/s':>8} {'episodes':>9} {'env steps':>10} {'misses':>7} {'env RSS MiB':>12} {'max agent RSS MiB':>18}")
         while time.monotonic() - t0 < args.minutes * 60:
             time.sleep(min(args.every, max(0.0, args.minutes * 60 - (time.monotonic() - t0))))
             if any(p.poll() is not None for p in procs.values()):
                 dead = [k for k, p in procs.items() if p.poll() is not None]
-                raise SystemExit(f"soak: {', '.join(dead)} exited early (see {logs})")
+                raise SystemExit(f"soak: {', '.join(dead)} exited early (see {swarm.logs})")
             now = time.monotonic()
             episodes, steps, misses = progress(run)
             rss = {k: rss_kib(p.pid) for k, p in procs.items()}
@@ -101,15 +85,6 @@ def main() -> None:
             env_mib, agent_mib = rss["env"] / 1024, agents / 1024
             print(f"{(now - t0) / 60:7.1f} {rate:8.1f} {episodes:9d} {steps:10d} {misses:7d} {env_mib:12.1f} {agent_mib:18.1f}", flush=True)
         end = {k: rss_kib(p.pid) for k, p in procs.items()}
-    finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in procs.values():
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
     episodes, steps, misses = progress(run)
     print(f"\nafter {args.minutes:g} min: {episodes} episodes, {steps} environment steps "
           f"({steps / (args.minutes * 60):.1f}/s overall), deadline misses {misses} (target 0)")  # fmt: skip

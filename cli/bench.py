@@ -11,8 +11,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from brnes.cli import display
 from brnes.experiments.inference import run_inference
-from brnes.records.report import write_report
 from brnes.experiments.sweep import QUICK, paper_specs, pending, run_sweep
+from brnes.records.report import write_report
 
 
 def bench_paper(out: Path | None, quick: bool, episodes: int | None, seeds: int | None, workers: int | None) -> int:

@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import logging
-import signal
 import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -15,6 +13,8 @@ from brnes.cli.options import RunOptions
 from brnes.cli.sim import default_out
 from brnes.daemons import security
 from brnes.daemons.zconf import NetError, NetOptions, free_tcp_port, open_session
+from brnes.experiments.launcher import LocalSwarm, net_args
+from brnes.records.layout import RunLayout
 from brnes.records.runfolder import RunFolderError, check_writable, read_run
 from brnes.seeding import draw_seed
 
@@ -31,9 +31,6 @@ def port_is_free(port: int, host: str = "127.0.0.1") -> bool:
         except OSError:
             return False
     return True
-
-
-BRNES = [sys.executable, "-m", "brnes.cli.app"]
 
 
 def run_env(options: RunOptions, seed: int | None, out: Path | None, net: NetOptions, *, resume: bool = False, **timing: float | int | None) -> int:
@@ -142,51 +139,6 @@ def run_watch(net: NetOptions, join_timeout: float) -> int:
     return 0
 
 
-def _wait_port(host: str, port: int, proc: subprocess.Popen[bytes], timeout: float) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise NetError(f"the environment exited with code {proc.returncode} before listening (see its log)")
-        try:
-            with socket.create_connection((host, port), timeout=0.2):
-                return
-        except OSError:
-            time.sleep(0.05)
-    raise NetError(f"the environment did not listen on {host}:{port} within {timeout:g} s")
-
-
-def stop_children(procs: list[subprocess.Popen[bytes]], grace: float = 4.0) -> None:
-    """SIGINT every child at once (the environment writes the run folder, agents their checkpoints); kill what is left after ``grace``."""
-    deadline = time.monotonic() + grace
-    for proc in procs:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-    for proc in procs:
-        try:
-            proc.wait(timeout=max(0.05, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            pass
-    for proc in procs:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-
-
-def _net_args(net: NetOptions, *, listen: bool) -> list[str]:
-    """Command-line form of the extra network options every child of ``swarm up`` gets."""
-    args = [arg for e in net.connect for arg in ("--connect", e)]
-    if listen:
-        args += [arg for e in net.listen for arg in ("--listen", e)]
-    else:
-        # Agents listen on the same hosts (any port), so peers joining from elsewhere reach them too.
-        args += [arg for e in net.listen for arg in ("--listen", e.rsplit(":", 1)[0] + ":0")]
-    if net.config_file is not None:
-        args += ["--config", str(net.config_file.resolve())]
-    if net.multicast:
-        args.append("--multicast")
-    return args
-
-
 def swarm_up(options: RunOptions, seed: int | None, out: Path | None, net: NetOptions, step_timeout: float, show: bool, *,
              secure: bool = False, resume: bool = False) -> int:  # fmt: skip
     """``brnes swarm up``: the environment and N agent processes on this machine, with a live view.
@@ -201,88 +153,86 @@ def swarm_up(options: RunOptions, seed: int | None, out: Path | None, net: NetOp
         if run.complete:
             raise RunFolderError(f"--resume: the run in {out} is complete; nothing to resume")
         config, seed = run.config, run.config.seed
-        secure = (out / "creds" / "ca.pem").exists()
+        secure = RunLayout(out).creds.joinpath(security.CA_CERT).exists()
     else:
-        if out is not None and (out / "config.json").exists():
+        if out is not None and RunLayout(out).config.exists():
             raise RunFolderError(f"--out: {out} already holds a run; choose another folder, or pass --resume to go on with it")
         if seed is None:
             seed = draw_seed()
             display.console.print(f"seed: [bold]{seed}[/] (pass --seed {seed} to repeat this run)", highlight=False)
         config = RunOptions(**{**options.__dict__, "seed": seed}).to_config()
         out = out or default_out("swarm", seed)
-    logs = out / "logs"
+    layout = RunLayout(out)
     try:
-        logs.mkdir(parents=True, exist_ok=True)
+        layout.logs.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise RunFolderError(f"--out: cannot write to {out}: {e.strerror or e}") from e
     port = DEFAULT_PORT if port_is_free(DEFAULT_PORT) else free_tcp_port()
     endpoint = f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}"
-    swarm = net.swarm
-    common = ["--swarm", swarm]
-    creds = out / "creds"
     if secure and not resume:
-        security.issue_swarm(creds, config.grid.agents)
+        security.issue_swarm(layout.creds, config.grid.agents)
     if secure:
-        common += ["--creds", str(creds)]
-        net = NetOptions(**{**net.__dict__, "listen": tuple(e.replace("tcp/", "tls/", 1) for e in net.listen), "creds": creds})
-    procs: list[subprocess.Popen[bytes]] = []
-    run_args = ["--resume"] if resume else [*options.to_args(), "--seed", str(seed)]
-    env_cmd = [*BRNES, "env", *run_args, "--out", str(out), *common, "--listen", endpoint,
-               "--step-timeout", repr(step_timeout), *_net_args(net, listen=True)]  # fmt: skip
-    env_log = (logs / "env.log").open("ab")
-    # Children get their own session, so a terminal's Ctrl-C reaches only us and we stop them in order.
-    procs.append(subprocess.Popen(env_cmd, stdout=env_log, stderr=subprocess.STDOUT, start_new_session=True))
-    monitor = None
-    code = 1
+        net = NetOptions(**{**net.__dict__, "listen": tuple(e.replace("tcp/", "tls/", 1) for e in net.listen), "creds": layout.creds})
+    swarm = LocalSwarm(
+        out, ["--resume"] if resume else [*options.to_args(), "--seed", str(seed)], swarm=net.swarm, endpoint=endpoint,
+        step_timeout=step_timeout, env_args=net_args(net, listen=True), creds=net.creds,
+        # Clients of a secured swarm listen nowhere; otherwise agents listen too, so peers reach each other directly.
+        agent_args=[] if secure else ["--listen", "tcp/127.0.0.1:0", *net_args(net, listen=False)],
+    )  # fmt: skip
+    code = 130
     try:
-        _wait_port("127.0.0.1", port, procs[0], timeout=30)
-        guest = config.grid.agents
-        if secure:
-            display.console.print(
-                f"secured swarm [bold]{swarm}[/] on [bold]{endpoint}[/] (credentials in {creds}); from another terminal:\n"
-                f"  brnes creds {creds} --id {guest} --out creds-{guest}   # then, here or on another machine:\n"
-                f"  brnes rogue --strategy liar --id {guest} --creds creds-{guest} --swarm {swarm} --connect {endpoint}\n"
-                f"  brnes watch --creds {creds} --swarm {swarm} --connect {endpoint}",
-                highlight=False,
-            )
-        else:
-            display.console.print(
-                f"swarm [bold]{swarm}[/] on [bold]{endpoint}[/]; from another terminal:\n"
-                f"  brnes rogue --strategy liar --swarm {swarm} --connect {endpoint}\n"
-                f"  brnes spy --target 0 --swarm {swarm} --connect {endpoint}\n"
-                f"  brnes watch --swarm {swarm} --connect {endpoint}",
-                highlight=False,
-            )
-        for k in range(config.grid.agents):
-            listen = [] if secure else ["--listen", "tcp/127.0.0.1:0", *_net_args(net, listen=False)]  # clients of a secured swarm listen nowhere
-            agent_cmd = [*BRNES, "agent", "--id", str(k), *common, "--connect", endpoint, *listen, "--checkpoint-dir", str(out / "agents")]
-            with (logs / f"agent-{k}.log").open("ab") as f:
-                procs.append(subprocess.Popen(agent_cmd, stdout=f, stderr=subprocess.STDOUT, start_new_session=True))
+        with swarm:
+            try:
+                _print_how_to_join(swarm, config.grid.agents)
+                swarm.start_agents()
+                if show:
+                    _watch(swarm)
+                code = swarm.wait()
+            except KeyboardInterrupt:
+                display.error("interrupted: stopping the swarm")
+    except KeyboardInterrupt:  # while it started, or a second Ctrl-C while it stopped
+        display.error("interrupted")
+    _print_summary(out)
+    return code if code in (0, 130) else 1
 
-        def over() -> bool:
-            if procs[0].poll() is not None:
-                return True
-            if all(a.poll() not in (None, 0) for a in procs[1:]):
-                raise NetError(f"every agent process failed (see {logs}/agent-*.log)")
-            return False
 
-        if show:
-            from brnes.daemons.monitor import SwarmMonitor
+def _watch(swarm: LocalSwarm) -> None:
+    """The live view, until the environment ends."""
+    from brnes.daemons.monitor import SwarmMonitor
 
-            view = NetOptions(swarm=swarm, connect=(endpoint,), listen=("tcp/127.0.0.1:0",), creds=creds if secure else None)
-            monitor = SwarmMonitor(security.secured(view, security.WATCH))
-            live.watch(monitor, until=over)
-        while not over():
-            time.sleep(0.2)
-        code = procs[0].wait()
-    except KeyboardInterrupt:
-        display.error("interrupted: stopping the swarm")
-        code = 130
+    view = NetOptions(swarm=swarm.name, connect=(swarm.endpoint,), listen=("tcp/127.0.0.1:0",), creds=swarm.creds)
+    monitor = SwarmMonitor(security.secured(view, security.WATCH))
+    try:
+        live.watch(monitor, until=lambda: not swarm.running())
     finally:
-        if monitor is not None:
-            monitor.close()
-        stop_children(procs)
-        env_log.close()
+        monitor.close()
+
+
+def _print_how_to_join(swarm: LocalSwarm, guest: int) -> None:
+    """What to paste into another terminal to join, attack or watch this swarm."""
+    name, endpoint = swarm.name, swarm.endpoint
+    if swarm.creds is not None:
+        creds = swarm.creds
+        display.console.print(
+            f"secured swarm [bold]{name}[/] on [bold]{endpoint}[/] (credentials in {creds}); from another terminal:\n"
+            f"  brnes creds {creds} --id {guest} --out creds-{guest}   # then, here or on another machine:\n"
+            f"  brnes rogue --strategy liar --id {guest} --creds creds-{guest} --swarm {name} --connect {endpoint}\n"
+            f"  brnes watch --creds {creds} --swarm {name} --connect {endpoint}",
+            highlight=False,
+        )
+    else:
+        display.console.print(
+            f"swarm [bold]{name}[/] on [bold]{endpoint}[/]; from another terminal:\n"
+            f"  brnes rogue --strategy liar --swarm {name} --connect {endpoint}\n"
+            f"  brnes spy --target 0 --swarm {name} --connect {endpoint}\n"
+            f"  brnes watch --swarm {name} --connect {endpoint}",
+            highlight=False,
+        )
+
+
+def _print_summary(out: Path) -> None:
+    """The run's summary table (or why there is none)."""
+    logs = RunLayout(out).logs
     try:
         run = read_run(out)
         display.out.print(display.summary_table(f"brnes swarm: {run.summary.get('status')}", [
@@ -293,7 +243,6 @@ def swarm_up(options: RunOptions, seed: int | None, out: Path | None, net: NetOp
         ]))  # fmt: skip
     except RunFolderError as e:
         display.error(f"{e} (see {logs})")
-    return code if code in (0, 130) else 1
 
 
 def issue_creds(authority: Path, agent: int | None, name: str | None, out: Path | None, new: bool) -> int:

@@ -8,20 +8,16 @@ folder. Resumable like the rest of the sweep: a setting whose spy summary is com
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import signal
-import subprocess
-import sys
-import time
-import uuid
 from pathlib import Path
 
 import numpy as np
 
-from brnes.daemons.zconf import free_tcp_port
+from brnes.experiments.launcher import LocalSwarm
+from brnes.records.runfolder import STATUS_COMPLETE
 
-BRNES = [sys.executable, "-m", "brnes.cli.app"]
+SPY_EXIT_S = 60.0
+"""How long the spy may take to write its record and end after the run."""
 INFERENCE_EPSILONS: tuple[float | None, ...] = (0.1, 0.5, 1.0, None)  # None: the non-LDP baseline
 
 
@@ -33,7 +29,7 @@ def label_of(epsilon: float | None) -> str:
 def spy_done(folder: Path) -> bool:
     """Whether a setting's spy finished."""
     try:
-        return json.loads((folder / "spy" / "summary.json").read_text()).get("status") == "complete"
+        return bool(json.loads((folder / "spy" / "summary.json").read_text()).get("status") == STATUS_COMPLETE)
     except (OSError, ValueError):
         return False
 
@@ -56,50 +52,19 @@ def run_inference(root: Path, *, episodes: int, epsilons: tuple[float | None, ..
 def spy_swarm(folder: Path, run_args: list[str], *, target: int = 0, timeout: float = 1800.0) -> Path:
     """One swarm on loopback (environment, agents, and a spy on agent ``target``) in ``folder``, from nothing.
 
-    ``run_args`` are the run options of ``brnes env``. Returns the spy's folder (``spy.csv``, ``summary.json``).
+    ``run_args`` are the run options of ``brnes env``. The spy is in the swarm before the agents
+    start, so it sees every episode. Returns the spy's folder (``spy.csv``, ``summary.json``);
+    a process that does not come up, or a run that does not end in ``timeout`` seconds, raises
+    :class:`~brnes.experiments.launcher.LaunchError`.
     """
     if folder.exists():
         shutil.rmtree(folder)  # killed midway: from nothing again
-    (folder / "logs").mkdir(parents=True)
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    common = ["--swarm", "spy" + uuid.uuid4().hex[:8]]
-    procs: list[subprocess.Popen[bytes]] = []
-    try:
-        env_args = ["env", *run_args, "--out", str(folder / "run"), *common, "--listen", endpoint, "--step-timeout", "10"]
-        env = _spawn(folder, procs, "env", env_args)
-        spy = _spawn(folder, procs, "spy", ["spy", "--target", str(target), "--out", str(folder / "spy"), *common, "--connect", endpoint])
-        _wait_for_text(folder / "logs" / "env.log", "joined: spy", env, 120)
-        agents = int(json.loads((folder / "run" / "config.json").read_text())["config"]["grid"]["agents"])
-        for k in range(agents):
-            _spawn(folder, procs, f"agent-{k}", ["agent", "--id", str(k), *common, "--connect", endpoint])
-        env.wait(timeout=timeout)
-        spy.wait(timeout=60)
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+    with LocalSwarm(folder / "run", run_args, step_timeout=10.0, logs=folder / "logs") as swarm:
+        swarm.guest("spy", "--target", str(target), "--out", str(folder / "spy"), label="spy")
+        swarm.start_agents()
+        swarm.wait(timeout)
+        swarm.wait_exit("spy", SPY_EXIT_S)  # it ends by itself once the environment says stop, its record written
     return folder / "spy"
-
-
-def _spawn(folder: Path, procs: list[subprocess.Popen[bytes]], label: str, args: list[str]) -> subprocess.Popen[bytes]:
-    """Start ``brnes <args>`` logging to ``folder/logs/<label>.log``; remember it in ``procs``."""
-    with (folder / "logs" / f"{label}.log").open("wb") as log:
-        proc = subprocess.Popen([*BRNES, *args], stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    procs.append(proc)
-    return proc
-
-
-def _wait_for_text(path: Path, text: str, proc: subprocess.Popen[bytes], timeout: float) -> None:
-    deadline = time.monotonic() + timeout
-    while not (path.exists() and text in path.read_text(errors="replace")):
-        if proc.poll() is not None or time.monotonic() > deadline:
-            raise RuntimeError(f"the inference swarm did not start (see {path})")
-        time.sleep(0.1)
 
 
 def reconstruction(spy_folder: Path, run_folder: Path, target: int = 0) -> dict[str, float]:

@@ -1,19 +1,17 @@
-"""Helpers to run real swarm processes in tests: unique swarm names, free ports, bounded waits."""
+"""Helpers to run real swarm processes in tests, on the launcher (``brnes.experiments.launcher``): unique swarm names, bounded waits."""
 
 from __future__ import annotations
 
 import csv
 import os
-import signal
 import subprocess
-import sys
 import time
 import uuid
 from pathlib import Path
 
-from brnes.daemons.zconf import free_tcp_port
+from brnes.experiments.launcher import BRNES_COMMAND, LaunchError, LocalSwarm
 
-BRNES = [sys.executable, "-m", "brnes.cli.app"]
+BRNES = list(BRNES_COMMAND)
 
 
 def swarm_name() -> str:
@@ -21,64 +19,79 @@ def swarm_name() -> str:
 
 
 class Swarm:
-    """An environment plus agents, each a process, on loopback; everything is killed at close."""
+    """An environment plus agents, each a process, on loopback; everything is stopped at close (a LocalSwarm).
+
+    The environment is up when this returns (its ``env-up`` event); agents are started without
+    waiting, so a test can start one meant to fail. Logs go to ``tmp/logs``, the run to
+    ``tmp/run``, checkpoints to ``tmp/agents``.
+    """
 
     def __init__(
         self, tmp: Path, run_args: list[str], *, step_timeout: float = 5.0, env_args: tuple[str, ...] = (),
         endpoint: str | None = None, env_ns: str | None = None, name: str | None = None,
     ) -> None:  # fmt: skip
         self.tmp = tmp
-        self.name = name or swarm_name()
-        self.endpoint = endpoint or f"tcp/127.0.0.1:{free_tcp_port()}"
-        self.out = tmp / "run"
-        self.logs = tmp / "logs"
-        self.logs.mkdir(parents=True, exist_ok=True)
-        self.agents: dict[int, subprocess.Popen[bytes]] = {}
-        self.env = self._spawn(
-            "env", ["env", *run_args, "--out", str(self.out), "--swarm", self.name, "--listen", self.endpoint,
-                    "--step-timeout", str(step_timeout), "--join-timeout", "60", *env_args], ns=env_ns,
+        self.launcher = LocalSwarm(
+            tmp / "run", run_args, swarm=name or swarm_name(), endpoint=endpoint, step_timeout=step_timeout,
+            env_args=["--join-timeout", "60", *env_args], logs=tmp / "logs", checkpoints=tmp / "agents", env_ns=env_ns,
         )  # fmt: skip
+        self.launcher.start()
+
+    @property
+    def name(self) -> str:
+        return self.launcher.name
+
+    @property
+    def endpoint(self) -> str:
+        return self.launcher.endpoint
+
+    @property
+    def out(self) -> Path:
+        return self.launcher.out
+
+    @property
+    def logs(self) -> Path:
+        return self.launcher.logs
+
+    @property
+    def agents(self) -> dict[int, subprocess.Popen[bytes]]:
+        return self.launcher.agents
+
+    @property
+    def env(self) -> subprocess.Popen[bytes]:
+        assert self.launcher.env is not None
+        return self.launcher.env
+
+    @env.setter
+    def env(self, proc: subprocess.Popen[bytes]) -> None:
+        self.launcher.env = proc  # an environment started again (``_spawn``) takes the first one's place
 
     def _spawn(self, label: str, args: list[str], ns: str | None = None) -> subprocess.Popen[bytes]:
-        cmd = [*BRNES, *args]
-        if ns is not None:
-            cmd = ["ip", "netns", "exec", ns, *cmd]
-        log = (self.logs / f"{label}.log").open("ab")
-        return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        return self.launcher.spawn(label, args, ns=ns)
 
     def agent(
         self, k: int, *extra: str, connect: str | None = None, listen: str = "tcp/127.0.0.1:0", ns: str | None = None
     ) -> subprocess.Popen[bytes]:
-        proc = self._spawn(
-            f"agent-{k}", ["agent", "--id", str(k), "--swarm", self.name, "--connect", connect or self.endpoint, "--listen", listen,
-                           "--checkpoint-dir", str(self.tmp / "agents"), *extra], ns=ns,
-        )  # fmt: skip
-        self.agents[k] = proc
-        return proc
+        return self.launcher.agent(k, "--listen", listen, *extra, connect=connect, ns=ns, ready=False)
 
     def wait(self, timeout: float) -> int:
         try:
-            return self.env.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            raise AssertionError(f"the environment did not finish within {timeout} s; logs: {self.log_tail()}") from None
+            return self.launcher.wait(timeout)
+        except LaunchError as e:
+            raise AssertionError(f"{e}; logs: {self.log_tail()}") from None
 
     def episodes_done(self) -> int:
-        path = self.out / "episodes.csv"
-        if not path.exists():
-            return 0
-        with path.open() as f:
-            return len({r["episode"] for r in csv.DictReader(f)})
+        return self.launcher.episodes_done()
 
     def wait_episodes(self, n: int, timeout: float) -> None:
-        deadline = time.monotonic() + timeout
-        while self.episodes_done() < n:
-            if time.monotonic() > deadline or self.env.poll() is not None:
-                raise AssertionError(f"only {self.episodes_done()} episodes after {timeout} s; logs: {self.log_tail()}")
-            time.sleep(0.1)
+        try:
+            self.launcher.wait_episodes(n, timeout)
+        except LaunchError as e:
+            raise AssertionError(f"{e}; logs: {self.log_tail()}") from None
 
     def wait_log(self, label: str, text: str, timeout: float) -> None:
         """Wait until the log of ``label`` contains ``text``."""
-        log = self.logs / f"{label}.log"
+        log = self.launcher.log(label)
         deadline = time.monotonic() + timeout
         while not (log.exists() and text in log.read_text(errors="replace")):
             if time.monotonic() > deadline:
@@ -93,16 +106,7 @@ class Swarm:
         return "\n".join(out)
 
     def close(self) -> None:
-        for proc in [self.env, *self.agents.values()]:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + 5
-        for proc in [self.env, *self.agents.values()]:
-            try:
-                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        self.launcher.stop()
 
 
 def episode_rows(run: Path) -> list[dict[str, str]]:

@@ -13,8 +13,8 @@ from collections import defaultdict
 import pytest
 from conftest import run_config
 
-from brnes.records.report import collect, mean_ci, write_report
 from brnes.experiments.sweep import RunSpec, paper_specs, pending, run_sweep
+from brnes.records.report import collect, mean_ci, write_report
 
 BRNES = [sys.executable, "-m", "brnes.cli.app"]
 

@@ -1,0 +1,402 @@
+"""One launcher for a swarm on this machine: the environment, agents and guests as ``brnes`` processes.
+
+:class:`LocalSwarm` is a context manager. Entering starts the environment and waits until it is
+up; :meth:`~LocalSwarm.start_agents`, :meth:`~LocalSwarm.agent` and :meth:`~LocalSwarm.guest`
+add processes, each waited for until it is in the swarm; leaving stops every process with one
+grace policy. Readiness is read from the run's ``events.jsonl`` (``env-up``; ``alive`` with the
+process's id), written by the environment from what it sees on the network, never from log
+wording or a sleep: a process that exits or stays silent is reported by name with its log.
+
+Every child is a ``brnes ...`` process (:data:`BRNES_COMMAND`) in a session of its own, so a
+terminal's Ctrl-C reaches only the parent, which then stops them all: SIGINT to every child at
+once (the environment writes the run folder, agents their checkpoints), up to :data:`GRACE_S`
+for them to end, then SIGKILL for what is left, and every child reaped. Nothing is orphaned:
+not on an exception inside the ``with`` block, not on Ctrl-C or SIGTERM while it starts.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from os import environ
+from pathlib import Path
+from types import FrameType, TracebackType
+from typing import Any
+
+from brnes.config import RunConfig
+from brnes.daemons.zconf import NetOptions, free_tcp_port
+from brnes.errors import BrnesError
+from brnes.records.events import ALIVE, ENV_UP, read_events
+from brnes.records.layout import RunLayout
+from brnes.records.runfolder import RunFolderError, read_run
+
+BRNES_COMMAND: tuple[str, ...] = (sys.executable, "-m", "brnes.cli.app")
+"""How to run ``brnes`` as a child: this interpreter, so a child runs the same install as its parent."""
+GRACE_S = 10.0
+"""How long stopped children get to end after SIGINT before SIGKILL (the one grace period)."""
+READY_TIMEOUT_S = 120.0
+"""How long a process may take to be up (a child imports and compiles the kernels first, on a busy machine too)."""
+POLL_S = 0.05
+GUEST_KINDS = ("rogue", "spy")
+
+
+class LaunchError(BrnesError):
+    """A process of a local swarm did not come up, or did not end, when it should have."""
+
+
+class NotUpError(LaunchError):
+    """A process exited, or was not in the swarm in time, before it was up."""
+
+
+class NotDoneError(LaunchError):
+    """A wait for the swarm's progress or end ran out."""
+
+
+def log_tail(path: Path, lines: int = 4) -> list[str]:
+    """The last non-empty lines of a log (none if it cannot be read)."""
+    try:
+        text = path.read_text(errors="replace")
+    except OSError:
+        return []
+    return [line for line in text.splitlines() if line.strip()][-lines:]
+
+
+def swarm_name() -> str:
+    """A fresh swarm name, so swarms started side by side never hear each other."""
+    return "local" + uuid.uuid4().hex[:10]
+
+
+def net_args(net: NetOptions, *, listen: bool) -> list[str]:
+    """Command-line form of the network options every child gets: the environment's (``listen``) or an agent's."""
+    args = [arg for e in net.connect for arg in ("--connect", e)]
+    if listen:
+        args += [arg for e in net.listen for arg in ("--listen", e)]
+    else:
+        # Agents listen on the same hosts (any port), so peers joining from elsewhere reach them too.
+        args += [arg for e in net.listen for arg in ("--listen", e.rsplit(":", 1)[0] + ":0")]
+    if net.config_file is not None:
+        args += ["--config", str(net.config_file.resolve())]
+    if net.multicast:
+        args.append("--multicast")
+    return args
+
+
+@dataclass
+class Child:
+    """One process of the swarm."""
+
+    label: str
+    """Its name in messages and its log's name (``env``, ``agent-3``, ``spy``)."""
+    proc: subprocess.Popen[bytes]
+    log: Path
+    events_before: int
+    """Events in ``events.jsonl`` when it started: only later ones speak of it."""
+
+
+@contextlib.contextmanager
+def _signals_deferred() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM while a child starts and is recorded, then act on them: a child is never lost between the two."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    saved = {s: signal.signal(s, lambda signum, frame: caught.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in saved.items():
+            signal.signal(s, handler)
+        for signum in caught:
+            was = saved[signal.Signals(signum)]
+            if callable(was):
+                was(signum, None)
+            elif was == signal.SIG_DFL:
+                raise KeyboardInterrupt
+
+
+def _stop_like_ctrl_c(signum: int, frame: FrameType | None) -> None:
+    raise KeyboardInterrupt
+
+
+class LocalSwarm:
+    """An environment plus agents and guests on this machine, each a ``brnes`` process; stopped and reaped on exit.
+
+    ``run_args`` are the run options of ``brnes env`` (``["--resume"]`` to go on with the run in
+    ``out``); ``env_args`` more options for the environment only, ``agent_args`` for every agent.
+    ``creds`` secures the swarm (the folder every process takes its credentials from). Logs go to
+    ``RunLayout(out).log(label)``, or to ``logs/<label>.log`` when ``logs`` is given; agents'
+    checkpoints to ``RunLayout(out).agents`` unless ``checkpoints`` says where. ``env_ns`` (and
+    ``ns`` per process) runs it in a network namespace (``ip netns exec NS``).
+    """
+
+    def __init__(
+        self,
+        out: Path,
+        run_args: Sequence[str],
+        *,
+        swarm: str | None = None,
+        endpoint: str | None = None,
+        step_timeout: float | None = None,
+        env_args: Sequence[str] = (),
+        agent_args: Sequence[str] = (),
+        creds: Path | None = None,
+        logs: Path | None = None,
+        checkpoints: Path | None = None,
+        env_ns: str | None = None,
+        ready_timeout: float = READY_TIMEOUT_S,
+        grace: float = GRACE_S,
+    ) -> None:
+        self.out = out
+        self.layout = RunLayout(out)
+        self.name = swarm or swarm_name()
+        self.endpoint = endpoint or f"tcp/127.0.0.1:{free_tcp_port()}"
+        self.run_args = list(run_args)
+        self.step_timeout = step_timeout
+        self.env_args = list(env_args)
+        self.agent_args = list(agent_args)
+        self.creds = creds
+        self.logs = logs or self.layout.logs
+        self.checkpoints = checkpoints or self.layout.agents
+        self.env_ns = env_ns
+        self.ready_timeout = ready_timeout
+        self.grace = grace
+        self.env: subprocess.Popen[bytes] | None = None
+        """The environment process (the latest one, if it was started again)."""
+        self.agents: dict[int, subprocess.Popen[bytes]] = {}
+        """Agent id -> its process (the latest one started with that id)."""
+        self.guests: dict[int, subprocess.Popen[bytes]] = {}
+        """Guest id -> its process."""
+        self._children: list[Child] = []
+        self._saved_sigterm: Any = None
+        self._config: RunConfig | None = None
+
+    # -- start ------------------------------------------------------------------------------
+
+    def __enter__(self) -> LocalSwarm:
+        self.start()
+        return self
+
+    def __exit__(self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None) -> None:
+        self.stop()
+
+    def start(self) -> None:
+        """Start the environment and wait until it is up; on any failure (Ctrl-C too) stop what started, then raise."""
+        if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
+            # A plain SIGTERM would end this process and leave the children running: stop them as on Ctrl-C.
+            self._saved_sigterm = signal.signal(signal.SIGTERM, _stop_like_ctrl_c)
+        args = ["env", *self.run_args, "--out", str(self.out), "--swarm", self.name, "--listen", self.endpoint]
+        if self.step_timeout is not None:
+            args += ["--step-timeout", repr(self.step_timeout)]
+        args += [*self._creds_args(), *self.env_args]
+        try:
+            try:
+                self.logs.mkdir(parents=True, exist_ok=True)
+            except OSError as e:
+                raise LaunchError(f"cannot write logs to {self.logs}: {e.strerror or e}", field="out") from e
+            self.env = self.spawn("env", args, ns=self.env_ns)
+            self._wait_up([(self._child(self.env), "the environment", None)])
+        except BaseException:
+            self.stop()
+            raise
+
+    def spawn(self, label: str, args: Sequence[str], *, ns: str | None = None) -> subprocess.Popen[bytes]:
+        """Start ``brnes <args>`` logging to its log (appended to), without waiting for it; it is stopped with the rest."""
+        log = self.log(label)
+        cmd = [*BRNES_COMMAND, *args]
+        if ns is not None:
+            cmd = ["ip", "netns", "exec", ns, *cmd]
+        before = len(read_events(self.layout.events))
+        with log.open("ab") as f, _signals_deferred():
+            # A session of its own: a terminal's Ctrl-C reaches only the parent, which stops the children in order.
+            proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, start_new_session=True,
+                                    env={**environ, "PYTHONUNBUFFERED": "1"})  # fmt: skip
+            self._children.append(Child(label, proc, log, before))
+        return proc
+
+    def agent(self, k: int, *extra: str, connect: str | None = None, ns: str | None = None, ready: bool = True) -> subprocess.Popen[bytes]:
+        """Start agent ``k`` (``extra``: more ``brnes agent`` options); with ``ready``, wait until it is in the swarm."""
+        args = ["agent", "--id", str(k), "--swarm", self.name, "--connect", connect or self.endpoint,
+                "--checkpoint-dir", str(self.checkpoints), *self._creds_args(), *self.agent_args, *extra]  # fmt: skip
+        proc = self.agents[k] = self.spawn(f"agent-{k}", args, ns=ns)
+        if ready:
+            self._wait_up([(self._child(proc), f"agent {k}", k)])
+        return proc
+
+    def start_agents(self, ids: Iterable[int] | None = None) -> None:
+        """Start agents ``ids`` (default: every agent of the run) together; wait until all are in the swarm."""
+        ids = list(range(self.config.grid.agents) if ids is None else ids)
+        procs = [(k, self.agent(k, ready=False)) for k in ids]
+        self._wait_up([(self._child(proc), f"agent {k}", k) for k, proc in procs])
+
+    def guest(self, kind: str, *args: str, agent: int | None = None, label: str | None = None, ns: str | None = None,
+              ready: bool = True) -> subprocess.Popen[bytes]:  # fmt: skip
+        """Start a guest (``kind``: ``rogue`` or ``spy``, ``args`` its options) with id ``agent`` (default: the next guest slot).
+
+        With ``ready``, wait until it is in the swarm. Its log is ``<label>.log`` (default ``<kind>-<id>``).
+        """
+        if kind not in GUEST_KINDS:
+            raise LaunchError(f"a guest is one of {', '.join(GUEST_KINDS)}, not {kind!r}", field="kind")
+        k = agent if agent is not None else self.config.grid.agents + len(self.guests)
+        cmd = [kind, *args, "--id", str(k), "--swarm", self.name, "--connect", self.endpoint]
+        proc = self.guests[k] = self.spawn(label or f"{kind}-{k}", cmd, ns=ns)
+        if ready:
+            self._wait_up([(self._child(proc), f"the {kind} (guest {k})", k)])
+        return proc
+
+    def _creds_args(self) -> list[str]:
+        return [] if self.creds is None else ["--creds", str(self.creds)]
+
+    def _child(self, proc: subprocess.Popen[bytes]) -> Child:
+        return next(c for c in self._children if c.proc is proc)
+
+    def _wait_up(self, waiting: list[tuple[Child, str, int | None]]) -> None:
+        """Wait until each child is up: ``env-up`` for the environment (id None), ``alive`` with its id for the others."""
+        deadline = time.monotonic() + self.ready_timeout
+        env = self._child(self.env) if self.env is not None else None
+        while waiting:
+            events = read_events(self.layout.events)
+            waiting = [(c, what, k) for c, what, k in waiting if not any(
+                e.get("event") == (ENV_UP if k is None else ALIVE) and (k is None or e.get("agent") == k)
+                for e in events[c.events_before:])]  # fmt: skip
+            if not waiting:
+                return
+            child, what, _ = waiting[0]
+            for c, w, _ in waiting:
+                if c.proc.poll() is not None:
+                    raise self._not_up(c, w, f"it exited with code {c.proc.returncode}")
+            if env is not None and env is not child and env.proc.poll() is not None:
+                raise self._not_up(env, "the environment", f"it exited with code {env.proc.returncode} while {what} was joining")
+            if time.monotonic() > deadline:
+                raise self._not_up(child, what, f"not in the swarm after {self.ready_timeout:g} s")
+            time.sleep(POLL_S)
+
+    @staticmethod
+    def _not_up(child: Child, what: str, why: str) -> NotUpError:
+        tail = " | ".join(log_tail(child.log))
+        return NotUpError(f"{what} did not come up ({why}); see {child.log}" + (f", which ends: {tail}" if tail else ""))
+
+    # -- while it runs ---------------------------------------------------------------------------
+
+    def log(self, label: str) -> Path:
+        """The log of process ``label``."""
+        return self.logs / self.layout.log(label).name
+
+    @property
+    def config(self) -> RunConfig:
+        """The run's config, as the environment wrote it into the run folder (once it is up)."""
+        if self._config is None:
+            try:
+                self._config = read_run(self.out).config
+            except (RunFolderError, KeyError) as e:
+                raise LaunchError(f"the run folder {self.out} has no config yet: start the swarm first ({e})", field="out") from e
+        return self._config
+
+    @property
+    def procs(self) -> dict[str, subprocess.Popen[bytes]]:
+        """Label -> process, for every process started (the latest per label)."""
+        return {c.label: c.proc for c in self._children}
+
+    def running(self) -> bool:
+        """Whether the environment still runs; raises :class:`LaunchError` once every agent process has failed."""
+        env = self._env()
+        if env.proc.poll() is not None:
+            return False
+        if self.agents and all(p.poll() not in (None, 0) for p in self.agents.values()):
+            raise LaunchError(f"every agent process failed (see {self.log('agent-*')})")
+        return True
+
+    def wait(self, timeout: float | None = None) -> int:
+        """Wait for the environment to end (the run complete, or interrupted, or failed); its exit code.
+
+        An environment that ended cleanly has told every process to stop: they get the grace
+        period to end by themselves (their last checkpoint and record written) before this returns.
+        """
+        env = self._env()
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.running():
+            if deadline is not None and time.monotonic() > deadline:
+                raise self._not_done(env, f"the environment did not end within {timeout:g} s")
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                env.proc.wait(timeout=0.2)
+        code = env.proc.wait()
+        if code in (0, 130):
+            until = time.monotonic() + self.grace
+            for c in self._children:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    c.proc.wait(timeout=max(0.0, until - time.monotonic()))
+        return code
+
+    def wait_exit(self, label: str, timeout: float) -> int:
+        """Wait for process ``label`` to end by itself; its exit code."""
+        child = next(c for c in reversed(self._children) if c.label == label)
+        try:
+            return child.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise self._not_done(child, f"{label} did not end within {timeout:g} s") from None
+
+    def episodes_done(self) -> int:
+        """Episodes in ``episodes.csv`` so far."""
+        try:
+            return len({r["episode"] for r in read_run(self.out).episodes})
+        except RunFolderError:
+            return 0
+
+    def wait_episodes(self, n: int, timeout: float) -> None:
+        """Wait until ``n`` episodes are done."""
+        env = self._env()
+        deadline = time.monotonic() + timeout
+        while self.episodes_done() < n:
+            if not self.running():
+                raise self._not_done(env, f"the environment ended (code {env.proc.returncode}) after {self.episodes_done()} of {n} episodes")
+            if time.monotonic() > deadline:
+                raise self._not_done(env, f"only {self.episodes_done()} of {n} episodes after {timeout:g} s")
+            time.sleep(POLL_S * 2)
+
+    def _env(self) -> Child:
+        if self.env is None:
+            raise LaunchError("the swarm is not started")
+        return self._child(self.env)
+
+    @staticmethod
+    def _not_done(child: Child, why: str) -> NotDoneError:
+        tail = " | ".join(log_tail(child.log))
+        return NotDoneError(f"{why}; see {child.log}" + (f", which ends: {tail}" if tail else ""))
+
+    # -- stop -----------------------------------------------------------------------------------
+
+    def stop(self) -> None:
+        """SIGINT every live child at once, wait up to the grace period, SIGKILL what is left; reap all.
+
+        A second Ctrl-C while waiting kills at once (and is raised again once every child is reaped).
+        """
+        live = [c.proc for c in self._children if c.proc.poll() is None]
+        for proc in live:
+            with contextlib.suppress(ProcessLookupError):
+                proc.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + self.grace
+        interrupted = False
+        try:
+            for proc in live:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            for c in self._children:
+                if c.proc.poll() is None:
+                    with contextlib.suppress(ProcessLookupError):
+                        c.proc.kill()
+            for c in self._children:
+                c.proc.wait()
+            if self._saved_sigterm is not None:
+                signal.signal(signal.SIGTERM, self._saved_sigterm)
+                self._saved_sigterm = None
+        if interrupted:
+            raise KeyboardInterrupt

@@ -1,0 +1,126 @@
+"""The launcher (LocalSwarm): real processes on loopback, readiness from events, one stop policy, no orphans."""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+from conftest import run_config
+from swarmkit import episode_rows, processes_with, sim_rows
+
+from brnes.experiments.launcher import LocalSwarm, NotUpError
+from brnes.records.events import ALIVE, ENV_UP, read_events
+from brnes.records.runfolder import STATUS_INTERRUPTED, read_run
+
+SMALL_40 = ["--scale", "small", "--framework", "brnes", "--attackers", "0.4"]
+
+
+def test_a_local_swarm_runs_to_completion_and_equals_the_simulator(tmp_path):
+    cfg = run_config("small", "brnes", 0.4, episodes=10, seed=4)
+    with LocalSwarm(tmp_path / "run", [*SMALL_40, "--episodes", "10", "--seed", "4"], step_timeout=10) as sw:
+        assert [e["event"] for e in read_events(sw.layout.events)] == [ENV_UP]  # up, and nobody joined yet
+        sw.start_agents()
+        # start_agents returned once the environment had seen every agent: its events say so.
+        alive = {e["agent"] for e in read_events(sw.layout.events) if e["event"] == ALIVE}
+        assert alive == set(range(5)) and sorted(sw.agents) == [0, 1, 2, 3, 4]
+        assert sw.wait(timeout=600) == 0
+        assert sw.episodes_done() == 10
+    assert processes_with(sw.name) == []
+    assert all(p.returncode == 0 for p in sw.procs.values()), {k: p.returncode for k, p in sw.procs.items()}
+    assert episode_rows(sw.out) == sim_rows(cfg)
+    from brnes.simulator import Simulator
+
+    sim = Simulator(cfg)
+    sim.run()
+    assert np.array_equal(read_run(sw.out).qtables()["q"], sim.state.q)
+    assert sorted(p.name for p in sw.logs.iterdir()) == ["agent-0.log", "agent-1.log", "agent-2.log", "agent-3.log", "agent-4.log",
+                                                         "env.log"]  # fmt: skip
+    assert sw.logs == sw.out / "logs"  # the run layout's, by default
+
+
+def test_an_agent_that_fails_at_start_is_reported_with_its_log_not_a_hang(tmp_path):
+    with LocalSwarm(tmp_path / "run", [*SMALL_40, "--episodes", "5", "--seed", "1"], logs=tmp_path / "logs") as sw:
+        with pytest.raises(NotUpError) as caught:
+            sw.agent(7)  # outside 0..4: it exits at once
+        message = str(caught.value)
+        assert "agent 7" in message and "exited with code 1" in message and str(tmp_path / "logs" / "agent-7.log") in message
+        assert "outside 0..4" in message  # the last lines of its log
+    assert processes_with(sw.name) == []
+
+
+def test_an_environment_that_fails_at_start_leaves_nothing_behind(tmp_path):
+    sw = LocalSwarm(tmp_path / "run", [*SMALL_40, "--episodes", "5"], env_args=["--min-agents", "9"])
+    with pytest.raises(NotUpError) as caught:
+        sw.__enter__()
+    message = str(caught.value)
+    assert "the environment" in message and str(sw.log("env")) in message and "--min-agents" in message
+    assert sw.env is not None and sw.env.returncode == 1
+    assert processes_with(sw.name) == []
+
+
+@pytest.mark.parametrize("leave", ["end of block", "exception"])
+def test_leaving_the_block_while_running_stops_every_child_and_marks_the_run_interrupted(tmp_path, leave):
+    class Boom(Exception):
+        pass
+
+    with pytest.raises(Boom) if leave == "exception" else contextlib.nullcontext():
+        with LocalSwarm(tmp_path / "run", [*SMALL_40, "--episodes", "100000", "--seed", "1"]) as sw:
+            sw.start_agents()
+            sw.wait_episodes(2, timeout=300)
+            if leave == "exception":
+                raise Boom
+    assert processes_with(sw.name) == []
+    # Each handled the SIGINT (none was killed): the environment wrote the folder, the agents their checkpoints.
+    assert sw.env is not None and sw.env.returncode == 130
+    assert all(p.returncode == 130 for p in sw.agents.values()), {k: p.returncode for k, p in sw.agents.items()}
+    run = read_run(sw.out)
+    assert run.summary["status"] == STATUS_INTERRUPTED and run.summary["episodes"] >= 2
+
+
+def test_a_child_that_does_not_answer_sigint_is_killed_after_the_grace_period(tmp_path):
+    with LocalSwarm(tmp_path / "run", [*SMALL_40, "--episodes", "100000", "--seed", "1"], grace=3.0) as sw:
+        sw.start_agents()
+        sw.wait_episodes(1, timeout=300)
+        sw.agents[2].send_signal(signal.SIGSTOP)  # frozen: the SIGINT waits, unhandled, until the grace is over
+    assert processes_with(sw.name) == []
+    assert sw.agents[2].returncode == -signal.SIGKILL
+    assert sw.env is not None and sw.env.returncode == 130
+    assert all(sw.agents[k].returncode == 130 for k in (0, 1, 3, 4))  # the others handled the SIGINT
+    assert read_run(sw.out).summary["status"] == STATUS_INTERRUPTED
+
+
+def test_sigterm_to_the_parent_while_agents_start_leaves_no_child(tmp_path):
+    # The parent keeps SIGTERM's default (it would just die): the launcher turns it into a clean stop.
+    script = textwrap.dedent(f"""
+        import sys
+        from pathlib import Path
+        from brnes.experiments.launcher import LocalSwarm
+        try:
+            with LocalSwarm(Path({str(tmp_path / "run")!r}), {[*SMALL_40, "--episodes", "100000"]!r}, swarm="term" + sys.argv[1]) as sw:
+                print("up", flush=True)
+                sw.start_agents()
+                print("agents up", flush=True)
+                sw.wait()
+        except KeyboardInterrupt:
+            print("stopped", flush=True)
+            sys.exit(130)
+    """)
+    name = "term" + tmp_path.name[-8:]
+    parent = subprocess.Popen([sys.executable, "-c", script, tmp_path.name[-8:]], stdout=subprocess.PIPE, text=True)
+    try:
+        assert parent.stdout is not None and parent.stdout.readline().strip() == "up"
+        assert len(processes_with(name)) >= 1  # the environment (agents may be starting)
+        parent.send_signal(signal.SIGTERM)
+        out, _ = parent.communicate(timeout=120)
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+    assert parent.returncode == 130 and out.strip().splitlines()[-1] == "stopped"
+    assert processes_with(name) == []
+    run = read_run(tmp_path / "run")
+    assert run.summary["status"] == STATUS_INTERRUPTED
