@@ -7,8 +7,8 @@ grace policy. Readiness is read from the run's ``events.jsonl`` (``env-up``; ``a
 process's id), written by the environment from what it sees on the network, never from log
 wording or a sleep: a process that exits or stays silent is reported by name with its log.
 
-Every child is a ``brnes ...`` process (:data:`BRNES_COMMAND`) in a session of its own, so a
-terminal's Ctrl-C reaches only the parent, which then stops them all: SIGINT to every child at
+Every child is a ``brnes ...`` process (:data:`BRNES_COMMAND`) in a process group of its own, so
+a terminal's Ctrl-C reaches only the parent, which then stops them all: SIGINT to every child at
 once (the environment writes the run folder, agents their checkpoints), up to :data:`GRACE_S`
 for them to end, then SIGKILL for what is left, and every child reaped. Nothing is orphaned:
 not on an exception inside the ``with`` block, not on Ctrl-C or SIGTERM while it starts.
@@ -214,8 +214,10 @@ class LocalSwarm:
             cmd = ["ip", "netns", "exec", ns, *cmd]
         before = len(read_events(self.layout.events))
         with log.open("ab") as f, _signals_deferred():
-            # A session of its own: a terminal's Ctrl-C reaches only the parent, which stops the children in order.
-            proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, start_new_session=True,
+            # A process group of its own: a terminal's Ctrl-C goes to the foreground group alone, the parent's, which then
+            # stops the children in order. (Not a session of its own: the kernel's autogroup scheduler would give each
+            # child the CPU share of a whole session, and a swarm would crowd out everything else on the machine.)
+            proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, process_group=0,
                                     env={**environ, "PYTHONUNBUFFERED": "1"})  # fmt: skip
             self._children.append(Child(label, proc, log, before))
         return proc
