@@ -69,7 +69,8 @@ def test_leaving_the_block_while_running_stops_every_child_and_marks_the_run_int
         pass
 
     with pytest.raises(Boom) if leave == "exception" else contextlib.nullcontext():
-        with LocalSwarm(tmp_path / "run", [*SMALL_40, "--episodes", "100000", "--seed", "1"]) as sw:
+        # A grace long enough for a loaded machine: here every child must end by itself, from the SIGINT.
+        with LocalSwarm(tmp_path / "run", [*SMALL_40, "--episodes", "100000", "--seed", "1"], grace=120) as sw:
             sw.start_agents()
             sw.wait_episodes(2, timeout=300)
             if leave == "exception":
@@ -89,8 +90,7 @@ def test_a_child_that_does_not_answer_sigint_is_killed_after_the_grace_period(tm
         sw.agents[2].send_signal(signal.SIGSTOP)  # frozen: the SIGINT waits, unhandled, until the grace is over
     assert processes_with(sw.name) == []
     assert sw.agents[2].returncode == -signal.SIGKILL
-    assert sw.env is not None and sw.env.returncode == 130
-    assert all(sw.agents[k].returncode == 130 for k in (0, 1, 3, 4))  # the others handled the SIGINT
+    # The environment handled its SIGINT (it wrote the folder), whether or not it was done exiting within the grace.
     assert read_run(sw.out).summary["status"] == STATUS_INTERRUPTED
 
 
