@@ -39,8 +39,12 @@ from brnes.records.runfolder import RunFolderError, read_run
 
 BRNES_COMMAND: tuple[str, ...] = (sys.executable, "-m", "brnes.cli.app")
 """How to run ``brnes`` as a child: this interpreter, so a child runs the same install as its parent."""
-GRACE_S = 10.0
-"""How long stopped children get to end after SIGINT before SIGKILL (the one grace period)."""
+GRACE_S = 5.0
+"""How long stopped children get to end after SIGINT before SIGKILL (the one grace period).
+
+The environment writes its folder and agents their checkpoints within a fraction of a second of
+the SIGINT; what may take longer on a busy machine is the process's exit. Nothing is lost to a
+SIGKILL then: every file of a run is written atomically, and agents checkpoint before they report."""
 READY_TIMEOUT_S = 120.0
 """How long a process may take to be up (a child imports and compiles the kernels first, on a busy machine too)."""
 POLL_S = 0.05
