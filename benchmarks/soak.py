@@ -2,8 +2,8 @@
 
 Starts `brnes env` (medium scale: 10x10, 10 agents, BRNES, 40 % attackers, more episodes than can
 run) and 10 `brnes agent` processes with the launcher (``LocalSwarm``), samples every ``--every``
-seconds, and stops everything cleanly (the launcher's SIGINT and grace) after ``--minutes``. Prints, per sample: environment steps per second over the
-interval, episodes done, deadline misses so far, and the resident memory (RSS) of the
+seconds, and stops everything cleanly (the launcher's SIGINT and grace) after ``--minutes``.
+Prints, per sample: environment steps per second over the interval, episodes done, deadline misses so far, and the resident memory (RSS) of the
 environment and of the largest agent; at the end, each process's RSS at the first sample and at
 the last, and the growth. Targets (issue 7): no deadline misses on an idle machine, memory
 growth under 10 %.
@@ -58,9 +58,15 @@ def main() -> None:
     if args.out.exists():
         shutil.rmtree(args.out)
     run = args.out / "run"
-    run_args = ["--scale", "medium", "--framework", "brnes", "--attackers", "0.4", "--episodes", "1000000", "--seed", "1"]
-    swarm = LocalSwarm(run, run_args, swarm=f"soak{os.getpid()}", step_timeout=args.step_timeout, logs=args.out / "logs",
-                       checkpoints=args.out / "agents")  # fmt: skip
+    run_args = ["--scale", "medium", "--framework", "brnes", "--attackers", "0.4", "--episodes", "1000000"]
+    swarm = LocalSwarm(
+        run,
+        [*run_args, "--seed", "1"],
+        swarm=f"soak{os.getpid()}",
+        step_timeout=args.step_timeout,
+        logs=args.out / "logs",
+        checkpoints=args.out / "agents",
+    )
     with swarm:
         swarm.start_agents()  # the environment is up, then every agent is in the swarm: no sleep
         procs = swarm.procs
@@ -68,7 +74,8 @@ def main() -> None:
         first: dict[str, int] = {}
         last_steps, last_t = 0, t0
         print(f"soak: 10 agents, medium scale, {args.minutes:g} min, sample every {args.every:g} s; run folder {run}")
-        print(f"{'minute':>7} {'steps/s':>8} {'episodes':>9} {'env steps':>10} {'misses':>7} {'env RSS MiB':>12} {'max agent RSS MiB':>18}")
+        print(f"{'minute':>7} {'steps/s':>8} {'episodes':>9} {'env steps':>10} {'misses':>7} "
+              f"{'env RSS MiB':>12} {'max agent RSS MiB':>18}")
         while time.monotonic() - t0 < args.minutes * 60:
             time.sleep(min(args.every, max(0.0, args.minutes * 60 - (time.monotonic() - t0))))
             if any(p.poll() is not None for p in procs.values()):

@@ -172,13 +172,19 @@ def swarm_up(options: RunOptions, seed: int | None, out: Path | None, net: NetOp
     if secure and not resume:
         security.issue_swarm(layout.creds, config.grid.agents)
     if secure:
-        net = NetOptions(**{**net.__dict__, "listen": tuple(e.replace("tcp/", "tls/", 1) for e in net.listen), "creds": layout.creds})
+        tls = tuple(e.replace("tcp/", "tls/", 1) for e in net.listen)
+        net = NetOptions(**{**net.__dict__, "listen": tls, "creds": layout.creds})
     swarm = LocalSwarm(
-        out, ["--resume"] if resume else [*options.to_args(), "--seed", str(seed)], swarm=net.swarm, endpoint=endpoint,
-        step_timeout=step_timeout, env_args=net_args(net, listen=True), creds=net.creds,
+        out,
+        ["--resume"] if resume else [*options.to_args(), "--seed", str(seed)],
+        swarm=net.swarm,
+        endpoint=endpoint,
+        step_timeout=step_timeout,
+        env_args=net_args(net, listen=True),
+        creds=net.creds,
         # Clients of a secured swarm listen nowhere; otherwise agents listen too, so peers reach each other directly.
         agent_args=[] if secure else ["--listen", "tcp/127.0.0.1:0", *net_args(net, listen=False)],
-    )  # fmt: skip
+    )
     code = 130
     try:
         with swarm:

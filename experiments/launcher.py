@@ -106,7 +106,7 @@ class Child:
 
 @contextlib.contextmanager
 def _signals_deferred() -> Iterator[None]:
-    """Hold SIGINT and SIGTERM while a child starts and is recorded, then act on them: a child is never lost between the two."""
+    """Hold SIGINT and SIGTERM while a child starts and is recorded, then act on them (no child lost in between)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -211,25 +211,40 @@ class LocalSwarm:
             raise
 
     def spawn(self, label: str, args: Sequence[str], *, ns: str | None = None) -> subprocess.Popen[bytes]:
-        """Start ``brnes <args>`` logging to its log (appended to), without waiting for it; it is stopped with the rest."""
+        """Start ``brnes <args>``, logging to its log (appended to), without waiting; it is stopped with the rest."""
         log = self.log(label)
         cmd = [*BRNES_COMMAND, *args]
         if ns is not None:
             cmd = ["ip", "netns", "exec", ns, *cmd]
         before = len(read_events(self.layout.events))
         with log.open("ab") as f, _signals_deferred():
-            # A process group of its own: a terminal's Ctrl-C goes to the foreground group alone, the parent's, which then
-            # stops the children in order. (Not a session of its own: the kernel's autogroup scheduler would give each
-            # child the CPU share of a whole session, and a swarm would crowd out everything else on the machine.)
-            proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, process_group=0,
-                                    env={**environ, "PYTHONUNBUFFERED": "1"})  # fmt: skip
+            # A process group of its own: a terminal's Ctrl-C goes to the foreground group alone, the parent's,
+            # which then stops the children in order. (Not a session of its own: the kernel's autogroup scheduler
+            # would give each child the CPU share of a whole session, and a swarm would crowd out everything else.)
+            proc = subprocess.Popen(
+                cmd, stdout=f, stderr=subprocess.STDOUT, process_group=0, env={**environ, "PYTHONUNBUFFERED": "1"}
+            )
             self._children.append(Child(label, proc, log, before))
         return proc
 
-    def agent(self, k: int, *extra: str, connect: str | None = None, ns: str | None = None, ready: bool = True) -> subprocess.Popen[bytes]:
-        """Start agent ``k`` (``extra``: more ``brnes agent`` options); with ``ready``, wait until it is in the swarm."""
-        args = ["agent", "--id", str(k), "--swarm", self.name, "--connect", connect or self.endpoint,
-                "--checkpoint-dir", str(self.checkpoints), *self._creds_args(), *self.agent_args, *extra]  # fmt: skip
+    def agent(
+        self, k: int, *extra: str, connect: str | None = None, ns: str | None = None, ready: bool = True
+    ) -> subprocess.Popen[bytes]:
+        """Start agent ``k`` (``extra``: more ``brnes agent`` options); with ``ready``, wait until it is in."""
+        args = [
+            "agent",
+            "--id",
+            str(k),
+            "--swarm",
+            self.name,
+            "--connect",
+            connect or self.endpoint,
+            "--checkpoint-dir",
+            str(self.checkpoints),
+            *self._creds_args(),
+            *self.agent_args,
+            *extra,
+        ]
         proc = self.agents[k] = self.spawn(f"agent-{k}", args, ns=ns)
         if ready:
             self._wait_up([(self._child(proc), f"agent {k}", k)])
@@ -241,9 +256,16 @@ class LocalSwarm:
         procs = [(k, self.agent(k, ready=False)) for k in ids]
         self._wait_up([(self._child(proc), f"agent {k}", k) for k, proc in procs])
 
-    def guest(self, kind: str, *args: str, agent: int | None = None, label: str | None = None, ns: str | None = None,
-              ready: bool = True) -> subprocess.Popen[bytes]:  # fmt: skip
-        """Start a guest (``kind``: ``rogue`` or ``spy``, ``args`` its options) with id ``agent`` (default: the next guest slot).
+    def guest(
+        self,
+        kind: str,
+        *args: str,
+        agent: int | None = None,
+        label: str | None = None,
+        ns: str | None = None,
+        ready: bool = True,
+    ) -> subprocess.Popen[bytes]:
+        """Start a guest (``kind``: ``rogue`` or ``spy``; ``args``: its options) as id ``agent`` (default: next slot).
 
         With ``ready``, wait until it is in the swarm. Its log is ``<label>.log`` (default ``<kind>-<id>``).
         """
@@ -263,14 +285,19 @@ class LocalSwarm:
         return next(c for c in self._children if c.proc is proc)
 
     def _wait_up(self, waiting: list[tuple[Child, str, int | None]]) -> None:
-        """Wait until each child is up: ``env-up`` for the environment (id None), ``alive`` with its id for the others."""
+        """Wait until each child is up: ``env-up`` for the environment (id None), else ``alive`` with its id."""
         deadline = time.monotonic() + self.ready_timeout
         env = self._child(self.env) if self.env is not None else None
         while waiting:
             events = read_events(self.layout.events)
-            waiting = [(c, what, k) for c, what, k in waiting if not any(
-                e.get("event") == (ENV_UP if k is None else ALIVE) and (k is None or e.get("agent") == k)
-                for e in events[c.events_before:])]  # fmt: skip
+            waiting = [
+                (c, what, k)
+                for c, what, k in waiting
+                if not any(
+                    e.get("event") == (ENV_UP if k is None else ALIVE) and (k is None or e.get("agent") == k)
+                    for e in events[c.events_before :]
+                )
+            ]
             if not waiting:
                 return
             child, what, _ = waiting[0]
@@ -278,7 +305,9 @@ class LocalSwarm:
                 if c.proc.poll() is not None:
                     raise self._not_up(c, w, f"it exited with code {c.proc.returncode}")
             if env is not None and env is not child and env.proc.poll() is not None:
-                raise self._not_up(env, "the environment", f"it exited with code {env.proc.returncode} while {what} was joining")
+                raise self._not_up(
+                    env, "the environment", f"it exited with code {env.proc.returncode} while {what} was joining"
+                )
             if time.monotonic() > deadline:
                 raise self._not_up(child, what, f"not in the swarm after {self.ready_timeout:g} s")
             time.sleep(POLL_S)
@@ -286,7 +315,9 @@ class LocalSwarm:
     @staticmethod
     def _not_up(child: Child, what: str, why: str) -> NotUpError:
         tail = " | ".join(log_tail(child.log))
-        return NotUpError(f"{what} did not come up ({why}); see {child.log}" + (f", which ends: {tail}" if tail else ""))
+        return NotUpError(
+            f"{what} did not come up ({why}); see {child.log}" + (f", which ends: {tail}" if tail else "")
+        )
 
     # -- while it runs ---------------------------------------------------------------------------
 
@@ -301,7 +332,9 @@ class LocalSwarm:
             try:
                 self._config = read_run(self.out).config
             except (RunFolderError, KeyError) as e:
-                raise LaunchError(f"the run folder {self.out} has no config yet: start the swarm first ({e})", field="out") from e
+                raise LaunchError(
+                    f"the run folder {self.out} has no config yet: start the swarm first ({e})", field="out"
+                ) from e
         return self._config
 
     @property
@@ -360,7 +393,10 @@ class LocalSwarm:
         deadline = time.monotonic() + timeout
         while self.episodes_done() < n:
             if not self.running():
-                raise self._not_done(env, f"the environment ended (code {env.proc.returncode}) after {self.episodes_done()} of {n} episodes")
+                raise self._not_done(
+                    env,
+                    f"the environment ended (code {env.proc.returncode}) after {self.episodes_done()} of {n} episodes",
+                )
             if time.monotonic() > deadline:
                 raise self._not_done(env, f"only {self.episodes_done()} of {n} episodes after {timeout:g} s")
             time.sleep(POLL_S * 2)

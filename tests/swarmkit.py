@@ -1,4 +1,4 @@
-"""Helpers to run real swarm processes in tests, on the launcher (``brnes.experiments.launcher``): unique swarm names, bounded waits."""
+"""Helpers to run real swarm processes in tests, on the launcher (``brnes.experiments.launcher``)."""
 
 from __future__ import annotations
 
@@ -27,14 +27,28 @@ class Swarm:
     """
 
     def __init__(
-        self, tmp: Path, run_args: list[str], *, step_timeout: float = 5.0, env_args: tuple[str, ...] = (),
-        endpoint: str | None = None, env_ns: str | None = None, name: str | None = None,
-    ) -> None:  # fmt: skip
+        self,
+        tmp: Path,
+        run_args: list[str],
+        *,
+        step_timeout: float = 5.0,
+        env_args: tuple[str, ...] = (),
+        endpoint: str | None = None,
+        env_ns: str | None = None,
+        name: str | None = None,
+    ) -> None:
         self.tmp = tmp
         self.launcher = LocalSwarm(
-            tmp / "run", run_args, swarm=name or swarm_name(), endpoint=endpoint, step_timeout=step_timeout,
-            env_args=["--join-timeout", "60", *env_args], logs=tmp / "logs", checkpoints=tmp / "agents", env_ns=env_ns,
-        )  # fmt: skip
+            tmp / "run",
+            run_args,
+            swarm=name or swarm_name(),
+            endpoint=endpoint,
+            step_timeout=step_timeout,
+            env_args=["--join-timeout", "60", *env_args],
+            logs=tmp / "logs",
+            checkpoints=tmp / "agents",
+            env_ns=env_ns,
+        )
         self.launcher.start()
 
     @property

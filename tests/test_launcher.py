@@ -38,8 +38,14 @@ def test_a_local_swarm_runs_to_completion_and_equals_the_simulator(tmp_path):
     sim = Simulator(cfg)
     sim.run()
     assert np.array_equal(read_run(sw.out).qtables()["q"], sim.state.q)
-    assert sorted(p.name for p in sw.logs.iterdir()) == ["agent-0.log", "agent-1.log", "agent-2.log", "agent-3.log", "agent-4.log",
-                                                         "env.log"]  # fmt: skip
+    assert sorted(p.name for p in sw.logs.iterdir()) == [
+        "agent-0.log",
+        "agent-1.log",
+        "agent-2.log",
+        "agent-3.log",
+        "agent-4.log",
+        "env.log",
+    ]
     assert sw.logs == sw.out / "logs"  # the run layout's, by default
 
 
@@ -48,7 +54,11 @@ def test_an_agent_that_fails_at_start_is_reported_with_its_log_not_a_hang(tmp_pa
         with pytest.raises(NotUpError) as caught:
             sw.agent(7)  # outside 0..4: it exits at once
         message = str(caught.value)
-        assert "agent 7" in message and "exited with code 1" in message and str(tmp_path / "logs" / "agent-7.log") in message
+        assert (
+            "agent 7" in message
+            and "exited with code 1" in message
+            and str(tmp_path / "logs" / "agent-7.log") in message
+        )
         assert "outside 0..4" in message  # the last lines of its log
     assert processes_with(sw.name) == []
 
@@ -101,7 +111,8 @@ def test_sigterm_to_the_parent_while_agents_start_leaves_no_child(tmp_path):
         from pathlib import Path
         from brnes.experiments.launcher import LocalSwarm
         try:
-            with LocalSwarm(Path({str(tmp_path / "run")!r}), {[*SMALL_40, "--episodes", "100000"]!r}, swarm="term" + sys.argv[1]) as sw:
+            run_args = {[*SMALL_40, "--episodes", "100000"]!r}
+            with LocalSwarm(Path({str(tmp_path / "run")!r}), run_args, swarm="term" + sys.argv[1]) as sw:
                 print("up", flush=True)
                 sw.start_agents()
                 print("agents up", flush=True)

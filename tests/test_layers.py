@@ -56,7 +56,7 @@ def imports_of(module: str, path: Path, known: set[str]) -> set[str]:
         else:
             continue
         for name in names:
-            # The longest project module the name lies in (``brnes.records.events.EventLog`` -> ``brnes.records.events``).
+            # The longest project module the name lies in (``brnes.records.events.EventLog``: ``brnes.records.events``).
             while name and name not in known:
                 name = name.rpartition(".")[0]
             if name and name != module:
@@ -72,14 +72,21 @@ def import_graph() -> dict[str, set[str]]:
 def upward_imports(graph: dict[str, set[str]]) -> list[str]:
     return sorted(
         f"{m} ({LAYERS[layer_of(m)]}) imports {dep} ({LAYERS[layer_of(dep)]})"
-        for m, deps in graph.items() for dep in deps if layer_of(dep) > layer_of(m)
-    )  # fmt: skip
+        for m, deps in graph.items()
+        for dep in deps
+        if layer_of(dep) > layer_of(m)
+    )
 
 
 def driver_imports(graph: dict[str, set[str]]) -> list[str]:
     """Core modules (but the package's front, ``brnes/__init__``) that import one of the core's drivers."""
-    return sorted(f"{m} imports the driver {dep}" for m, deps in graph.items() if m != LAYERS[0] and layer_of(m) == 0
-                  for dep in deps if dep in CORE_DRIVERS)  # fmt: skip
+    return sorted(
+        f"{m} imports the driver {dep}"
+        for m, deps in graph.items()
+        if m != LAYERS[0] and layer_of(m) == 0
+        for dep in deps
+        if dep in CORE_DRIVERS
+    )
 
 
 def cycles_within_layers(graph: dict[str, set[str]]) -> list[list[str]]:
@@ -128,15 +135,26 @@ def test_the_import_reader_sees_local_relative_and_from_imports(tmp_path):
         "from brnes import simulator\nimport brnes.records.events\nfrom . import layout\n"
         "def f():\n    from brnes.daemons.zconf import NetOptions\n    import numpy\n"
     )
-    known = {"brnes", "brnes.simulator", "brnes.records", "brnes.records.events", "brnes.records.layout", "brnes.daemons",
-             "brnes.daemons.zconf"}  # fmt: skip
+    known = {
+        "brnes",
+        "brnes.simulator",
+        "brnes.records",
+        "brnes.records.events",
+        "brnes.records.layout",
+        "brnes.daemons",
+        "brnes.daemons.zconf",
+    }
     got = imports_of("brnes.records.mod", path, known | {"brnes.records.mod"})
     assert got == {"brnes.simulator", "brnes.records.events", "brnes.records.layout", "brnes.daemons.zconf"}
 
 
 def test_the_checks_see_a_cycle_an_upward_import_and_a_driver_import():
-    graph = {"brnes.records.report": {"brnes.records.figures"}, "brnes.records.figures": {"brnes.records.report"},
-             "brnes.records.events": set(), "brnes.cli.app": {"brnes.records.report"}}  # fmt: skip
+    graph = {
+        "brnes.records.report": {"brnes.records.figures"},
+        "brnes.records.figures": {"brnes.records.report"},
+        "brnes.records.events": set(),
+        "brnes.cli.app": {"brnes.records.report"},
+    }
     assert cycles_within_layers(graph) == [["brnes.records.figures", "brnes.records.report"]]
     assert upward_imports({"brnes.records.events": {"brnes.cli.app"}, "brnes.cli.app": set()}) == [
         "brnes.records.events (brnes.records) imports brnes.cli.app (brnes.cli)"
