@@ -11,10 +11,10 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from brnes.cli import display
 from brnes.errors import OptionError
-from brnes.records.inference import run_inference
+from brnes.experiments.inference import run_inference
+from brnes.experiments.sweep import QUICK, paper_specs, pending, run_sweep
 from brnes.records.report import write_report
 from brnes.records.runfolder import RunFolderError, check_writable
-from brnes.records.sweep import QUICK, paper_specs, pending, run_sweep
 
 
 def bench_paper(out: Path | None, quick: bool, episodes: int | None, seeds: int | None, workers: int | None) -> int:
