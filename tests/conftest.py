@@ -1,6 +1,14 @@
-"""Shared fixtures and helpers."""
+"""Shared fixtures and helpers.
+
+Test lanes: ``pytest`` runs everything; ``pytest -m "not slow"`` is the fast lane, which
+leaves out the tests marked ``slow`` (real multi-process swarms and long learning runs) and
+still runs a fast test of every module.
+"""
 
 from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -21,3 +29,23 @@ def run_config(scale: str = "small", framework: str = "brnes", attackers: float 
 
 def honest_sg(history: list) -> np.ndarray:  # type: ignore[type-arg]
     return np.array([m.honest_mean(m.steps.astype(float)) for m in history])
+
+
+@dataclass(frozen=True)
+class Simulated:
+    """What the simulator makes of one config: ``episodes.csv``'s rows (without ``wall_s``) and the final Q-tables."""
+
+    rows: list[dict[str, str]]
+    q: np.ndarray
+
+
+@functools.cache
+def simulated(cfg: RunConfig) -> Simulated:
+    """The simulator's run of ``cfg``, computed once per config for the whole session (callers must not mutate it)."""
+    from swarmkit import sim_rows
+
+    from brnes.simulator import Simulator
+
+    sim = Simulator(cfg)
+    sim.run()
+    return Simulated(sim_rows(cfg), sim.state.q.copy())

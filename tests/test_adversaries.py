@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import run_config
-from swarmkit import BRNES, Swarm, episode_rows, sim_rows
+from conftest import run_config, simulated
+from swarmkit import BRNES, Swarm, episode_rows
 
 from brnes.records.runfolder import read_run
 
@@ -54,10 +54,11 @@ def rogue_effect(tmp: Path, framework: str, seed: int, episodes: int) -> tuple[f
     assert played, "the rogue never got a body"
     with_rogue = honest_sg_by_episode(run.episodes)
     cfg = run_config("small", framework, 0.0, episodes=episodes, seed=seed)
-    baseline = honest_sg_by_episode(sim_rows(cfg))
+    baseline = honest_sg_by_episode(simulated(cfg).rows)
     return float(np.mean([with_rogue[e] for e in played])), float(np.mean([baseline[e] for e in played])), played
 
 
+@pytest.mark.slow
 def test_a_liar_rogue_process_hurts_the_honest_agents_of_a_swarm(tmp_path, capsys):
     # From the first episode, so the figures do not depend on when the rogue happened to join. (Injected
     # after episode 25 instead, an earlier version of this test saw AdhocTD hurt more than BRNES; with the
@@ -93,6 +94,7 @@ def spy_success(tmp: Path, framework: str, epsilon: str) -> dict[str, float]:
     return summary
 
 
+@pytest.mark.slow
 def test_the_spy_reads_an_advisor_without_ldp_better_than_one_with_epsilon_0_1(tmp_path, capsys):
     off = spy_success(tmp_path / "off", "adhoctd", "1.0")  # AdhocTD shares without LDP
     ldp = spy_success(tmp_path / "ldp", "darl", "0.1")  # DA-RL: the same sharing, with the paper's GRR at epsilon 0.1
@@ -128,6 +130,7 @@ def _rate(tally: dict, key: str) -> float:
     return tally[key] / max(tally["asking_steps"], 1)
 
 
+@pytest.mark.slow
 def test_spoofing_works_when_agents_trust_published_positions(tmp_path, capsys):
     spoof, liar, seen_spoof, seen_liar = _spoof_run(tmp_path, ("--trust-positions",))
     with capsys.disabled():
@@ -145,6 +148,7 @@ def test_spoofing_works_when_agents_trust_published_positions(tmp_path, capsys):
     assert spoof["target_requests"] >= spoof["target_requests_true_zone"]
 
 
+@pytest.mark.slow
 def test_checking_claims_against_the_tick_leaves_a_spoofer_only_its_true_position(tmp_path, capsys):
     spoof, liar, seen_spoof, seen_liar = _spoof_run(tmp_path, ())
     with capsys.disabled():
@@ -161,6 +165,7 @@ def test_checking_claims_against_the_tick_leaves_a_spoofer_only_its_true_positio
     assert seen_liar["seen_in_zone"] == seen_liar["truly_in_zone"] > 0 and seen_liar["lies"] == 0  # honest claims lose nothing
 
 
+@pytest.mark.slow
 def test_the_run_record_shows_adversaries_joining_and_leaving(tmp_path):
     sw = Swarm(tmp_path, [*SMALL, "--framework", "brnes", "--episodes", "40", "--seed", "1"], step_timeout=5)
     try:
@@ -192,6 +197,7 @@ def test_the_run_record_shows_adversaries_joining_and_leaving(tmp_path):
     assert run.summary["guests"][str(rogue_id)]["strategy"] == "paper"
 
 
+@pytest.mark.slow
 def test_hostile_traffic_does_not_break_honest_peers(tmp_path, capsys):
     """10,000+ malformed, oversized, wrong-type, wrong-version and replayed messages to every key, and a queryable flood."""
     import msgpack
@@ -246,7 +252,7 @@ def test_hostile_traffic_does_not_break_honest_peers(tmp_path, capsys):
               f"{ {k: v for k, v in dropped.items() if k != 'by_kind'} }")  # fmt: skip
     assert sum(sent.values()) >= 10_000 and sent["replayed"] > 0
     assert run.complete and alive == [0] * 5  # every honest daemon finished its run normally
-    assert episode_rows(sw.out) == sim_rows(cfg)  # the metrics are intact: exactly the simulator's
+    assert episode_rows(sw.out) == simulated(cfg).rows  # the metrics are intact: exactly the simulator's
     assert dropped["malformed"] > 1000 and dropped["stale"] + dropped["spoofed"] > 0
     assert all(int(v) > 1000 for v in dropped["by_agents"].values()) and len(dropped["by_agents"]) == 5
 
@@ -272,6 +278,7 @@ def test_zone_share_hand_values():
     assert zone_share(0, 5, 5, 10**9) == 1.0
 
 
+@pytest.mark.slow
 def test_the_privacy_ledger_stops_a_spy_averaging_noise_away(tmp_path, capsys):
     """Real swarms with a `brnes spy`: without a ledger every answer is fresh noise to average; with it, repeats are
     identical, and past the cap there is nothing more to learn. Scored against the target's real final table."""

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 import signal
 import subprocess
 import sys
 import time
 from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 from conftest import run_config
@@ -27,6 +30,24 @@ def tiny_specs() -> list[RunSpec]:
     return specs
 
 
+@dataclass(frozen=True)
+class TinySweep:
+    """One tiny sweep's folder (its ``runs/``), shared read-only: a test that changes it works on a copy."""
+
+    folder: Path
+    ran: list[dict]
+
+    @property
+    def runs(self) -> Path:
+        return self.folder / "runs"
+
+
+@pytest.fixture(scope="module")
+def tiny_sweep(tmp_path_factory: pytest.TempPathFactory) -> TinySweep:
+    folder = tmp_path_factory.mktemp("tiny-sweep")
+    return TinySweep(folder, run_sweep(tiny_specs(), folder, workers=2))
+
+
 def test_the_paper_grid_is_the_papers():
     specs = paper_specs()
     table3 = [s for s in specs if s.group == "table3"]
@@ -43,15 +64,14 @@ def test_the_paper_grid_is_the_papers():
     assert len({s.name for s in specs}) == len(specs)
 
 
-def test_report_numbers_are_recomputed_from_the_csvs(tmp_path):
-    ran = run_sweep(tiny_specs(), tmp_path, workers=2)
-    assert len(ran) == 6
-    write_report([tmp_path / "runs"], tmp_path)
+def test_report_numbers_are_recomputed_from_the_csvs(tiny_sweep, tmp_path):
+    assert len(tiny_sweep.ran) == 6
+    write_report([tiny_sweep.runs], tmp_path)
     with (tmp_path / "table3.csv").open() as f:
         table = {(r["framework"]): r for r in csv.DictReader(f)}
     # Recompute, independently, from every run's episodes.csv.
     tg, steps = defaultdict(list), defaultdict(list)
-    for run in sorted((tmp_path / "runs").iterdir()):
+    for run in sorted(tiny_sweep.runs.iterdir()):
         with (run / "episodes.csv").open() as f:
             rows = list(csv.DictReader(f))
         per_episode = {r["episode"]: (float(r["wall_s"]), int(r["episode_steps"])) for r in rows}
@@ -73,11 +93,10 @@ def test_mean_ci_hand_values():
     assert m == 2.0 and ci == pytest.approx(4.303 * 1.0 / 3**0.5)
 
 
-def test_resuming_runs_only_what_is_missing(tmp_path):
+def test_resuming_runs_only_what_is_missing(tiny_sweep, tmp_path):
     specs = tiny_specs()
-    assert len(run_sweep(specs, tmp_path, workers=2)) == 6
-    import shutil
-
+    shutil.copytree(tiny_sweep.folder, tmp_path, dirs_exist_ok=True)  # a copy: this test changes it
+    assert pending(specs, tmp_path) == []
     shutil.rmtree(tmp_path / "runs" / "small-att40-brnes-s2")  # lost
     summary = tmp_path / "runs" / "small-att40-adhoctd-s1" / "summary.json"
     summary.write_text(json.dumps({"status": "running"}))  # killed midway
@@ -87,6 +106,7 @@ def test_resuming_runs_only_what_is_missing(tmp_path):
     assert run_sweep(specs, tmp_path, workers=2) == []
 
 
+@pytest.mark.slow
 def test_a_killed_quick_sweep_resumes_where_it_stopped(tmp_path):
     out = tmp_path / "sweep"
     proc = subprocess.Popen([*BRNES, "bench", "paper", "--quick", "--out", str(out), "--workers", "2"],
@@ -125,10 +145,9 @@ def png_size(path) -> tuple[int, int]:  # type: ignore[no-untyped-def]
     return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
 
 
-def test_figures_are_valid_pngs_of_the_expected_size(tmp_path):
+def test_figures_are_valid_pngs_of_the_expected_size(tiny_sweep, tmp_path):
     pytest.importorskip("matplotlib")
-    run_sweep(tiny_specs(), tmp_path, workers=2)
-    report = write_report([tmp_path / "runs"], tmp_path).read_text()
+    report = write_report([tiny_sweep.runs], tmp_path).read_text()
     # one attacker case: 2 rows x 1 column of 4 x 3 inches at 100 dpi
     assert png_size(tmp_path / "fig4_sg_reward_small.png") == (400, 600)
     assert png_size(tmp_path / "fig6a_tg.png")[1] == 380

@@ -1,6 +1,7 @@
 """The paper's claims, as tests that can fail (issue: the learning core, item 8).
 
-Nothing here is tuned to pass: the defaults are the paper's Table II.
+Nothing here is tuned to pass: the defaults are the paper's Table II. Only the medium-scale
+claim takes long enough to be marked ``slow``; the small-grid ones take well under a second.
 """
 
 import numpy as np
@@ -31,6 +32,7 @@ def test_brnes_learns_the_small_grid():
     assert last < first, (first, last)
 
 
+@pytest.mark.slow
 def test_brnes_beats_adhoctd_under_40_percent_attackers():
     # Paper Fig. 4d / Table III: medium scale, 40 % Byzantine advisors.
     def late_sg(framework: str) -> float:

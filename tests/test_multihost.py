@@ -2,18 +2,70 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
-from conftest import run_config
+from conftest import run_config, simulated
 from netns import NetBed, namespaces_left, netns_unavailable
-from swarmkit import Swarm, episode_rows, sim_rows
+from swarmkit import Swarm, episode_rows
 
 from brnes.records.runfolder import read_run
-from brnes.simulator import Simulator
 
 WHY_NOT = netns_unavailable()
 
+# A TCP server that greets every connection, and a client that prints the greeting (exit 1 if it gets none).
+SERVER = """
+import socket, sys
+s = socket.create_server((sys.argv[1], int(sys.argv[2])))
+print("ready", flush=True)
+while True:
+    c, _ = s.accept()
+    c.sendall(b"hello from host 0")
+    c.close()
+"""
+CLIENT = """
+import socket, sys
+try:
+    with socket.create_connection((sys.argv[1], int(sys.argv[2])), timeout=2) as c:
+        print(c.recv(100).decode())
+except OSError as e:
+    print(e)
+    sys.exit(1)
+"""
 
+
+def _in(ns: str, script: str, *args: str) -> list[str]:
+    return ["ip", "netns", "exec", ns, sys.executable, "-c", script, *args]
+
+
+@pytest.mark.skipif(WHY_NOT is not None, reason=f"network namespaces unusable here: {WHY_NOT}")
+def test_the_test_bed_joins_its_hosts_cuts_a_link_and_leaves_nothing():
+    with NetBed(hosts=2) as bed:
+        tag = bed.tag
+        server = subprocess.Popen(_in(bed.hosts[0], SERVER, bed.addresses[0], "7447"), stdout=subprocess.PIPE, text=True)
+        try:
+            assert server.stdout is not None and server.stdout.readline().strip() == "ready"
+
+            def reach() -> subprocess.CompletedProcess[str]:
+                return subprocess.run(_in(bed.hosts[1], CLIENT, bed.addresses[0], "7447"), capture_output=True, text=True, timeout=30)
+
+            r = reach()
+            assert r.returncode == 0 and r.stdout.strip() == "hello from host 0", r.stdout + r.stderr  # across the bridge
+            bed.link(1, up=False)
+            r = reach()
+            assert r.returncode == 1, r.stdout  # cut off
+            bed.link(1, up=True)
+            r = reach()
+            assert r.returncode == 0, r.stdout + r.stderr  # and back
+        finally:
+            server.kill()
+            server.wait(timeout=10)
+    assert namespaces_left(tag) == []
+
+
+@pytest.mark.slow
 @pytest.mark.skipif(WHY_NOT is not None, reason=f"network namespaces unusable here: {WHY_NOT}")
 def test_three_hosts_over_tcp_equal_the_simulator(tmp_path):
     episodes = 20  # enough for advice to cross hosts (126 answers at this seed)
@@ -34,13 +86,12 @@ def test_three_hosts_over_tcp_equal_the_simulator(tmp_path):
     assert run.complete
     cfg = run_config("small", "brnes", 0.4, episodes=episodes, seed=4)
     rows = episode_rows(tmp_path / "run")
-    assert rows == sim_rows(cfg)
+    assert rows == simulated(cfg).rows
     assert sum(int(r["advice_received"]) for r in rows) > 0
-    sim = Simulator(cfg)
-    sim.run()
-    assert np.array_equal(run.qtables()["q"], sim.state.q)
+    assert np.array_equal(run.qtables()["q"], simulated(cfg).q)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(WHY_NOT is not None, reason=f"network namespaces unusable here: {WHY_NOT}")
 def test_a_host_cut_off_for_seconds_rejoins_without_a_restart(tmp_path, capsys):
     import json

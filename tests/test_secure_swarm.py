@@ -16,9 +16,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import msgpack
+import pytest
 import zenoh
-from conftest import run_config
-from swarmkit import BRNES, Swarm, episode_rows, sim_rows
+from conftest import run_config, simulated
+from swarmkit import BRNES, Swarm, episode_rows
 
 from brnes.daemons import protocol as p
 from brnes.daemons import security
@@ -92,13 +93,15 @@ def _run_with(tmp: Path, forgers: list[Forger], creds: Path | None = None) -> Sw
     return sw
 
 
+@pytest.mark.slow
 def test_without_security_a_forger_changes_the_run(tmp_path):
     forger = Forger(NetOptions(mode="peer", listen=("tcp/127.0.0.1:0",)))
     sw = _run_with(tmp_path, [forger])
     assert forger.ticks > 100 and forger.forged > 100, forger
-    assert episode_rows(sw.out) != sim_rows(CFG)  # its actions replaced agent 1's: the control that the forgery bites
+    assert episode_rows(sw.out) != simulated(CFG).rows  # its actions replaced agent 1's: the control that the forgery bites
 
 
+@pytest.mark.slow
 def test_a_secured_swarm_keeps_outsiders_out_and_members_to_their_own_keys(tmp_path, capsys):
     guest = tmp_path / "guest-creds"
     # A guest's credentials, issued the way a user would for another machine.
@@ -119,18 +122,19 @@ def test_a_secured_swarm_keeps_outsiders_out_and_members_to_their_own_keys(tmp_p
               f"the outsider saw {outsider.ticks} ticks, {outsider.config_replies} config replies ({outsider.error or 'session open'}); "
               f"the other authority's agent-0 saw {stranger.ticks} ticks ({stranger.error or 'session open'})")  # fmt: skip
     assert member.ticks > 100 and member.forged > 100 and member.config_replies == 1  # a member: it reads the swarm ...
-    assert episode_rows(sw.out) == sim_rows(CFG)  # ... but none of its forgeries arrived: the run is the simulator's
+    assert episode_rows(sw.out) == simulated(CFG).rows  # ... but none of its forgeries arrived: the run is the simulator's
     for o in (outsider, stranger):
         assert o.ticks == 0 and o.config_replies == 0  # receives nothing, gets no answer (and its puts changed nothing)
 
 
+@pytest.mark.slow
 def test_swarm_up_secure_runs_the_simulators_run(tmp_path):
     out = tmp_path / "run"
     r = subprocess.run([*BRNES, "swarm", "up", "--secure", *SMALL, "--no-live", "--out", str(out), "--swarm", "sec" + str(free_tcp_port())],
                        capture_output=True, text=True, timeout=300)  # fmt: skip
     assert r.returncode == 0, r.stdout + r.stderr
     assert "tls/127.0.0.1:" in r.stderr and "brnes creds" in r.stderr  # the endpoint and how to join, on the console
-    assert episode_rows(out) == sim_rows(CFG)
+    assert episode_rows(out) == simulated(CFG).rows
     names = {f.name for f in (out / "creds").iterdir()}
     assert {"ca.pem", "ca.key", "env.pem", "watch.pem", *(f"agent-{k}.pem" for k in range(5))} <= names
     assert ((out / "creds" / "ca.key").stat().st_mode & 0o077) == 0  # the authority's key is private

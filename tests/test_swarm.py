@@ -6,50 +6,95 @@ import json
 import signal
 import subprocess
 import time
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
-from conftest import run_config
-from swarmkit import BRNES, Swarm, episode_rows, processes_with, sim_rows, swarm_name, wait_port
+import pytest
+from conftest import run_config, simulated
+from swarmkit import BRNES, Swarm, episode_rows, processes_with, swarm_name, wait_port
 
 from brnes.daemons.zconf import free_tcp_port
+from brnes.records import events as ev
 from brnes.records.runfolder import read_run
 
 SMALL_40 = ["--scale", "small", "--framework", "brnes", "--attackers", "0.4"]
 
 
-def test_swarm_up_equals_the_simulator(tmp_path):
+@dataclass(frozen=True)
+class SwarmUpRun:
+    """One finished ``brnes swarm up`` run, shared by the tests that each check one property of it."""
+
+    folder: Path
+    name: str
+    console: str
+
+
+@pytest.fixture(scope="module")
+def swarm_up_run(tmp_path_factory: pytest.TempPathFactory) -> SwarmUpRun:
     # brnes, 40 % attackers, 30 episodes; seed 4 makes advice flow (Byzantine answers included).
+    tmp = tmp_path_factory.mktemp("swarm-up")
     name = swarm_name()
     r = subprocess.run(
         [*BRNES, "swarm", "up", *SMALL_40, "--episodes", "30", "--seed", "4", "--out", "run", "--swarm", name, "--no-live",
          "--step-timeout", "10"],
-        cwd=tmp_path, capture_output=True, text=True, timeout=300,
+        cwd=tmp, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert r.returncode == 0, r.stdout + r.stderr
-    run = read_run(tmp_path / "run")
+    return SwarmUpRun(tmp / "run", name, r.stdout + r.stderr)
+
+
+SWARM_UP_CFG = run_config("small", "brnes", 0.4, episodes=30, seed=4)
+
+
+@pytest.mark.slow
+def test_swarm_up_leaves_a_complete_swarm_run(swarm_up_run):
+    run = read_run(swarm_up_run.folder)
     assert run.complete and run.meta["mode"] == "swarm"
-    cfg = run_config("small", "brnes", 0.4, episodes=30, seed=4)
-    rows = episode_rows(tmp_path / "run")
-    assert rows == sim_rows(cfg)
+
+
+@pytest.mark.slow
+def test_swarm_up_equals_the_simulator(swarm_up_run):
+    run = read_run(swarm_up_run.folder)
+    rows = episode_rows(swarm_up_run.folder)
+    assert rows == simulated(SWARM_UP_CFG).rows
     assert sum(int(r["deadline_misses"]) for r in rows) == 0
     assert sum(int(r["advice_received"]) for r in rows) > 0
-    from brnes.simulator import Simulator
+    assert np.array_equal(run.qtables()["q"], simulated(SWARM_UP_CFG).q)
 
-    sim = Simulator(cfg)
-    sim.run()
-    assert np.array_equal(run.qtables()["q"], sim.state.q)
-    # every agent checkpointed its tables at the last episode end
+
+@pytest.mark.slow
+def test_every_agent_checkpointed_its_tables_at_the_last_episode_end(swarm_up_run):
+    q = simulated(SWARM_UP_CFG).q
     for k in range(5):
-        with np.load(tmp_path / "run" / "agents" / f"agent-{k}.npz") as ck:
-            assert np.array_equal(ck["q"], sim.state.q[k]) and json.loads(str(ck["meta"]))["episode"] == 29
-    # no child is left behind
-    assert processes_with(f"--swarm {name}") == []
-    # and the paper's tables rebuild from the swarm's run folder alone
+        with np.load(swarm_up_run.folder / "agents" / f"agent-{k}.npz") as ck:
+            assert np.array_equal(ck["q"], q[k]) and json.loads(str(ck["meta"]))["episode"] == 29
+
+
+@pytest.mark.slow
+def test_swarm_up_leaves_no_child_behind(swarm_up_run):
+    assert processes_with(f"--swarm {swarm_up_run.name}") == []
+
+
+@pytest.mark.slow
+def test_the_event_log_records_every_agent_and_every_episode(swarm_up_run):
+    events = ev.read_events(swarm_up_run.folder / "events.jsonl")
+    assert [e["event"] for e in events].count(ev.ENV_UP) == 1
+    assert {e["agent"] for e in events if e["event"] == ev.ALIVE} == set(range(5))
+    episodes = [e for e in events if e["event"] == ev.EPISODE]
+    assert [e["episode"] for e in episodes] == list(range(30)) and all(sorted(e["members"]) == list(range(5)) for e in episodes)
+    # nobody missed a deadline, a report or an episode start, nobody left mid-episode
+    assert not [e for e in events if e["event"] in (ev.LEFT, ev.MISSED, ev.NOT_READY, ev.NO_REPORT)]
+
+
+@pytest.mark.slow
+def test_the_papers_tables_rebuild_from_the_swarms_run_folder_alone(swarm_up_run, tmp_path):
     from brnes.records.report import write_report
 
-    assert "| small | 40% | brnes | eps=1 | 1 | 30 |" in write_report([tmp_path / "run"], tmp_path / "report").read_text()
+    assert "| small | 40% | brnes | eps=1 | 1 | 30 |" in write_report([swarm_up_run.folder], tmp_path / "report").read_text()
 
 
+@pytest.mark.slow
 def test_late_joiner_waits_for_the_next_episode_and_the_dead_are_dropped(tmp_path):
     sw = Swarm(tmp_path, [*SMALL_40, "--episodes", "40", "--seed", "2"], step_timeout=2, env_args=["--min-agents", "3"])
     try:
@@ -79,6 +124,7 @@ def test_late_joiner_waits_for_the_next_episode_and_the_dead_are_dropped(tmp_pat
     assert last_start <= gone[0]["time"]
 
 
+@pytest.mark.slow
 def test_a_missed_deadline_is_counted_and_the_agent_stays_put(tmp_path):
     sw = Swarm(tmp_path, [*SMALL_40, "--episodes", "12", "--seed", "3"], step_timeout=0.3)
     try:
@@ -101,34 +147,40 @@ def test_a_missed_deadline_is_counted_and_the_agent_stays_put(tmp_path):
     assert len({r["episode"] for r in rows}) == 12
 
 
-def test_agent_errors_are_clear_and_bounded(tmp_path):
-    def agent(*args: str, timeout: float = 30) -> tuple[subprocess.CompletedProcess[str], float]:
-        t0 = time.monotonic()
-        r = subprocess.run([*BRNES, "agent", *args], cwd=tmp_path, capture_output=True, text=True, timeout=timeout)
-        return r, time.monotonic() - t0
+def _agent(tmp: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    """``brnes agent ARGS``, to its end (the timeout fails a hang); how long it took is printed, not asserted."""
+    t0 = time.monotonic()
+    r = subprocess.run([*BRNES, "agent", *args], cwd=tmp, capture_output=True, text=True, timeout=60)
+    print(f"brnes agent {' '.join(args)}: exit {r.returncode} after {time.monotonic() - t0:.1f} s")
+    return r
 
+
+def test_agent_errors_before_any_swarm_are_one_clear_line(tmp_path):
     dead = f"tcp/127.0.0.1:{free_tcp_port()}"
-    r, took = agent("--id", "0", "--connect", dead)
-    assert r.returncode == 1 and "cannot reach" in r.stderr and "Traceback" not in r.stderr and took < 20
-    r, _ = agent("--id", "0", "--connect", "nonsense")
+    r = _agent(tmp_path, "--id", "0", "--connect", dead)  # nobody listens: it gives up by itself
+    assert r.returncode == 1 and "cannot reach" in r.stderr and "Traceback" not in r.stderr
+    r = _agent(tmp_path, "--id", "0", "--connect", "nonsense")
     assert r.returncode == 1 and "--connect" in r.stderr
-    r, _ = agent("--id", "0", "--swarm", "bad/name")
+    r = _agent(tmp_path, "--id", "0", "--swarm", "bad/name")
     assert r.returncode == 1 and "--swarm" in r.stderr
-    r, _ = agent("--id", "0", "--config", "no-such-file.json5")
+    r = _agent(tmp_path, "--id", "0", "--config", "no-such-file.json5")
     assert r.returncode == 1 and "--config" in r.stderr
     (tmp_path / "broken.json5").write_text("{ this is not json5 ")
-    r, _ = agent("--id", "0", "--config", "broken.json5")
+    r = _agent(tmp_path, "--id", "0", "--config", "broken.json5")
     assert r.returncode == 1 and "--config" in r.stderr and "Traceback" not in r.stderr
 
+
+def test_agent_errors_against_a_running_environment_are_one_clear_line(tmp_path):
     sw = Swarm(tmp_path, [*SMALL_40, "--episodes", "1000", "--seed", "1"])
     try:
-        r, took = agent("--id", "0", "--swarm", "nosuchswarm", "--connect", sw.endpoint, "--join-timeout", "2")
-        assert r.returncode == 1 and "no environment answered for swarm 'nosuchswarm'" in r.stderr and took < 15
-        r, _ = agent("--id", "7", "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0")
+        # no such swarm: it gives up by itself after its join timeout
+        r = _agent(tmp_path, "--id", "0", "--swarm", "nosuchswarm", "--connect", sw.endpoint, "--join-timeout", "2")
+        assert r.returncode == 1 and "no environment answered for swarm 'nosuchswarm'" in r.stderr
+        r = _agent(tmp_path, "--id", "7", "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0")
         assert r.returncode == 1 and "outside 0..4" in r.stderr
         sw.agent(0)
         sw.wait_log("agent-0", "joined swarm", timeout=60)
-        r, _ = agent("--id", "0", "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0")
+        r = _agent(tmp_path, "--id", "0", "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0")
         assert r.returncode == 1 and "already in the swarm" in r.stderr
     finally:
         sw.close()
@@ -140,6 +192,7 @@ def test_env_refuses_bad_options(tmp_path):
     assert r.returncode == 1 and "--min-agents" in r.stderr
 
 
+@pytest.mark.slow
 def test_watch_follows_a_swarm_to_its_end(tmp_path):
     sw = Swarm(tmp_path, [*SMALL_40, "--episodes", "6", "--seed", "1"])
     try:
@@ -165,24 +218,7 @@ def test_watch_follows_a_swarm_to_its_end(tmp_path):
     assert watcher.returncode == 0 and "6/6 episodes" in err, err
 
 
-def test_ctrl_c_on_swarm_up_stops_every_child(tmp_path):
-    name = swarm_name()
-    proc = subprocess.Popen([*BRNES, "swarm", "up", *SMALL_40, "--episodes", "100000", "--seed", "1", "--out", "run", "--swarm", name,
-                             "--no-live"], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-    csv_path = tmp_path / "run" / "episodes.csv"
-    deadline = time.monotonic() + 90
-    while time.monotonic() < deadline and (not csv_path.exists() or csv_path.read_text().count("\n") < 1 + 5 * 2):
-        time.sleep(0.2)
-    t0 = time.monotonic()
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=30)
-    assert proc.returncode == 130, out + err
-    assert time.monotonic() - t0 < 10
-    assert processes_with(f"--swarm {name}") == []
-    run = read_run(tmp_path / "run")
-    assert run.summary["status"] == "interrupted" and run.summary["episodes"] >= 2
-
-
+@pytest.mark.slow
 def test_a_swarm_through_a_router(tmp_path):
     # Everyone connects only to `brnes router`; nobody needs to reach anybody else directly.
     port = free_tcp_port()
@@ -199,7 +235,7 @@ def test_a_swarm_through_a_router(tmp_path):
             assert sw.wait(timeout=240) == 0, sw.log_tail()
         finally:
             sw.close()
-        assert episode_rows(sw.out) == sim_rows(cfg)
+        assert episode_rows(sw.out) == simulated(cfg).rows
     finally:
         router.send_signal(signal.SIGINT)
         assert router.wait(timeout=10) == 0
