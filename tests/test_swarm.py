@@ -114,7 +114,9 @@ def test_late_joiner_waits_for_the_next_episode_and_the_dead_are_dropped(tmp_pat
         by_agent.setdefault(int(r["agent"]), []).append(int(r["episode"]))
     assert by_agent[0] == list(range(40)) and by_agent[2] == list(range(40))
     assert min(by_agent[3]) >= 2 and by_agent[3] == list(range(min(by_agent[3]), 40))  # joined at an episode start
-    assert 8 <= max(by_agent[1]) < 39 and 4 not in by_agent
+    # Episodes 0..7 were on disk when it was killed, so it played them; killed before episode 8 started (a loaded
+    # machine leaves that gap: seen), it has no row of episode 8. It never reaches the last episode.
+    assert 7 <= max(by_agent[1]) < 39 and 4 not in by_agent
     events = [json.loads(line) for line in (sw.out / "events.jsonl").read_text().splitlines()]
     assert any(e["event"] == "alive" and e["agent"] == 3 for e in events)
     gone = [e for e in events if e["event"] == "gone" and e["agent"] == 1]
