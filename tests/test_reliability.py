@@ -129,7 +129,7 @@ def wait_rows(out: Path, n: int, timeout: float) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=lambda sig: signal.Signals(sig).name)
 def test_swarm_up_stops_every_child_on_a_signal_and_can_resume(tmp_path, sig, capsys):
     out = tmp_path / "run"
     up = swarm_up(out)
