@@ -22,7 +22,11 @@ from brnes.config import (
     FRAMEWORKS,
     LDP_MECHANISMS,
     SCALES,
+    Aggregator,
     AttackConfig,
+    AttackStrategy,
+    Framework,
+    LdpName,
     RunConfig,
     SharingConfig,
     scale_grid,
@@ -192,12 +196,12 @@ class RunOptions:
     width: int | None = None
     agents: int | None = None
     obstacles: int | None = None
-    framework: str = "brnes"
+    framework: Framework = "brnes"
     attackers: float = 0.0
-    attack: str = "paper"
+    attack: AttackStrategy = "paper"
     epsilon: float = 1.0
-    ldp: str = "paper-grr"
-    aggregate: str = "mean"
+    ldp: LdpName = "paper-grr"
+    aggregate: Aggregator = "mean"
     trim: float = 0.2
     clip_radius: float = 1.0
     ledger: bool = False
@@ -231,18 +235,18 @@ class RunOptions:
         return RunConfig(
             grid=grid,
             sharing=SharingConfig(
-                framework=self.framework,  # type: ignore[arg-type]
+                framework=self.framework,
                 weight=self.weight,
                 epsilon=self.epsilon,
-                ldp=self.ldp,  # type: ignore[arg-type]
-                aggregate=self.aggregate,  # type: ignore[arg-type]
+                ldp=self.ldp,
+                aggregate=self.aggregate,
                 trim=self.trim,
                 clip_radius=self.clip_radius,
                 ledger=self.ledger or self.privacy_cap is not None,
                 privacy_cap=self.privacy_cap,
                 trust_positions=self.trust_positions,
             ),
-            attack=AttackConfig(fraction=self.attackers, strategy=self.attack),  # type: ignore[arg-type]
+            attack=AttackConfig(fraction=self.attackers, strategy=self.attack),
             episodes=self.episodes,
             seed=self.seed,
         )

@@ -381,7 +381,7 @@ class EnvironmentDaemon:
 
     def _done(self) -> list[bool]:
         """Done flags of every body: agents, then guest slots."""
-        return self.world.body_done.tolist()
+        return [bool(d) for d in self.world.body_done]
 
     def _drop(self, agent: int, episode: int, step: int, why: str) -> None:
         self.world.remove(agent)  # its body leaves the grid for this episode

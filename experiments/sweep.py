@@ -18,12 +18,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from brnes.config import AttackConfig, RunConfig, SharingConfig, scale_grid
+from brnes.config import AttackConfig, Framework, RunConfig, SharingConfig, scale_grid
 from brnes.records.runfolder import STATUS_COMPLETE, RunFolder, RunFolderError, atomic_write_json, read_run
 
 # Table III's attacker fractions per scale.
 PAPER_FRACTIONS = {"small": (0.0, 0.2, 0.4), "medium": (0.0, 0.3, 0.4), "large": (0.0, 0.3, 0.4)}
-PAPER_FRAMEWORKS = ("adhoctd", "darl", "brnes", "independent")
+PAPER_FRAMEWORKS: tuple[Framework, ...] = ("adhoctd", "darl", "brnes", "independent")
 PRIVACY_EPSILONS = (0.01, 0.1, 0.5, 1.0)  # plus the non-LDP baseline
 
 
@@ -50,7 +50,7 @@ def paper_specs(*, episodes: int = 1000, seeds: int = 5, scales: tuple[str, ...]
         for fraction in PAPER_FRACTIONS[scale]:
             for framework in PAPER_FRAMEWORKS:
                 for seed in range(1, seeds + 1):
-                    cfg = RunConfig(grid=scale_grid(scale), sharing=SharingConfig(framework=framework),  # type: ignore[arg-type]
+                    cfg = RunConfig(grid=scale_grid(scale), sharing=SharingConfig(framework=framework),
                                     attack=AttackConfig(fraction=fraction), episodes=episodes, seed=seed)  # fmt: skip
                     specs.append(RunSpec(f"{scale}-att{round(fraction * 100):02d}-{framework}-s{seed}", "table3", cfg))
     if privacy:
