@@ -54,16 +54,30 @@ def rows() -> list[tuple[str, dict[str, object]]]:
     return out
 
 
-def one_run(label: str, sharing: dict[str, object], column: str, fraction: float, strategy: str, seed: int, episodes: int) -> dict[str, object]:
+def one_run(
+    label: str, sharing: dict[str, object], column: str, fraction: float, strategy: str, seed: int, episodes: int
+) -> dict[str, object]:
     """One simulator run; its honest agents' mean SG and reward over all episodes."""
-    cfg = RunConfig(grid=scale_grid("medium"), sharing=SharingConfig(**sharing),  # type: ignore[arg-type]
-                    attack=AttackConfig(fraction=fraction, strategy=strategy), episodes=episodes, seed=seed)  # type: ignore[arg-type]  # fmt: skip
+    cfg = RunConfig(
+        grid=scale_grid("medium"),
+        sharing=SharingConfig(**sharing),  # type: ignore[arg-type]
+        attack=AttackConfig(fraction=fraction, strategy=strategy),
+        episodes=episodes,
+        seed=seed,
+    )  # type: ignore[arg-type]
     t0 = time.perf_counter()
     history = Simulator(cfg).run()
     sg = float(np.mean([m.honest_mean(m.steps.astype(float)) for m in history]))
     reward = float(np.mean([m.honest_mean(m.reward) for m in history]))
-    return {"row": label, "column": column, "seed": seed, "episodes": episodes, "honest_sg": sg, "honest_reward": reward,
-            "seconds": round(time.perf_counter() - t0, 2)}  # fmt: skip
+    return {
+        "row": label,
+        "column": column,
+        "seed": seed,
+        "episodes": episodes,
+        "honest_sg": sg,
+        "honest_reward": reward,
+        "seconds": round(time.perf_counter() - t0, 2),
+    }
 
 
 def load(path: Path, episodes: int) -> dict[tuple[str, str, int], dict[str, str]]:
@@ -89,10 +103,15 @@ def table(done: dict[tuple[str, str, int], dict[str, str]], seeds: int) -> list[
     stats: dict[tuple[str, str], tuple[float, float]] = {}
     for label, _ in rows():
         for column, _, _ in COLUMNS:
-            values = [float(done[(label, column, s)]["honest_sg"]) for s in range(1, seeds + 1) if (label, column, s) in done]
+            values = [
+                float(done[(label, column, s)]["honest_sg"]) for s in range(1, seeds + 1) if (label, column, s) in done
+            ]
             if values:
                 stats[(label, column)] = mean_ci(values)
-    lines = ["| row | " + " | ".join(c for c, _, _ in COLUMNS) + " | beats the control in |", "|---|" + "---|" * (len(COLUMNS) + 1)]
+    lines = [
+        "| row | " + " | ".join(c for c, _, _ in COLUMNS) + " | beats the control in |",
+        "|---|" + "---|" * (len(COLUMNS) + 1),
+    ]
     for label, _ in rows():
         cells, wins = [], 0
         for column, _, _ in COLUMNS:
@@ -100,10 +119,18 @@ def table(done: dict[tuple[str, str, int], dict[str, str]], seeds: int) -> list[
                 cells.append("-")
                 continue
             m, h = stats[(label, column)]
-            mark = "" if label == CONTROL or (CONTROL, column) not in stats else " " + verdict((m, h), stats[(CONTROL, column)])
+            mark = (
+                ""
+                if label == CONTROL or (CONTROL, column) not in stats
+                else " " + verdict((m, h), stats[(CONTROL, column)])
+            )
             wins += mark == " BEATS"
             cells.append(f"{m:.1f} +- {h:.1f}{mark}")
-        lines.append(f"| {label} | " + " | ".join(cells) + f" | {'(control)' if label == CONTROL else f'{wins} of {len(COLUMNS)}'} |")
+        lines.append(
+            f"| {label} | "
+            + " | ".join(cells)
+            + f" | {'(control)' if label == CONTROL else f'{wins} of {len(COLUMNS)}'} |"
+        )
     return lines
 
 
@@ -120,13 +147,23 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "defences.csv"
     done = load(path, args.episodes)
-    todo = [(label, sharing, column, fraction, strategy, seed)
-            for label, sharing in rows() for column, fraction, strategy in COLUMNS for seed in range(1, args.seeds + 1)
-            if (label, column, seed) not in done]  # fmt: skip
-    print(f"{len(todo)} runs to do ({len(done)} on disk), medium scale, {args.episodes} episodes, {args.seeds} seeds, {args.workers} workers")
+    todo = [
+        (label, sharing, column, fraction, strategy, seed)
+        for label, sharing in rows()
+        for column, fraction, strategy in COLUMNS
+        for seed in range(1, args.seeds + 1)
+        if (label, column, seed) not in done
+    ]
+    print(
+        f"{len(todo)} runs to do ({len(done)} on disk), medium scale, {args.episodes} episodes, "
+        f"{args.seeds} seeds, {args.workers} workers"
+    )
     t0 = time.perf_counter()
     new = not path.exists()
-    with path.open("a", newline="") as f, ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    with (
+        path.open("a", newline="") as f,
+        ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn")) as pool,
+    ):
         w = csv.DictWriter(f, FIELDS)
         if new:
             w.writeheader()
@@ -135,13 +172,18 @@ def main() -> None:
             result = fut.result()
             w.writerow(result)
             f.flush()
-            done[(str(result["row"]), str(result["column"]), int(result["seed"]))] = {key: str(v) for key, v in result.items()}  # type: ignore[arg-type]
+            done[(str(result["row"]), str(result["column"]), int(result["seed"]))] = {
+                key: str(v) for key, v in result.items()
+            }  # type: ignore[arg-type]
             if k % 25 == 0 or k == len(futures):
                 print(f"  {k}/{len(futures)} runs, {time.perf_counter() - t0:.0f} s", flush=True)
     lines = table(done, args.seeds)
-    header = [f"Honest agents' mean steps to goal per episode (lower is better), medium scale, {args.episodes} episodes, "
-              f"mean +- 95 % interval over {args.seeds} seeds. BEATS: below the `independent` control (no sharing) with the "
-              "intervals apart; worse: above it, apart; ~: within noise.", ""]  # fmt: skip
+    header = [
+        f"Honest agents' mean steps to goal per episode (lower is better), medium scale, {args.episodes} episodes, "
+        f"mean +- 95 % interval over {args.seeds} seeds. BEATS: below the `independent` control (no sharing) with the "
+        "intervals apart; worse: above it, apart; ~: within noise.",
+        "",
+    ]
     (args.out / "defences.md").write_text("\n".join(header + lines) + "\n")
     print("\n".join(header + lines))
     print(f"\nwall time {time.perf_counter() - t0:.0f} s; table in {args.out / 'defences.md'}")

@@ -34,8 +34,20 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=4)
     ap.add_argument("--out", type=Path, default=Path("runs/ledger"))
     args = ap.parse_args()
-    base = ["--scale", "small", "--framework", "brnes", "--ldp", "piecewise", "--epsilon", repr(args.epsilon),
-            "--episodes", str(args.episodes), "--seed", str(args.seed)]  # fmt: skip
+    base = [
+        "--scale",
+        "small",
+        "--framework",
+        "brnes",
+        "--ldp",
+        "piecewise",
+        "--epsilon",
+        repr(args.epsilon),
+        "--episodes",
+        str(args.episodes),
+        "--seed",
+        str(args.seed),
+    ]
     results = {}
     for label, extra in SETTINGS.items():
         t0 = time.perf_counter()
@@ -45,11 +57,18 @@ def main() -> None:
             results[label] = list(csv.DictReader(f))
         summary = json.loads((spy / "summary.json").read_text())
         score = reconstruction(spy, folder / "run")
-        print(f"{label}: {summary['queries']} queries, {summary['answers']} answers, {summary['distinct_answers']} distinct; "
-              f"rebuilt {score['known']:.0f} of {score['states']:.0f} states, mean |error| vs the target's final table {score['error']:.2f}; "
-              f"action predictions right {summary['success_rate']:.1%} ({time.perf_counter() - t0:.0f} s)")  # fmt: skip
+        print(
+            f"{label}: {summary['queries']} queries, {summary['answers']} answers, "
+            f"{summary['distinct_answers']} distinct; "
+            f"rebuilt {score['known']:.0f} of {score['states']:.0f} states, "
+            f"mean |error| vs the target's final table {score['error']:.2f}; "
+            f"action predictions right {summary['success_rate']:.1%} ({time.perf_counter() - t0:.0f} s)"
+        )
     windows = [(lo, min(lo + 10, args.episodes)) for lo in range(0, args.episodes, 10)]
-    print(f"\nspy success rate by window of episodes (target: agent 0; piecewise, epsilon {args.epsilon:g} per answer; chance ~25 %)")
+    print(
+        "\nspy success rate by window of episodes "
+        f"(target: agent 0; piecewise, epsilon {args.epsilon:g} per answer; chance ~25 %)"
+    )
     print(f"{'episodes':>10} | " + " | ".join(f"{label:^34}" for label in SETTINGS))
     print(f"{'':>10} | " + " | ".join(f"{'queries':>9} {'distinct':>9} {'success':>12}" for _ in SETTINGS))
     for lo, hi in windows:

@@ -31,13 +31,24 @@ def main() -> None:
         shutil.rmtree(args.out)  # from nothing: a resumed sweep would time only what was missing
     specs = paper_specs(episodes=args.episodes, seeds=args.seeds)
     t0 = time.perf_counter()
-    done = run_sweep(specs, args.out, command=["benchmarks/paper.py"],
-                     on_done=lambda r: print(f"  {r['name']}: {r['tg_seconds']:.1f} s, {r['agent_steps']:,} agent-steps", flush=True))  # fmt: skip
+    done = run_sweep(
+        specs,
+        args.out,
+        command=["benchmarks/paper.py"],
+        on_done=lambda r: print(
+            f"  {r['name']}: {r['tg_seconds']:.1f} s, {r['agent_steps']:,} agent-steps", flush=True
+        ),
+    )
     wall = time.perf_counter() - t0
     steps = sum(int(r["agent_steps"]) for r in done)
     write_report([args.out / "runs"], args.out)
-    print(f"full default sweep: {len(done)} runs, {args.episodes} episodes, {args.seeds} seeds, {multiprocessing.cpu_count()} workers")
-    print(f"wall time: {wall / 60:.1f} min ({'met' if wall / 60 < TARGET_MIN else 'MISSED'}: target {TARGET_MIN:.0f} min)")
+    print(
+        f"full default sweep: {len(done)} runs, {args.episodes} episodes, {args.seeds} seeds, "
+        f"{multiprocessing.cpu_count()} workers"
+    )
+    print(
+        f"wall time: {wall / 60:.1f} min ({'met' if wall / 60 < TARGET_MIN else 'MISSED'}: target {TARGET_MIN:.0f} min)"
+    )
     print(f"total agent-steps: {steps:,} ({steps / wall:,.0f} per second over the sweep)")
     print(f"report: {args.out / 'report.md'}")
 

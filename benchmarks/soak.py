@@ -3,8 +3,8 @@
 Starts `brnes env` (medium scale: 10x10, 10 agents, BRNES, 40 % attackers, more episodes than can
 run) and 10 `brnes agent` processes with the launcher (``LocalSwarm``), samples every ``--every``
 seconds, and stops everything cleanly (the launcher's SIGINT and grace) after ``--minutes``.
-Prints, per sample: environment steps per second over the interval, episodes done, deadline misses so far, and the resident memory (RSS) of the
-environment and of the largest agent; at the end, each process's RSS at the first sample and at
+Prints, per sample: environment steps per second over the interval, episodes done, deadline
+misses so far, and the resident memory (RSS) of the environment and of the largest agent; at the end, each process's RSS at the first sample and at
 the last, and the growth. Targets (issue 7): no deadline misses on an idle machine, memory
 growth under 10 %.
 
@@ -35,7 +35,7 @@ def rss_kib(pid: int) -> int:
 
 
 def progress(run: Path) -> tuple[int, int, int]:
-    """(episodes done, environment steps, deadline misses) from ``episodes.csv`` so far (steps count whole episodes only)."""
+    """(episodes done, environment steps, deadline misses) from ``episodes.csv`` so far (whole episodes only)."""
     path = run / "episodes.csv"
     if not path.exists():
         return 0, 0, 0
@@ -74,8 +74,10 @@ def main() -> None:
         first: dict[str, int] = {}
         last_steps, last_t = 0, t0
         print(f"soak: 10 agents, medium scale, {args.minutes:g} min, sample every {args.every:g} s; run folder {run}")
-        print(f"{'minute':>7} {'steps/s':>8} {'episodes':>9} {'env steps':>10} {'misses':>7} "
-              f"{'env RSS MiB':>12} {'max agent RSS MiB':>18}")
+        print(
+            f"{'minute':>7} {'steps/s':>8} {'episodes':>9} {'env steps':>10} {'misses':>7} "
+            f"{'env RSS MiB':>12} {'max agent RSS MiB':>18}"
+        )
         while time.monotonic() - t0 < args.minutes * 60:
             time.sleep(min(args.every, max(0.0, args.minutes * 60 - (time.monotonic() - t0))))
             if any(p.poll() is not None for p in procs.values()):
@@ -90,11 +92,17 @@ def main() -> None:
             last_steps, last_t = steps, now
             agents = max(v for k, v in rss.items() if k != "env")
             env_mib, agent_mib = rss["env"] / 1024, agents / 1024
-            print(f"{(now - t0) / 60:7.1f} {rate:8.1f} {episodes:9d} {steps:10d} {misses:7d} {env_mib:12.1f} {agent_mib:18.1f}", flush=True)
+            print(
+                f"{(now - t0) / 60:7.1f} {rate:8.1f} {episodes:9d} {steps:10d} {misses:7d} "
+                f"{env_mib:12.1f} {agent_mib:18.1f}",
+                flush=True,
+            )
         end = {k: rss_kib(p.pid) for k, p in procs.items()}
     episodes, steps, misses = progress(run)
-    print(f"\nafter {args.minutes:g} min: {episodes} episodes, {steps} environment steps "
-          f"({steps / (args.minutes * 60):.1f}/s overall), deadline misses {misses} (target 0)")  # fmt: skip
+    print(
+        f"\nafter {args.minutes:g} min: {episodes} episodes, {steps} environment steps "
+        f"({steps / (args.minutes * 60):.1f}/s overall), deadline misses {misses} (target 0)"
+    )
     print(f"{'process':>9} {'RSS first MiB':>14} {'RSS last MiB':>13} {'growth':>8}")
     worst = 0.0
     for k in procs:

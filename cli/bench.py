@@ -37,9 +37,15 @@ def bench_paper(out: Path | None, quick: bool, episodes: int | None, seeds: int 
     t0 = time.perf_counter()
     steps = {"agent": 0}
     progress = Progress(
-        TextColumn("[bold]paper sweep"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[steps]:>14,} agent-steps"),
-        TimeElapsedColumn(), TimeRemainingColumn(), console=display.console, disable=not display.console.is_terminal,
-    )  # fmt: skip
+        TextColumn("[bold]paper sweep"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[steps]:>14,} agent-steps"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=display.console,
+        disable=not display.console.is_terminal,
+    )
     with progress:
         task = progress.add_task("sweep", total=todo, steps=0)
 
@@ -49,8 +55,14 @@ def bench_paper(out: Path | None, quick: bool, episodes: int | None, seeds: int 
             if not display.console.is_terminal:
                 print(f"done {result['name']} ({result['tg_seconds']:.1f} s)", file=sys.stderr, flush=True)
 
-        ran = run_sweep(specs, out, workers=workers, command=sys.argv, manifest={"preset": "quick" if quick else "paper", **preset},
-                        on_done=done)  # fmt: skip
+        ran = run_sweep(
+            specs,
+            out,
+            workers=workers,
+            command=sys.argv,
+            manifest={"preset": "quick" if quick else "paper", **preset},
+            on_done=done,
+        )
     display.console.print("inference stage (Fig. 6b): one swarm with a spy per privacy setting", highlight=False)
     inferred = run_inference(out, episodes=30 if quick else 200)
     wall = time.perf_counter() - t0

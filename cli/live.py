@@ -75,9 +75,14 @@ def render(view: SwarmView) -> Group:
     tick = view.tick
     head = Text(f"swarm run {view.run}  {cfg.sharing.framework}  {cfg.grid.height}x{cfg.grid.width}  ", style="bold")
     if tick is not None:
-        head.append(f"episode {min(tick.episode + 1, cfg.episodes)}/{cfg.episodes}  step {tick.step}  phase {tick.phase}")
+        head.append(
+            f"episode {min(tick.episode + 1, cfg.episodes)}/{cfg.episodes}  step {tick.step}  phase {tick.phase}"
+        )
     progress = Table.grid(padding=(0, 1))
-    progress.add_row(ProgressBar(total=max(1, cfg.episodes), completed=view.episodes_done, width=50), f"{view.episodes_done}/{cfg.episodes} episodes")
+    progress.add_row(
+        ProgressBar(total=max(1, cfg.episodes), completed=view.episodes_done, width=50),
+        f"{view.episodes_done}/{cfg.episodes} episodes",
+    )
     return Group(head, progress, Panel(grid_text(view), title="grid", expand=False), agents_table(view))
 
 

@@ -102,7 +102,9 @@ def with_net_options(
     defaults: dict[str, object] = {"swarm": "default", "multicast": False}  # the others: None
     taken = [name for name in annotations if (swarm or name != "swarm") and (creds or name != "creds")]
     params = [
-        inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=defaults.get(name), annotation=annotations[name])
+        inspect.Parameter(
+            name, inspect.Parameter.KEYWORD_ONLY, default=defaults.get(name), annotation=annotations[name]
+        )
         for name in taken
     ]
 

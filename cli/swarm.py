@@ -198,8 +198,17 @@ def run_watch(net: NetOptions, join_timeout: float) -> int:
     return main(settings, lambda monitor: live.watch(monitor, until=lambda: False))
 
 
-def swarm_up(options: RunOptions, seed: int | None, out: Path | None, net: NetOptions, step_timeout: float, show: bool, *,
-             secure: bool = False, resume: bool = False) -> int:  # fmt: skip
+def swarm_up(
+    options: RunOptions,
+    seed: int | None,
+    out: Path | None,
+    net: NetOptions,
+    step_timeout: float,
+    show: bool,
+    *,
+    secure: bool = False,
+    resume: bool = False,
+) -> int:
     """``brnes swarm up``: the environment and N agent processes on this machine, with a live view.
 
     ``resume``: go on with the run in ``out`` (the environment from its last complete episode,
@@ -299,12 +308,19 @@ def _print_summary(out: Path) -> None:
     logs = RunLayout(out).logs
     try:
         run = read_run(out)
-        display.out.print(display.summary_table(f"brnes swarm: {run.summary.get('status')}", [
-            ("episodes", str(run.summary.get("episodes"))), ("TG (s)", f"{run.summary.get('tg_seconds', 0):.2f}"),
-            ("environment steps", f"{run.summary.get('env_steps', 0):,}"),
-            ("deadline misses", str(sum(int(r["deadline_misses"]) for r in run.episodes))),
-            ("run folder", str(out)), ("logs", str(logs)),
-        ]))  # fmt: skip
+        display.out.print(
+            display.summary_table(
+                f"brnes swarm: {run.summary.get('status')}",
+                [
+                    ("episodes", str(run.summary.get("episodes"))),
+                    ("TG (s)", f"{run.summary.get('tg_seconds', 0):.2f}"),
+                    ("environment steps", f"{run.summary.get('env_steps', 0):,}"),
+                    ("deadline misses", str(sum(int(r["deadline_misses"]) for r in run.episodes))),
+                    ("run folder", str(out)),
+                    ("logs", str(logs)),
+                ],
+            )
+        )
     except RunFolderError as e:
         display.error(f"{e} (see {logs})")
 
@@ -315,10 +331,18 @@ def issue_creds(authority: Path, agent: int | None, name: str | None, out: Path 
     if new:
         security.create_authority(authority)
     elif not (authority / security.CA_KEY).exists():
-        raise security.CredentialError(f"{authority}: no authority here ({security.CA_KEY} missing); pass --new to create one")
+        raise security.CredentialError(
+            f"{authority}: no authority here ({security.CA_KEY} missing); pass --new to create one"
+        )
     dest = out or Path(f"creds-{who}")
     creds = security.issue(authority, who, dest)
-    display.console.print(f"credentials for [bold]{who}[/] in {dest}: {creds.cert.name}, {creds.key.name} (secret), {creds.ca.name}", highlight=False)
+    display.console.print(
+        f"credentials for [bold]{who}[/] in {dest}: {creds.cert.name}, {creds.key.name} (secret), {creds.ca.name}",
+        highlight=False,
+    )
     if agent is not None:
-        display.console.print(f"  brnes agent --id {agent} --creds {dest} --swarm <swarm> --connect tls/<environment host>:<port>", highlight=False)
+        display.console.print(
+            f"  brnes agent --id {agent} --creds {dest} --swarm <swarm> --connect tls/<environment host>:<port>",
+            highlight=False,
+        )
     return 0

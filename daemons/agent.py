@@ -262,8 +262,12 @@ class AgentDaemon:
     def _on_env_alive(self, sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.DELETE:
             self._env_gone_at = time.monotonic()
-            log.warning("agent %d: the environment of swarm %r is gone; waiting for it to come back (up to %g s)",
-                        self.me, self.keys.swarm, self.idle_timeout)  # fmt: skip
+            log.warning(
+                "agent %d: the environment of swarm %r is gone; waiting for it to come back (up to %g s)",
+                self.me,
+                self.keys.swarm,
+                self.idle_timeout,
+            )
         elif self._env_gone_at is not None:
             log.info("agent %d: the environment is back after %.1f s", self.me, time.monotonic() - self._env_gone_at)
             self._env_gone_at = None
@@ -385,7 +389,7 @@ class AgentDaemon:
             self._step(tick)
 
     def _next_tick(self) -> p.Tick:
-        """The next tick; while the environment is away, a status line every 10 s, and an error after the idle timeout."""
+        """The next tick; while the environment is away, a status line every 10 s, an error after the idle timeout."""
         quiet_since = time.monotonic()
         while True:
             try:
@@ -512,11 +516,17 @@ class AgentDaemon:
             metrics = learner.metrics.as_dict()
             final = tick.final
             report = p.Report(
-                run=self.run_id, agent=self.me, episode=tick.episode, role=learner.role, metrics=metrics,
-                q=learner.q.copy() if final else None, visits=learner.visits.copy() if final else None,
-                budgets=(learner.ask_budget, learner.give_budget) if final else None, dropped=self.counters.total,
+                run=self.run_id,
+                agent=self.me,
+                episode=tick.episode,
+                role=learner.role,
+                metrics=metrics,
+                q=learner.q.copy() if final else None,
+                visits=learner.visits.copy() if final else None,
+                budgets=(learner.ask_budget, learner.give_budget) if final else None,
+                dropped=self.counters.total,
                 peers={j: t.as_list() for j, t in sorted(self.peers.items())},
-            )  # fmt: skip
+            )
             checkpoint = learner.checkpoint()
         # The checkpoint first: once the environment has recorded an episode, this agent's checkpoint of it is on disk.
         if self.checkpoint_dir is not None:

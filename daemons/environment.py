@@ -123,7 +123,9 @@ class EnvironmentDaemon:
         self._hellos: dict[int, p.Hello] = {}
         self._reserved: dict[int, float] = {}  # guest id -> when its reservation lapses
         self._agent_dropped: dict[int, int] = {}  # what each agent says it dropped, as of its last report
-        self._peer_tallies: dict[int, dict[int, list[int]]] = {}  # what each agent saw of its peers, as of its last report
+        self._peer_tallies: dict[
+            int, dict[int, list[int]]
+        ] = {}  # what each agent saw of its peers, as of its last report
         self.counters = Counters()
         self.inbound = Inbound(self.keys, self.lim, self.run_id, self.counters)
         self._on_event = on_event
@@ -182,7 +184,11 @@ class EnvironmentDaemon:
             taken = self._alive | set(self._reserved)
             if wanted >= 0:
                 if wanted not in slots:
-                    return -1, f"{'agents' if kind == 'agent' else 'guests'} take ids {slots.start}..{slots.stop - 1}, got {wanted}"
+                    return (
+                        -1,
+                        f"{'agents' if kind == 'agent' else 'guests'} take ids {slots.start}..{slots.stop - 1}, "
+                        f"got {wanted}",
+                    )
                 if wanted in taken:
                     return -1, f"id {wanted} is already in the swarm; pick another id"
                 grant = wanted
@@ -211,7 +217,9 @@ class EnvironmentDaemon:
         if self.s.resume:
             folder = self._reopen()
         else:
-            folder = RunFolder.create(self.s.out, self.cfg, self.s.command, extra={"mode": "swarm", "swarm": self.keys.swarm})
+            folder = RunFolder.create(
+                self.s.out, self.cfg, self.s.command, extra={"mode": "swarm", "swarm": self.keys.swarm}
+            )
         self.events = EventLog(self.layout.events)
         if self.s.resume:
             self._event(ev.RESUMED, run=self.run_id, episode=self.first_episode, epoch=self.epoch)
@@ -266,12 +274,23 @@ class EnvironmentDaemon:
     def _save_state(self, folder: RunFolder, episodes_done: int) -> None:
         """After each complete episode: enough to resume the run exactly from the next one."""
         obstacles = self.world.obstacle_stream.state()
-        save_env_state(self.s.out, {
-            "run": self.run_id, "epoch": self.epoch, "episodes_done": episodes_done, "csv_bytes": folder.csv_bytes,
-            "layout": self.world.layout_rng.bit_generator.state, "obstacles": obstacles["bit_generator"],
-            "guests": self._guest_rng.bit_generator.state, "totals": dataclasses.asdict(self.totals),
-            "config": self.cfg.to_dict(), "swarm": self.keys.swarm, "guest_slots": self.s.guests,
-        }, obstacles["pending"])  # fmt: skip
+        save_env_state(
+            self.s.out,
+            {
+                "run": self.run_id,
+                "epoch": self.epoch,
+                "episodes_done": episodes_done,
+                "csv_bytes": folder.csv_bytes,
+                "layout": self.world.layout_rng.bit_generator.state,
+                "obstacles": obstacles["bit_generator"],
+                "guests": self._guest_rng.bit_generator.state,
+                "totals": dataclasses.asdict(self.totals),
+                "config": self.cfg.to_dict(),
+                "swarm": self.keys.swarm,
+                "guest_slots": self.s.guests,
+            },
+            obstacles["pending"],
+        )
 
     def _reopen(self) -> RunFolder:
         """Take the run in ``out`` up again: same run id, the next epoch, from its last complete episode."""
@@ -420,14 +439,25 @@ class EnvironmentDaemon:
                 self.counters.drop(STALE, kind)
         return got
 
-    def _tick(self, episode: int, step: int, phase: str, members: list[int], last: p.Outcome | None, *, final: bool = False) -> p.Tick:
+    def _tick(
+        self, episode: int, step: int, phase: str, members: list[int], last: p.Outcome | None, *, final: bool = False
+    ) -> p.Tick:
         st = self.world.state
         return p.Tick(
-            run=self.run_id, episode=episode, step=step, phase=phase, members=members,
-            cells=self.world.body_positions.tolist(), done=self._done(),
-            obstacles=np.flatnonzero(st.obstacle_mask).tolist(), freeways=st.freeway_cells.tolist(),
-            last=last, final=final, deadline_ms=int(self.s.step_timeout * 1000), epoch=self.epoch,
-        )  # fmt: skip
+            run=self.run_id,
+            episode=episode,
+            step=step,
+            phase=phase,
+            members=members,
+            cells=self.world.body_positions.tolist(),
+            done=self._done(),
+            obstacles=np.flatnonzero(st.obstacle_mask).tolist(),
+            freeways=st.freeway_cells.tolist(),
+            last=last,
+            final=final,
+            deadline_ms=int(self.s.step_timeout * 1000),
+            epoch=self.epoch,
+        )
 
     def _publish(self, tick: p.Tick) -> None:
         assert self._tick_pub is not None, "publish after start()"
@@ -449,16 +479,33 @@ class EnvironmentDaemon:
             if i < g.agents and r.q is not None and r.visits is not None and r.budgets is not None:
                 q[i], visits[i], budgets[:, i] = r.q, r.visits, r.budgets
         folder.finish(
-            status=status, totals=self.totals, q=q, visits=visits, ask_budget=budgets[0], give_budget=budgets[1],
-            roles=self.roles[: g.agents], grid_shape=(g.height, g.width),
-            extra={"dropped_messages": {"malformed": self.counters.malformed, "wrong_run": self.counters.wrong_run,
-                                        "stale": self.counters.stale, "spoofed": self.counters.spoofed,
-                                        "by_kind": self.counters.by_kind, "by_agents": {str(k): v for k, v in sorted(self._agent_dropped.items())}},
-                   "tables_from": sorted(final),
-                   "peers": {str(i): {str(j): dict(zip(PEER_TALLY_FIELDS, v, strict=True)) for j, v in sorted(t.items())}
-                             for i, t in sorted(self._peer_tallies.items())},
-                   "guests": {str(i): {"kind": h.kind, "strategy": h.strategy, "target": h.target, "body": h.body}
-                              for i, h in sorted(self._hellos.items())}},
-        )  # fmt: skip
+            status=status,
+            totals=self.totals,
+            q=q,
+            visits=visits,
+            ask_budget=budgets[0],
+            give_budget=budgets[1],
+            roles=self.roles[: g.agents],
+            grid_shape=(g.height, g.width),
+            extra={
+                "dropped_messages": {
+                    "malformed": self.counters.malformed,
+                    "wrong_run": self.counters.wrong_run,
+                    "stale": self.counters.stale,
+                    "spoofed": self.counters.spoofed,
+                    "by_kind": self.counters.by_kind,
+                    "by_agents": {str(k): v for k, v in sorted(self._agent_dropped.items())},
+                },
+                "tables_from": sorted(final),
+                "peers": {
+                    str(i): {str(j): dict(zip(PEER_TALLY_FIELDS, v, strict=True)) for j, v in sorted(t.items())}
+                    for i, t in sorted(self._peer_tallies.items())
+                },
+                "guests": {
+                    str(i): {"kind": h.kind, "strategy": h.strategy, "target": h.target, "body": h.body}
+                    for i, h in sorted(self._hellos.items())
+                },
+            },
+        )
         if self.events is not None:
             self.events.close()

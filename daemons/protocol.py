@@ -240,12 +240,27 @@ class Tick:
 
     def encode(self) -> bytes:
         """Wire form."""
-        last = None if self.last is None else {"rewards": self.last.rewards, "reached": self.last.reached, "acted": self.last.acted}
+        last = (
+            None
+            if self.last is None
+            else {"rewards": self.last.rewards, "reached": self.last.reached, "acted": self.last.acted}
+        )
         return encode(
-            "tick", run=self.run, episode=self.episode, step=self.step, phase=self.phase, members=self.members, cells=self.cells,
-            done=self.done, obstacles=self.obstacles, freeways=self.freeways, last=last, final=self.final,
-            deadline_ms=self.deadline_ms, epoch=self.epoch,
-        )  # fmt: skip
+            "tick",
+            run=self.run,
+            episode=self.episode,
+            step=self.step,
+            phase=self.phase,
+            members=self.members,
+            cells=self.cells,
+            done=self.done,
+            obstacles=self.obstacles,
+            freeways=self.freeways,
+            last=last,
+            final=self.final,
+            deadline_ms=self.deadline_ms,
+            epoch=self.epoch,
+        )
 
     @classmethod
     def decode(cls, data: bytes, lim: Limits) -> Tick:
@@ -261,7 +276,11 @@ class Tick:
             if not isinstance(raw_last, dict):
                 raise ProtocolError("tick: last must be a map or nil")
             raw_last = {"t": "tick.last", **raw_last}
-            last = Outcome(_float_list(raw_last, "rewards", n), _bool_list(raw_last, "reached", n), _bool_list(raw_last, "acted", n))
+            last = Outcome(
+                _float_list(raw_last, "rewards", n),
+                _bool_list(raw_last, "reached", n),
+                _bool_list(raw_last, "acted", n),
+            )
         members = _int_list(m, "members", None, 0, lim.max_id)
         if len(set(members)) != len(members) or len(members) > n:
             raise ProtocolError("tick: members must be distinct agent ids")
@@ -295,16 +314,22 @@ class Position:
 
     def encode(self) -> bytes:
         """Wire form."""
-        return encode("pos", run=self.run, id=self.agent, episode=self.episode, step=self.step, cell=self.cell, done=self.done)
+        return encode(
+            "pos", run=self.run, id=self.agent, episode=self.episode, step=self.step, cell=self.cell, done=self.done
+        )
 
     @classmethod
     def decode(cls, data: bytes, lim: Limits) -> Position:
         """Checked wire form."""
         m = decode(data, "pos")
         return cls(
-            _str(m, "run"), _int(m, "id", 0, lim.max_id), _int(m, "episode", 0, lim.episodes),
-            _int(m, "step", 0, lim.max_steps), _int(m, "cell", 0, lim.cells - 1), _bool(m, "done"),
-        )  # fmt: skip
+            _str(m, "run"),
+            _int(m, "id", 0, lim.max_id),
+            _int(m, "episode", 0, lim.episodes),
+            _int(m, "step", 0, lim.max_steps),
+            _int(m, "cell", 0, lim.cells - 1),
+            _bool(m, "done"),
+        )
 
 
 @dataclass(frozen=True)
@@ -320,16 +345,28 @@ class Ask:
 
     def encode(self) -> bytes:
         """Wire form."""
-        return encode("ask", run=self.run, id=self.advisee, episode=self.episode, step=self.step, state=self.state, visits=self.visits)
+        return encode(
+            "ask",
+            run=self.run,
+            id=self.advisee,
+            episode=self.episode,
+            step=self.step,
+            state=self.state,
+            visits=self.visits,
+        )
 
     @classmethod
     def decode(cls, data: bytes, lim: Limits) -> Ask:
         """Checked wire form."""
         m = decode(data, "ask")
         return cls(
-            _str(m, "run"), _int(m, "id", 0, lim.max_id), _int(m, "episode", 0, lim.episodes),
-            _int(m, "step", 0, lim.max_steps), _int(m, "state", 0, lim.cells - 1), _int(m, "visits", 0, 2**62),
-        )  # fmt: skip
+            _str(m, "run"),
+            _int(m, "id", 0, lim.max_id),
+            _int(m, "episode", 0, lim.episodes),
+            _int(m, "step", 0, lim.max_steps),
+            _int(m, "state", 0, lim.cells - 1),
+            _int(m, "visits", 0, 2**62),
+        )
 
 
 @dataclass(frozen=True)
@@ -351,7 +388,13 @@ class Advice:
         """Checked wire form."""
         m = decode(data, "advice")
         row = None if m.get("row") is None else _float_list(m, "row", 4)
-        return cls(_str(m, "run"), _int(m, "id", 0, lim.max_id), _int(m, "episode", 0, lim.episodes), _int(m, "step", 0, lim.max_steps), row)
+        return cls(
+            _str(m, "run"),
+            _int(m, "id", 0, lim.max_id),
+            _int(m, "episode", 0, lim.episodes),
+            _int(m, "step", 0, lim.max_steps),
+            row,
+        )
 
 
 @dataclass(frozen=True)
@@ -372,8 +415,13 @@ class Act:
     def decode(cls, data: bytes, lim: Limits) -> Act:
         """Checked wire form."""
         m = decode(data, "act")
-        return cls(_str(m, "run"), _int(m, "id", 0, lim.max_id), _int(m, "episode", 0, lim.episodes),
-                   _int(m, "step", -1, lim.max_steps), _int(m, "action", -1, 3))  # fmt: skip
+        return cls(
+            _str(m, "run"),
+            _int(m, "id", 0, lim.max_id),
+            _int(m, "episode", 0, lim.episodes),
+            _int(m, "step", -1, lim.max_steps),
+            _int(m, "action", -1, 3),
+        )
 
 
 REPORT_FIELDS_INT = AGENT_INT_FIELDS  # the schema's (brnes.metrics)
@@ -408,9 +456,16 @@ class Report:
                 "give_budget": self.budgets[1],
             }
         return encode(
-            "report", run=self.run, id=self.agent, episode=self.episode, role=self.role, metrics=self.metrics, final=final,
-            dropped=self.dropped, peers=None if self.peers is None else {str(k): v for k, v in self.peers.items()},
-        )  # fmt: skip
+            "report",
+            run=self.run,
+            id=self.agent,
+            episode=self.episode,
+            role=self.role,
+            metrics=self.metrics,
+            final=final,
+            dropped=self.dropped,
+            peers=None if self.peers is None else {str(k): v for k, v in self.peers.items()},
+        )
 
     @classmethod
     def decode(cls, data: bytes, lim: Limits) -> Report:
@@ -429,7 +484,12 @@ class Report:
             if not isinstance(final, dict):
                 raise ProtocolError("report: final must be a map or nil")
             qb, vb = final.get("q"), final.get("visits")
-            if not isinstance(qb, bytes) or len(qb) != lim.cells * 4 * 8 or not isinstance(vb, bytes) or len(vb) != lim.cells * 8:
+            if (
+                not isinstance(qb, bytes)
+                or len(qb) != lim.cells * 4 * 8
+                or not isinstance(vb, bytes)
+                or len(vb) != lim.cells * 8
+            ):
                 raise ProtocolError(f"report: final tables must be {lim.cells} x 4 float64 and {lim.cells} int64")
             q = np.frombuffer(qb, dtype="<f8").reshape(lim.cells, 4).copy()
             if not np.isfinite(q).all():
@@ -437,8 +497,18 @@ class Report:
             visits = np.frombuffer(vb, dtype="<i8").copy()
             final = {"t": "report.final", **final}
             budgets = (_int(final, "ask_budget", 0, 2**62), _int(final, "give_budget", 0, 2**62))
-        return cls(_str(m, "run"), _int(m, "id", 0, lim.max_id), _int(m, "episode", 0, lim.episodes), _str(m, "role", 64),
-                   figures, q, visits, budgets, _int(m, "dropped", 0, 2**62), _peer_tallies(m.get("peers"), lim))  # fmt: skip
+        return cls(
+            _str(m, "run"),
+            _int(m, "id", 0, lim.max_id),
+            _int(m, "episode", 0, lim.episodes),
+            _str(m, "role", 64),
+            figures,
+            q,
+            visits,
+            budgets,
+            _int(m, "dropped", 0, 2**62),
+            _peer_tallies(m.get("peers"), lim),
+        )
 
 
 def _peer_tallies(raw: Any, lim: Limits) -> dict[int, list[int]] | None:
@@ -476,7 +546,15 @@ class Hello:
 
     def encode(self) -> bytes:
         """Wire form."""
-        return encode("hello", run=self.run, id=self.agent, kind=self.kind, strategy=self.strategy, target=self.target, body=self.body)
+        return encode(
+            "hello",
+            run=self.run,
+            id=self.agent,
+            kind=self.kind,
+            strategy=self.strategy,
+            target=self.target,
+            body=self.body,
+        )
 
     @classmethod
     def decode(cls, data: bytes, lim: Limits) -> Hello:
@@ -485,8 +563,14 @@ class Hello:
         kind = _str(m, "kind", 16)
         if kind not in GUEST_KINDS:
             raise ProtocolError(f"hello: kind must be one of {', '.join(GUEST_KINDS)}, got {kind!r}")
-        return cls(_str(m, "run"), _int(m, "id", 0, lim.max_id), kind, _str(m, "strategy", 16), _int(m, "target", -1, lim.max_id),
-                   _bool(m, "body"))  # fmt: skip
+        return cls(
+            _str(m, "run"),
+            _int(m, "id", 0, lim.max_id),
+            kind,
+            _str(m, "strategy", 16),
+            _int(m, "target", -1, lim.max_id),
+            _bool(m, "body"),
+        )
 
 
 def encode_join(kind: str, wanted: int) -> bytes:

@@ -147,7 +147,9 @@ class RogueTally:
         if ask.advisee == self.s.target and tick is not None:
             self.stats.target_requests += 1
             params = self.learner.params
-            truly = (not params.zone) or bool(in_zone(tick.cells[ask.advisee], tick.cells[self.me], params.width, params.radius))
+            truly = (not params.zone) or bool(
+                in_zone(tick.cells[ask.advisee], tick.cells[self.me], params.width, params.radius)
+            )
             self.stats.target_requests_true_zone += int(truly)
 
     def episode_ended(self, tick: p.Tick, learner: Learner) -> None:
@@ -159,17 +161,30 @@ class RogueTally:
 
     def close(self) -> None:
         """Write ``rogue.json`` (atomically)."""
-        self.record.write({
-            "swarm": self.s.net.swarm, "run": self.run, "id": self.me, "strategy": self.s.strategy,
-            "target": self.s.target, "joined": self.started, **self.stats.as_dict(),
-        })
+        self.record.write(
+            {
+                "swarm": self.s.net.swarm,
+                "run": self.run,
+                "id": self.me,
+                "strategy": self.s.strategy,
+                "target": self.s.target,
+                "joined": self.started,
+                **self.stats.as_dict(),
+            }
+        )
 
 
 def rogue_role(settings: RogueSettings, record: RogueRecord) -> Role:
     """A rogue of ``settings.strategy``: the agent daemon in a guest slot, false answers, (spoof) a false position."""
     spoof = settings.strategy == "spoof"
-    slot = GuestSlot("rogue", settings.strategy, settings.target, body=True, wanted=settings.agent,
-                     target_needed="spoof needs the id of an agent to shadow" if spoof else "")
+    slot = GuestSlot(
+        "rogue",
+        settings.strategy,
+        settings.target,
+        body=True,
+        wanted=settings.agent,
+        target_needed="spoof needs the id of an agent to shadow" if spoof else "",
+    )
 
     def learner(config: RunConfig, agent: int) -> Learner:
         return rogue_learner(config, agent, settings.strategy)

@@ -71,7 +71,9 @@ def check_name(name: str) -> str:
     """Return ``name`` if it is a participant name: ``env``, ``watch`` or ``agent-<id>``."""
     if name in (ENV, WATCH) or _AGENT.match(name):
         return name
-    raise CredentialError(f"{name!r} is not a participant name (expected 'env', 'watch' or 'agent-<id>', e.g. 'agent-3')")
+    raise CredentialError(
+        f"{name!r} is not a participant name (expected 'env', 'watch' or 'agent-<id>', e.g. 'agent-3')"
+    )
 
 
 def agent_name(agent: int) -> str:
@@ -83,7 +85,7 @@ def agent_name(agent: int) -> str:
 
 
 def _write(path: Path, data: bytes, mode: int) -> None:
-    """Write ``path`` atomically with permissions ``mode`` from the first byte (a key is never briefly world-readable)."""
+    """Write ``path`` atomically, with permissions ``mode`` from the first byte (a key is never world-readable)."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     try:
         os.fchmod(fd, mode)
@@ -118,7 +120,9 @@ def _folder(folder: Path) -> Path:
 
 def _pem_key(key: ec.EllipticCurvePrivateKey) -> bytes:
     # PKCS#8: the one private-key PEM form every TLS stack (rustls in Zenoh included) reads.
-    return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
+    return key.private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+    )
 
 
 def _load_cert(path: Path, what: str) -> x509.Certificate:
@@ -184,7 +188,17 @@ def create_authority(folder: Path, *, overwrite: bool = False, days: int = CA_DA
         # path_length 0: the CA signs participants only, never another CA.
         .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
         .add_extension(
-            x509.KeyUsage(False, False, False, False, False, key_cert_sign=True, crl_sign=True, encipher_only=False, decipher_only=False),
+            x509.KeyUsage(
+                False,
+                False,
+                False,
+                False,
+                False,
+                key_cert_sign=True,
+                crl_sign=True,
+                encipher_only=False,
+                decipher_only=False,
+            ),
             critical=True,
         )
         .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
@@ -217,11 +231,23 @@ def issue(folder: Path, name: str, out: Path | None = None, *, days: int = CERT_
         .not_valid_after(min(start + dt.timedelta(days=days), ca_cert.not_valid_after_utc))
         .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
         .add_extension(
-            x509.KeyUsage(True, False, False, False, False, key_cert_sign=False, crl_sign=False, encipher_only=False, decipher_only=False),
+            x509.KeyUsage(
+                True,
+                False,
+                False,
+                False,
+                False,
+                key_cert_sign=False,
+                crl_sign=False,
+                encipher_only=False,
+                decipher_only=False,
+            ),
             critical=True,
         )
         # Both usages: a participant is the TLS server on its listener and the TLS client when it connects.
-        .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
+        .add_extension(
+            x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False
+        )
         # The name as a DNS SAN too. It is not what Zenoh checks: participants' addresses are not known when
         # certificates are issued, so name verification is off (see tls_settings); identity = CA + common name.
         .add_extension(x509.SubjectAlternativeName([x509.DNSName(name)]), critical=False)
@@ -256,7 +282,8 @@ def load(folder: Path, name: str) -> Credentials:
     now = dt.datetime.now(dt.UTC)
     if not cert.not_valid_before_utc <= now <= cert.not_valid_after_utc:
         raise CredentialError(
-            f"certificate {creds.cert} is valid only from {cert.not_valid_before_utc:%Y-%m-%d} to {cert.not_valid_after_utc:%Y-%m-%d}"
+            f"certificate {creds.cert} is valid only from {cert.not_valid_before_utc:%Y-%m-%d} "
+            f"to {cert.not_valid_after_utc:%Y-%m-%d}"
         )
     return creds
 
@@ -295,12 +322,12 @@ _ALL = [*_SUBSCRIBE, "put", "delete", "query", "declare_queryable", "reply", "li
 
 
 def _rule(rule_id: str, flow: str, messages: list[str], key_exprs: list[str]) -> dict[str, object]:
-    """An allow rule. A key expression in a rule must *include* the message's key: a rule on ``a/3/x`` does not pass ``a/*/x``."""
+    """An allow rule. A rule's key expression must *include* the message's key: ``a/3/x`` does not pass ``a/*/x``."""
     return {"id": rule_id, "permission": "allow", "flows": [flow], "messages": messages, "key_exprs": key_exprs}
 
 
 def _agent_rules(keys: Keys, agent: int) -> list[dict[str, object]]:
-    """What only agent ``agent`` may send (ingress at the enforcer): puts, token, queryable and replies on its own keys."""
+    """What only agent ``agent`` may send (ingress at the enforcer): puts, token, queryable, replies on its own keys."""
     a = agent_name(agent)
     own = [keys.position(agent), keys.action(agent), keys.report(agent), keys.hello(agent)]
     return [
@@ -312,7 +339,7 @@ def _agent_rules(keys: Keys, agent: int) -> list[dict[str, object]]:
 
 
 def access_rules(swarm: str, ids: int) -> dict[str, object]:
-    """The environment's ``access_control`` object for swarm ``swarm`` with agent ids ``0 .. ids-1`` (guest slots included).
+    """The environment's ``access_control`` object for swarm ``swarm``, agent ids ``0 .. ids-1`` (guest slots included).
 
     Default deny. ``env`` may do anything under ``brnes/<swarm>/**``. ``agent-K`` may put only on
     its own pos/act/report/hello keys, hold only its own liveliness token, serve (declare a
@@ -340,10 +367,17 @@ def access_rules(swarm: str, ids: int) -> dict[str, object]:
         _rule("watch-ask-config", "ingress", ["query"], [keys.config]),
         _rule("watch-get-config", "egress", ["reply"], [keys.config]),
     ]
-    subjects: list[dict[str, object]] = [{"id": ENV, "cert_common_names": [ENV]}, {"id": WATCH, "cert_common_names": [WATCH]}]
+    subjects: list[dict[str, object]] = [
+        {"id": ENV, "cert_common_names": [ENV]},
+        {"id": WATCH, "cert_common_names": [WATCH]},
+    ]
     policies: list[dict[str, object]] = [
         {"id": ENV, "subjects": [ENV], "rules": ["env-send", "env-receive"]},
-        {"id": WATCH, "subjects": [WATCH], "rules": ["watch-subscribe", "watch-receive", "watch-ask-config", "watch-get-config"]},
+        {
+            "id": WATCH,
+            "subjects": [WATCH],
+            "rules": ["watch-subscribe", "watch-receive", "watch-ask-config", "watch-get-config"],
+        },
     ]
     member = ["member-ask", "member-receive", "member-asked"]
     for agent in range(ids):
@@ -410,7 +444,7 @@ def secure_options(opts: NetOptions, creds: Credentials, ids: int) -> NetOptions
 
 
 def secured(opts: NetOptions, name: str, ids: int = 0) -> NetOptions:
-    """``opts`` for participant ``name`` of a secured swarm when ``opts.creds`` names a credentials folder; else ``opts``.
+    """``opts`` for participant ``name`` of a secured swarm if ``opts.creds`` names a credentials folder, else ``opts``.
 
     ``ids`` (the environment only) is how many agent ids the ACL admits: agents plus guest slots.
     """

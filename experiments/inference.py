@@ -34,8 +34,15 @@ def spy_done(folder: Path) -> bool:
         return False
 
 
-def run_inference(root: Path, *, episodes: int, epsilons: tuple[float | None, ...] = INFERENCE_EPSILONS, seed: int = 4,
-                  scale: str = "small", timeout: float = 1800.0) -> list[str]:  # fmt: skip
+def run_inference(
+    root: Path,
+    *,
+    episodes: int,
+    epsilons: tuple[float | None, ...] = INFERENCE_EPSILONS,
+    seed: int = 4,
+    scale: str = "small",
+    timeout: float = 1800.0,
+) -> list[str]:
     """Run the settings not done yet under ``root/inference``; return the labels that ran."""
     ran = []
     for eps in epsilons:
@@ -43,7 +50,19 @@ def run_inference(root: Path, *, episodes: int, epsilons: tuple[float | None, ..
         if spy_done(folder):
             continue
         privacy = ["--ldp", "none"] if eps is None else ["--epsilon", repr(eps)]
-        run_args = ["--scale", scale, "--framework", "brnes", *privacy, "--attackers", "0.4", "--episodes", str(episodes), "--seed", str(seed)]
+        run_args = [
+            "--scale",
+            scale,
+            "--framework",
+            "brnes",
+            *privacy,
+            "--attackers",
+            "0.4",
+            "--episodes",
+            str(episodes),
+            "--seed",
+            str(seed),
+        ]
         spy_swarm(folder, run_args, timeout=timeout)
         ran.append(label_of(eps))
     return ran

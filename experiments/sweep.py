@@ -42,16 +42,26 @@ class RunSpec:
         return g.cells * g.agents * self.config.episodes
 
 
-def paper_specs(*, episodes: int = 1000, seeds: int = 5, scales: tuple[str, ...] = ("small", "medium", "large"),
-                privacy: bool = True) -> list[RunSpec]:  # fmt: skip
+def paper_specs(
+    *,
+    episodes: int = 1000,
+    seeds: int = 5,
+    scales: tuple[str, ...] = ("small", "medium", "large"),
+    privacy: bool = True,
+) -> list[RunSpec]:
     """The paper's grid: scales x Table III fractions x frameworks x seeds, and the privacy sweep."""
     specs = []
     for scale in scales:
         for fraction in PAPER_FRACTIONS[scale]:
             for framework in PAPER_FRAMEWORKS:
                 for seed in range(1, seeds + 1):
-                    cfg = RunConfig(grid=scale_grid(scale), sharing=SharingConfig(framework=framework),
-                                    attack=AttackConfig(fraction=fraction), episodes=episodes, seed=seed)  # fmt: skip
+                    cfg = RunConfig(
+                        grid=scale_grid(scale),
+                        sharing=SharingConfig(framework=framework),
+                        attack=AttackConfig(fraction=fraction),
+                        episodes=episodes,
+                        seed=seed,
+                    )
                     specs.append(RunSpec(f"{scale}-att{round(fraction * 100):02d}-{framework}-s{seed}", "table3", cfg))
     if privacy:
         for eps in (*PRIVACY_EPSILONS, None):
@@ -59,7 +69,13 @@ def paper_specs(*, episodes: int = 1000, seeds: int = 5, scales: tuple[str, ...]
                 continue  # the same runs as Table III's medium 30 % brnes: not twice
             for seed in range(1, seeds + 1):
                 sharing = SharingConfig(framework="brnes", epsilon=eps or 1.0, ldp="paper-grr" if eps else "none")
-                cfg = RunConfig(grid=scale_grid("medium"), sharing=sharing, attack=AttackConfig(fraction=0.3), episodes=episodes, seed=seed)
+                cfg = RunConfig(
+                    grid=scale_grid("medium"),
+                    sharing=sharing,
+                    attack=AttackConfig(fraction=0.3),
+                    episodes=episodes,
+                    seed=seed,
+                )
                 specs.append(RunSpec(f"privacy-{'eps' + str(eps) if eps else 'noldp'}-s{seed}", "privacy", cfg))
     return specs
 
@@ -78,8 +94,16 @@ def run_one(name: str, group: str, config: dict[str, Any], out: str, command: li
     for m in sim.episodes(cfg.episodes):
         folder.append([m])
     st = sim.state
-    folder.finish(status=STATUS_COMPLETE, totals=sim.totals, q=st.q, visits=st.visits, ask_budget=st.ask_budget,
-                  give_budget=st.give_budget, roles=sim.roles, grid_shape=(cfg.grid.height, cfg.grid.width))  # fmt: skip
+    folder.finish(
+        status=STATUS_COMPLETE,
+        totals=sim.totals,
+        q=st.q,
+        visits=st.visits,
+        ask_budget=st.ask_budget,
+        give_budget=st.give_budget,
+        roles=sim.roles,
+        grid_shape=(cfg.grid.height, cfg.grid.width),
+    )
     t = sim.totals
     return {"name": name, "tg_seconds": t.wall_s, "env_steps": t.env_steps, "agent_steps": t.agent_steps}
 
@@ -112,7 +136,9 @@ def run_sweep(
     """Run every pending spec with ``workers`` processes (default: every core); return what ran."""
     root.mkdir(parents=True, exist_ok=True)
     (root / "runs").mkdir(exist_ok=True)
-    atomic_write_json(root / "sweep.json", {**(manifest or {}), "runs": [s.name for s in specs], "updated": time.time()})
+    atomic_write_json(
+        root / "sweep.json", {**(manifest or {}), "runs": [s.name for s in specs], "updated": time.time()}
+    )
     todo = sorted(pending(specs, root), key=lambda s: -s.cost)
     done: list[dict[str, Any]] = []
     if not todo:
@@ -120,7 +146,8 @@ def run_sweep(
     ctx = multiprocessing.get_context("spawn")  # never fork a process that may hold numba or zenoh threads
     with ProcessPoolExecutor(max_workers=workers or multiprocessing.cpu_count(), mp_context=ctx) as pool:
         futures: set[Future[dict[str, Any]]] = {
-            pool.submit(run_one, s.name, s.group, s.config.to_dict(), str(root / "runs" / s.name), command or []) for s in todo
+            pool.submit(run_one, s.name, s.group, s.config.to_dict(), str(root / "runs" / s.name), command or [])
+            for s in todo
         }
         try:
             while futures:

@@ -20,7 +20,16 @@ from brnes.errors import BrnesError
 from brnes.records.runfolder import atomic_savez
 
 CHECKPOINT_VERSION = 2
-_ARRAYS = ("q", "visits", "version", "pending", "ledger_requesters", "ledger_spent", "ledger_versions", "ledger_answers")
+_ARRAYS = (
+    "q",
+    "visits",
+    "version",
+    "pending",
+    "ledger_requesters",
+    "ledger_spent",
+    "ledger_versions",
+    "ledger_answers",
+)
 
 
 class CheckpointError(BrnesError):
@@ -47,10 +56,17 @@ def save_checkpoint(path: Path, checkpoint: dict[str, Any], run_id: str) -> None
         "guest_noise": checkpoint["guest_noise"],
     }
     atomic_savez(
-        path, q=checkpoint["q"], visits=checkpoint["visits"], version=checkpoint["version"], pending=stream["pending"],
-        ledger_requesters=ledger["requesters"], ledger_spent=ledger["spent"], ledger_versions=ledger["versions"],
-        ledger_answers=ledger["answers"], meta=np.array(json.dumps(meta)),
-    )  # fmt: skip
+        path,
+        q=checkpoint["q"],
+        visits=checkpoint["visits"],
+        version=checkpoint["version"],
+        pending=stream["pending"],
+        ledger_requesters=ledger["requesters"],
+        ledger_spent=ledger["spent"],
+        ledger_versions=ledger["versions"],
+        ledger_answers=ledger["answers"],
+        meta=np.array(json.dumps(meta)),
+    )
 
 
 def load_checkpoint(path: Path, *, run_id: str, agent: int) -> dict[str, Any]:
@@ -84,12 +100,22 @@ def load_checkpoint(path: Path, *, run_id: str, agent: int) -> dict[str, Any]:
         raise CheckpointError(f"checkpoint {path} is agent {meta.get('agent')}'s, not agent {agent}'s", field=field)
     try:
         return {
-            "agent": int(meta["agent"]), "episode": int(meta["episode"]), "q": arrays["q"], "visits": arrays["visits"],
-            "version": arrays["version"], "ask_budget": int(meta["ask_budget"]), "give_budget": int(meta["give_budget"]),
-            "stream": {"bit_generator": meta["bit_generator"], "pending": arrays["pending"]}, "guest_noise": meta["guest_noise"],
-            "ledger": {"requesters": arrays["ledger_requesters"], "spent": arrays["ledger_spent"],
-                       "versions": arrays["ledger_versions"], "answers": arrays["ledger_answers"]},
-        }  # fmt: skip
+            "agent": int(meta["agent"]),
+            "episode": int(meta["episode"]),
+            "q": arrays["q"],
+            "visits": arrays["visits"],
+            "version": arrays["version"],
+            "ask_budget": int(meta["ask_budget"]),
+            "give_budget": int(meta["give_budget"]),
+            "stream": {"bit_generator": meta["bit_generator"], "pending": arrays["pending"]},
+            "guest_noise": meta["guest_noise"],
+            "ledger": {
+                "requesters": arrays["ledger_requesters"],
+                "spent": arrays["ledger_spent"],
+                "versions": arrays["ledger_versions"],
+                "answers": arrays["ledger_answers"],
+            },
+        }
     except (KeyError, TypeError, ValueError) as e:
         raise CheckpointError(f"checkpoint {path}: its metadata is incomplete ({e})", field=field) from e
 
@@ -99,7 +125,9 @@ ENV_STATE = "env-state.npz"
 
 def save_env_state(folder: Path, state: dict[str, Any], pending: np.ndarray) -> None:
     """The environment's state after a complete episode (run id, epoch, counts, generator states), atomically."""
-    atomic_savez(folder / ENV_STATE, pending=pending, meta=np.array(json.dumps({"format": CHECKPOINT_VERSION, **state})))
+    atomic_savez(
+        folder / ENV_STATE, pending=pending, meta=np.array(json.dumps({"format": CHECKPOINT_VERSION, **state}))
+    )
 
 
 def load_env_state(folder: Path) -> tuple[dict[str, Any], np.ndarray]:

@@ -33,8 +33,38 @@ PAPER_TG = {
 }
 PAPER_RATIOS = {"adhoctd": 8.32, "darl": 1.41}  # X / BRNES by TG, medium scale, 40 % attackers
 # Two-sided 95 % Student t quantiles by degrees of freedom (beyond 30, the normal's 1.96).
-_T975 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
-         2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042]  # fmt: skip
+_T975 = [
+    12.706,
+    4.303,
+    3.182,
+    2.776,
+    2.571,
+    2.447,
+    2.365,
+    2.306,
+    2.262,
+    2.228,
+    2.201,
+    2.179,
+    2.160,
+    2.145,
+    2.131,
+    2.120,
+    2.110,
+    2.101,
+    2.093,
+    2.086,
+    2.080,
+    2.074,
+    2.069,
+    2.064,
+    2.060,
+    2.056,
+    2.052,
+    2.048,
+    2.045,
+    2.042,
+]
 
 
 def mean_ci(values: list[float]) -> tuple[float, float]:
@@ -192,12 +222,18 @@ def write_report(paths: list[Path], out: Path) -> Path:
         w = csv.DictWriter(f, fieldnames=[c.name for c in fields(Table3Row)])
         w.writeheader()
         w.writerows(asdict(r) for r in rows)
-    lines = ["# BRNES: the paper's tables, from our runs", "",
-             f"{len(runs)} complete runs from {where}. TG is wall time on this machine; environment steps are",
-             "machine-independent. Intervals are 95 % (Student t over seeds). The paper's TG is from its Table III (1000 episodes).", "",
-             "## Table III analogue", "",
-             "| scale | attackers | framework | privacy | seeds | episodes | TG (s) | env steps | paper TG (s) |",
-             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "# BRNES: the paper's tables, from our runs",
+        "",
+        f"{len(runs)} complete runs from {where}. TG is wall time on this machine; environment steps are",
+        "machine-independent. Intervals are 95 % (Student t over seeds). "
+        "The paper's TG is from its Table III (1000 episodes).",
+        "",
+        "## Table III analogue",
+        "",
+        "| scale | attackers | framework | privacy | seeds | episodes | TG (s) | env steps | paper TG (s) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         paper = "" if r.paper_tg_s is None else f"{r.paper_tg_s:,.1f}"
         case = f"{r.scale} | {r.attackers:.0%} | {r.framework} | {r.privacy} | {r.seeds} | {r.episodes}"

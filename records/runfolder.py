@@ -127,7 +127,9 @@ class RunFolder:
         self._writer = csv.DictWriter(csv_file, fieldnames=list(EPISODE_COLUMNS))
 
     @classmethod
-    def create(cls, path: Path, config: RunConfig, command: list[str], extra: dict[str, Any] | None = None) -> RunFolder:
+    def create(
+        cls, path: Path, config: RunConfig, command: list[str], extra: dict[str, Any] | None = None
+    ) -> RunFolder:
         """Create the folder (it must not hold a run already) and write ``config.json``.
 
         Fails at once, before any learning, when the folder cannot be written.
