@@ -5,8 +5,8 @@ run) and 10 `brnes agent` processes with the launcher (``LocalSwarm``), samples 
 seconds, and stops everything cleanly (the launcher's SIGINT and grace) after ``--minutes``.
 Prints, per sample: environment steps per second over the interval, episodes done, deadline
 misses so far, and the resident memory (RSS) of the environment and of the largest agent; at
-the end, each process's RSS at the first sample and at the last, and the growth. Targets (issue 7): no deadline misses on an idle machine, memory
-growth under 10 %.
+the end, each process's RSS at the first sample and at the last, and the growth. Targets
+(issue 7): no deadline misses on an idle machine, memory growth under 10 %.
 
     python benchmarks/soak.py [--minutes 30] [--every 60] [--out runs/soak]
 """
