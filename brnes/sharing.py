@@ -230,44 +230,6 @@ def in_zone(a: int, b: int, width: int, radius: int) -> bool:
 
 
 @kernel
-def advise(
-    q_row: np.ndarray,
-    advisor_visits: int,
-    advisee_visits: int,
-    budget: float,
-    strategy: int,
-    slot: np.ndarray,
-    p: SharingParams,
-    out: np.ndarray,
-) -> bool:
-    """An advisor's answer to one request (Algorithm 3, with the Byzantine strategies), outside any ledger.
-
-    Returns whether it answers; if so ``out`` holds the answer: the row, LDP-perturbed
-    with ``slot[:n]``, then falsified by a Byzantine ``strategy``
-    (:func:`brnes.byzantine.falsify_answer`). A liar or spoofer answers every request;
-    everyone else only when the EGC is positive. It is :func:`answer_request` with a
-    ledger entry of its own that has released nothing.
-    """
-    unused = np.zeros(1)
-    memo_version = np.full(1, -1, dtype=np.int64)
-    status = answer_request(
-        q_row,
-        0,
-        advisor_visits,
-        advisee_visits,
-        budget,
-        strategy,
-        slot,
-        p,
-        unused,
-        memo_version,
-        np.zeros(q_row.size),
-        out,
-    )
-    return status == ANSWERED
-
-
-@kernel
 def _noised(q_row: np.ndarray, slot: np.ndarray, ldp: LdpParams, out: np.ndarray) -> None:
     for k in range(q_row.size):
         out[k] = perturb_value(ldp.kind, q_row[k], slot[k], ldp.value_eps, ldp.keep, ldp.low, ldp.high)

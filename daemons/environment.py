@@ -343,7 +343,7 @@ class EnvironmentDaemon:
         playing = set(members)
         # Absent agents have no body this episode; guest slots in play get one.
         world.reset(guests=[i - n for i in members if i >= n], absent=[i for i in range(n) if i not in playing])
-        self._event("episode", episode=episode, members=members)
+        self._event(ev.EPISODE, episode=episode, members=members)
 
         # Start: every member answers "ready" once it can reach every other member.
         self._publish(self._tick(episode, 0, p.PHASE_START, members, None))
@@ -368,7 +368,7 @@ class EnvironmentDaemon:
                 actions[agent] = action
             for agent in acting - set(acts):
                 m.deadline_misses[agent] += 1
-                self._event("missed", episode=episode, step=step, agent=agent)
+                self._event(ev.MISSED, episode=episode, step=step, agent=agent)
             _, step_rewards, step_reached = world.step(actions)  # every body: agents and guests (brnes.grid)
             rewards, reached = step_rewards.copy(), step_reached.copy()
             acted = [bool(actions[i] >= 0) and i in acting for i in range(bodies)]
@@ -388,7 +388,7 @@ class EnvironmentDaemon:
             r = reports.get(i)
             if r is None:
                 if i in playing:
-                    self._event("no-report", episode=episode, agent=i)
+                    self._event(ev.NO_REPORT, episode=episode, agent=i)
                 m.steps[i], m.reward[i] = steps[i], reward[i]
                 continue
             for f in AGENT_FIELDS:  # what the agent measured, as it reported it

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from brnes.records.layout import RunLayout
 from brnes.records.runstats import CANONICAL, FRAMEWORK_ORDER, RunFigures, Table3Row
 
 if TYPE_CHECKING:  # matplotlib is optional (the ``figures`` extra) and loaded by the first figure drawn
@@ -167,7 +168,7 @@ def fig6b_inference(spy_dirs: list[Path], out: Path) -> Path | None:
     """Fig. 6b: the spy's success rate over episodes, one line per privacy setting of the swarm it attacked."""
     series: dict[str, list[list[float]]] = defaultdict(list)
     for d in spy_dirs:
-        meta = json.loads((d / "config.json").read_text())
+        meta = json.loads(RunLayout(d).config.read_text())
         s = meta["swarm_config"]["sharing"]
         label = (
             "non-LDP"
@@ -195,7 +196,7 @@ def fig6b_inference(spy_dirs: list[Path], out: Path) -> Path | None:
 
 def fig3_heatmap(run_dir: Path, out: Path) -> Path | None:
     """Fig. 3: each agent's visit counts over the run, darker where it went more often."""
-    path = run_dir / "heatmaps.npz"
+    path = RunLayout(run_dir).heatmaps
     if not path.exists():
         return None
     with np.load(path) as z:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from brnes.config import SCALE_GRIDS
 from brnes.records.figures import all_figures
+from brnes.records.layout import RunLayout
 from brnes.records.runfolder import RunFolderError, read_run
 from brnes.records.runstats import FRAMEWORK_ORDER, RunFigures, Table3Row, is_canonical
 
@@ -88,7 +89,11 @@ def collect(paths: list[Path], *, empty: list[Path] | None = None) -> list[RunFi
     for root in paths:
         if (root / "sweep.json").exists():
             root = root / "runs"  # a sweep folder: its tables come from its runs (the inference swarms are for Fig. 6b)
-        candidates = [root] if (root / "config.json").exists() else sorted(p.parent for p in root.rglob("config.json"))
+        candidates = (
+            [root]
+            if RunLayout(root).config.exists()
+            else sorted(p.parent for p in root.rglob(RunLayout(root).config.name))
+        )
         for path in candidates:
             try:
                 run = read_run(path)
@@ -121,7 +126,7 @@ def collect_spies(paths: list[Path]) -> list[Path]:
 def _is_spy_record(folder: Path) -> bool:
     """Whether ``folder`` holds a spy's record: a ``config.json`` naming the swarm it attacked (what Fig. 6b reads)."""
     try:
-        meta = json.loads((folder / "config.json").read_text())
+        meta = json.loads(RunLayout(folder).config.read_text())
     except (OSError, json.JSONDecodeError):
         return False
     return isinstance(meta, dict) and isinstance(meta.get("swarm_config"), dict)

@@ -34,6 +34,7 @@ import numpy as np
 from brnes.config import RunConfig
 from brnes.errors import BrnesError
 from brnes.metrics import EPISODE_COLUMNS, EpisodeMetrics, RunTotals
+from brnes.records.layout import RunLayout
 
 STATUS_RUNNING = "running"
 STATUS_COMPLETE = "complete"
@@ -135,7 +136,7 @@ class RunFolder:
         Fails at once, before any learning, when the folder cannot be written.
         """
         path = Path(path)
-        if (path / "config.json").exists():
+        if RunLayout(path).config.exists():
             raise RunFolderError(f"{path} already holds a run; choose another folder", field="out")
         check_writable(path, "out", need=expected_bytes(config))
         meta: dict[str, Any] = {
@@ -147,9 +148,9 @@ class RunFolder:
         }
         if extra:
             meta.update(extra)
-        atomic_write_json(path / "config.json", meta)
-        atomic_write_json(path / "summary.json", {"status": STATUS_RUNNING, "started": meta["started"]})
-        f = (path / "episodes.csv").open("w", newline="")
+        atomic_write_json(RunLayout(path).config, meta)
+        atomic_write_json(RunLayout(path).summary, {"status": STATUS_RUNNING, "started": meta["started"]})
+        f = RunLayout(path).episodes.open("w", newline="")
         folder = cls(path, f)
         folder._writer.writeheader()
         f.flush()
@@ -163,7 +164,7 @@ class RunFolder:
         a resumed run has no gap and no duplicate.
         """
         path = Path(path)
-        csv_path = path / "episodes.csv"
+        csv_path = RunLayout(path).episodes
         try:
             size = csv_path.stat().st_size
             if size < csv_bytes:
@@ -175,7 +176,7 @@ class RunFolder:
         except OSError as e:
             raise RunFolderError(f"cannot reopen {csv_path}: {e.strerror or e}", field="resume") from e
         meta = {"status": STATUS_RUNNING, "resumed": _now()}
-        atomic_write_json(path / "summary.json", meta)
+        atomic_write_json(RunLayout(path).summary, meta)
         return cls(path, f)
 
     @property
@@ -206,14 +207,14 @@ class RunFolder:
         self._csv_file.close()
         h, w = grid_shape
         atomic_savez(
-            self.path / "qtables.npz",
+            RunLayout(self.path).qtables,
             q=q,
             visits=visits,
             ask_budget=ask_budget,
             give_budget=give_budget,
             roles=np.array(roles),
         )
-        atomic_savez(self.path / "heatmaps.npz", visits=visits.reshape(visits.shape[0], h, w), roles=np.array(roles))
+        atomic_savez(RunLayout(self.path).heatmaps, visits=visits.reshape(visits.shape[0], h, w), roles=np.array(roles))
         summary: dict[str, Any] = {
             "status": status,
             "finished": _now(),
@@ -225,7 +226,7 @@ class RunFolder:
         }
         if extra:
             summary.update(extra)
-        atomic_write_json(self.path / "summary.json", summary)
+        atomic_write_json(RunLayout(self.path).summary, summary)
 
 
 @dataclass
@@ -249,7 +250,7 @@ class RunRecord:
 
     def qtables(self) -> dict[str, np.ndarray]:
         """Contents of ``qtables.npz``."""
-        with np.load(self.path / "qtables.npz") as z:
+        with np.load(RunLayout(self.path).qtables) as z:
             return {k: z[k] for k in z.files}
 
 
@@ -257,9 +258,9 @@ def read_run(path: Path) -> RunRecord:
     """Read a run folder; clear errors for anything missing or malformed."""
     path = Path(path)
     try:
-        meta = json.loads((path / "config.json").read_text())
-        summary = json.loads((path / "summary.json").read_text())
-        with (path / "episodes.csv").open(newline="") as f:
+        meta = json.loads(RunLayout(path).config.read_text())
+        summary = json.loads(RunLayout(path).summary.read_text())
+        with RunLayout(path).episodes.open(newline="") as f:
             rows = list(csv.DictReader(f))
     except FileNotFoundError as e:
         raise RunFolderError(f"{path}: not a run folder ({Path(e.filename).name} missing)") from e
