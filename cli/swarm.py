@@ -1,4 +1,4 @@
-"""Swarm commands: ``brnes env``, ``brnes agent``, ``brnes router``, ``brnes watch``, ``brnes swarm up``."""
+"""Swarm commands: ``brnes env``, ``agent``, ``rogue``, ``spy``, ``router``, ``watch``, ``creds`` and ``swarm up``."""
 
 from __future__ import annotations
 

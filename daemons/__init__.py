@@ -1,1 +1,1 @@
-"""Zenoh daemons: the environment and agent processes of a swarm (issue: the swarm)."""
+"""Zenoh daemons: the processes of a swarm (environment, agent, rogue, spy, monitor) and what they share."""
