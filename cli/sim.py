@@ -45,17 +45,7 @@ def run_sim(options: RunOptions, seed: int | None, out: Path | None) -> int:
     except KeyboardInterrupt:
         status = STATUS_INTERRUPTED
     finally:
-        st = sim.state
-        folder.finish(
-            status=status,
-            totals=sim.totals,
-            q=st.q,
-            visits=st.visits,
-            ask_budget=st.ask_budget,
-            give_budget=st.give_budget,
-            roles=sim.roles,
-            grid_shape=(g.height, g.width),
-        )
+        folder.finish_simulation(status, sim)
     display.out.print(display.summary_table(f"brnes sim: {status}", summary_rows(sim, history, folder.path)))
     if status == STATUS_INTERRUPTED:
         display.error(f"interrupted after {len(history)} episodes; what ran is saved in {folder.path}")

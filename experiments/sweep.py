@@ -93,17 +93,7 @@ def run_one(name: str, group: str, config: dict[str, Any], out: str, command: li
     sim = Simulator(cfg)
     for m in sim.episodes(cfg.episodes):
         folder.append([m])
-    st = sim.state
-    folder.finish(
-        status=STATUS_COMPLETE,
-        totals=sim.totals,
-        q=st.q,
-        visits=st.visits,
-        ask_budget=st.ask_budget,
-        give_budget=st.give_budget,
-        roles=sim.roles,
-        grid_shape=(cfg.grid.height, cfg.grid.width),
-    )
+    folder.finish_simulation(STATUS_COMPLETE, sim)
     t = sim.totals
     return {"name": name, "tg_seconds": t.wall_s, "env_steps": t.env_steps, "agent_steps": t.agent_steps}
 

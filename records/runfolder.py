@@ -27,7 +27,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 import numpy as np
 
@@ -35,6 +35,9 @@ from brnes.config import RunConfig
 from brnes.errors import BrnesError
 from brnes.metrics import EPISODE_COLUMNS, EpisodeMetrics, RunTotals
 from brnes.records.layout import RunLayout
+
+if TYPE_CHECKING:
+    from brnes.simulator import Simulator
 
 STATUS_RUNNING = "running"
 STATUS_COMPLETE = "complete"
@@ -189,6 +192,20 @@ class RunFolder:
         for m in metrics:
             self._writer.writerows(m.rows())
         self._csv_file.flush()
+
+    def finish_simulation(self, status: str, sim: Simulator) -> None:
+        """:meth:`finish` with what an in-process simulator learned and measured."""
+        st, g = sim.state, sim.config.grid
+        self.finish(
+            status=status,
+            totals=sim.totals,
+            q=st.q,
+            visits=st.visits,
+            ask_budget=st.ask_budget,
+            give_budget=st.give_budget,
+            roles=sim.roles,
+            grid_shape=(g.height, g.width),
+        )
 
     def finish(
         self,
