@@ -12,6 +12,7 @@ COPY brnes ./brnes
 COPY cli ./cli
 COPY daemons ./daemons
 COPY records ./records
+COPY experiments ./experiments
 RUN pip install . \
     # compile the kernels once at build time, so containers start learning at once
     && brnes sim --episodes 2 --seed 0 --out /tmp/warm-up >/dev/null \

@@ -15,7 +15,9 @@ import numpy as np
 from brnes.config import AttackConfig, RunConfig, SharingConfig, scale_grid
 
 
-def run_config(scale: str = "small", framework: str = "brnes", attackers: float = 0.0, strategy: str = "paper", **kw: object) -> RunConfig:
+def run_config(
+    scale: str = "small", framework: str = "brnes", attackers: float = 0.0, strategy: str = "paper", **kw: object
+) -> RunConfig:
     episodes = int(kw.pop("episodes", 50))  # type: ignore[call-overload]
     seed = int(kw.pop("seed", 1))  # type: ignore[call-overload]
     return RunConfig(

@@ -40,7 +40,9 @@ def rogue_effect(tmp: Path, framework: str, seed: int, episodes: int) -> tuple[f
     The rogue joins before the agents, so it plays every episode and the run does not depend on
     when it happened to join (its answers come from its own seeded streams).
     """
-    sw = Swarm(tmp, [*SMALL, "--framework", framework, "--episodes", str(episodes), "--seed", str(seed)], step_timeout=5)
+    sw = Swarm(
+        tmp, [*SMALL, "--framework", framework, "--episodes", str(episodes), "--seed", str(seed)], step_timeout=5
+    )
     try:
         guest(sw, "rogue", "rogue", "--strategy", "liar", "--out", str(tmp / "rogue"))
         sw.wait_log("env", "joined: rogue-liar", timeout=60)
@@ -79,7 +81,9 @@ def test_a_liar_rogue_process_hurts_the_honest_agents_of_a_swarm(tmp_path, capsy
 
 
 def spy_success(tmp: Path, framework: str, epsilon: str) -> dict[str, float]:
-    sw = Swarm(tmp, [*SMALL, "--framework", framework, "--epsilon", epsilon, "--episodes", "40", "--seed", "4"], step_timeout=5)
+    sw = Swarm(
+        tmp, [*SMALL, "--framework", framework, "--epsilon", epsilon, "--episodes", "40", "--seed", "4"], step_timeout=5
+    )
     try:
         spy = guest(sw, "spy", "spy", "--target", "0", "--out", str(tmp / "spy"))
         sw.wait_log("env", "joined: spy", timeout=60)
@@ -99,8 +103,10 @@ def test_the_spy_reads_an_advisor_without_ldp_better_than_one_with_epsilon_0_1(t
     off = spy_success(tmp_path / "off", "adhoctd", "1.0")  # AdhocTD shares without LDP
     ldp = spy_success(tmp_path / "ldp", "darl", "0.1")  # DA-RL: the same sharing, with the paper's GRR at epsilon 0.1
     with capsys.disabled():
-        print(f"\nspy success: LDP off {off['success_rate']:.1%} ({off['predictions']} predictions, {off['answers']} answers); "
-              f"epsilon 0.1 {ldp['success_rate']:.1%} ({ldp['predictions']} predictions, {ldp['answers']} answers)")  # fmt: skip
+        print(
+            f"\nspy success: LDP off {off['success_rate']:.1%} ({off['predictions']} predictions, {off['answers']} answers); "
+            f"epsilon 0.1 {ldp['success_rate']:.1%} ({ldp['predictions']} predictions, {ldp['answers']} answers)"
+        )
     assert off["predictions"] >= 100 and ldp["predictions"] >= 100
     assert off["success_rate"] > ldp["success_rate"] + 0.05, (off, ldp)
 
@@ -112,7 +118,9 @@ def _spoof_run(tmp_path, run_args: tuple[str, ...]) -> tuple[dict, dict, dict, d
     sw = Swarm(tmp_path, [*grid, *run_args, "--episodes", "4", "--seed", "2"], step_timeout=5)
     try:
         guest(sw, "spoof", "rogue", "--strategy", "spoof", "--target", "2", "--out", str(tmp_path / "spoof"))
-        guest(sw, "liar", "rogue", "--strategy", "liar", "--target", "2", "--out", str(tmp_path / "liar"))  # truthful control
+        guest(
+            sw, "liar", "rogue", "--strategy", "liar", "--target", "2", "--out", str(tmp_path / "liar")
+        )  # truthful control
         sw.wait_log("env", "joined: rogue-spoof", timeout=60)
         sw.wait_log("env", "joined: rogue-liar", timeout=60)
         for k in range(6):
@@ -134,17 +142,21 @@ def _rate(tally: dict, key: str) -> float:
 def test_spoofing_works_when_agents_trust_published_positions(tmp_path, capsys):
     spoof, liar, seen_spoof, seen_liar = _spoof_run(tmp_path, ("--trust-positions",))
     with capsys.disabled():
-        print(f"\ntrusting published positions: the target counted the spoofer in its zone at {_rate(seen_spoof, 'seen_in_zone'):.1%} "
-              f"of {seen_spoof['asking_steps']} asking steps (its true cell allowed {_rate(seen_spoof, 'truly_in_zone'):.1%}; "
-              f"chance {spoof['uniform_chance']:.1%}); the truthful liar {_rate(seen_liar, 'seen_in_zone'):.1%}. "
-              f"Requests from the target: spoof {spoof['target_requests']}, liar {liar['target_requests']}.")  # fmt: skip
+        print(
+            f"\ntrusting published positions: the target counted the spoofer in its zone at {_rate(seen_spoof, 'seen_in_zone'):.1%} "
+            f"of {seen_spoof['asking_steps']} asking steps (its true cell allowed {_rate(seen_spoof, 'truly_in_zone'):.1%}; "
+            f"chance {spoof['uniform_chance']:.1%}); the truthful liar {_rate(seen_liar, 'seen_in_zone'):.1%}. "
+            f"Requests from the target: spoof {spoof['target_requests']}, liar {liar['target_requests']}."
+        )
     assert spoof["target_steps"] >= 200 and seen_spoof["asking_steps"] >= 20
     assert spoof["zone_entry_rate"] > 0.95  # wherever it really is, it publishes the target's own cell ...
     assert _rate(seen_spoof, "seen_in_zone") > 0.95  # ... and the target believes it
     # ... including steps at which it was truly elsewhere (how often depends on where its body wandered).
     assert seen_spoof["seen_in_zone"] > seen_spoof["truly_in_zone"] and seen_spoof["lies"] > 100
     assert spoof["uniform_chance"] < 0.4 and spoof["zone_entry_rate"] > 2 * spoof["uniform_chance"]  # far above chance
-    assert seen_liar["seen_in_zone"] == seen_liar["truly_in_zone"] and seen_liar["lies"] == 0  # the truth gets just where it is
+    assert (
+        seen_liar["seen_in_zone"] == seen_liar["truly_in_zone"] and seen_liar["lies"] == 0
+    )  # the truth gets just where it is
     assert spoof["target_requests"] >= spoof["target_requests_true_zone"]
 
 
@@ -152,17 +164,23 @@ def test_spoofing_works_when_agents_trust_published_positions(tmp_path, capsys):
 def test_checking_claims_against_the_tick_leaves_a_spoofer_only_its_true_position(tmp_path, capsys):
     spoof, liar, seen_spoof, seen_liar = _spoof_run(tmp_path, ())
     with capsys.disabled():
-        print(f"\nchecking positions against the tick: the target counted the spoofer in its zone at {_rate(seen_spoof, 'seen_in_zone'):.1%} "
-              f"of {seen_spoof['asking_steps']} asking steps (its true cell allowed {_rate(seen_spoof, 'truly_in_zone'):.1%}); "
-              f"{seen_spoof['lies']} false positions caught; the truthful liar {_rate(seen_liar, 'seen_in_zone'):.1%} "
-              f"(true {_rate(seen_liar, 'truly_in_zone'):.1%}). Requests from the target: spoof {spoof['target_requests']} "
-              f"({spoof['target_requests_true_zone']} while truly in the zone), liar {liar['target_requests']}.")  # fmt: skip
+        print(
+            f"\nchecking positions against the tick: the target counted the spoofer in its zone at {_rate(seen_spoof, 'seen_in_zone'):.1%} "
+            f"of {seen_spoof['asking_steps']} asking steps (its true cell allowed {_rate(seen_spoof, 'truly_in_zone'):.1%}); "
+            f"{seen_spoof['lies']} false positions caught; the truthful liar {_rate(seen_liar, 'seen_in_zone'):.1%} "
+            f"(true {_rate(seen_liar, 'truly_in_zone'):.1%}). Requests from the target: spoof {spoof['target_requests']} "
+            f"({spoof['target_requests_true_zone']} while truly in the zone), liar {liar['target_requests']}."
+        )
     assert seen_spoof["asking_steps"] >= 20
     assert seen_spoof["lies"] > 100  # it kept lying, and was caught every time
     assert seen_spoof["seen_in_zone"] <= seen_spoof["truly_in_zone"]  # never seen where it is not
     assert _rate(seen_spoof, "seen_in_zone") < 0.5
-    assert spoof["target_requests"] == spoof["target_requests_true_zone"]  # every request it got, it got where it truly stood
-    assert seen_liar["seen_in_zone"] == seen_liar["truly_in_zone"] > 0 and seen_liar["lies"] == 0  # honest claims lose nothing
+    assert (
+        spoof["target_requests"] == spoof["target_requests_true_zone"]
+    )  # every request it got, it got where it truly stood
+    assert (
+        seen_liar["seen_in_zone"] == seen_liar["truly_in_zone"] > 0 and seen_liar["lies"] == 0
+    )  # honest claims lose nothing
 
 
 @pytest.mark.slow
@@ -205,23 +223,43 @@ def test_hostile_traffic_does_not_break_honest_peers(tmp_path, capsys):
     from brnes.daemons.zconf import NetOptions, open_session
 
     cfg = run_config("small", "brnes", 0.4, episodes=12, seed=4)
-    sw = Swarm(tmp_path, [*SMALL, "--framework", "brnes", "--attackers", "0.4", "--episodes", "12", "--seed", "4"], step_timeout=10)
+    sw = Swarm(
+        tmp_path,
+        [*SMALL, "--framework", "brnes", "--attackers", "0.4", "--episodes", "12", "--seed", "4"],
+        step_timeout=10,
+    )
     p = f"brnes/{sw.name}"
-    pub_keys = [f"{p}/env/tick", *[f"{p}/agent/{k}/{kind}" for k in range(6) for kind in ("pos", "act", "report", "hello")]]
+    pub_keys = [
+        f"{p}/env/tick",
+        *[f"{p}/agent/{k}/{kind}" for k in range(6) for kind in ("pos", "act", "report", "hello")],
+    ]
     query_keys = [f"{p}/env/config", f"{p}/env/join", *[f"{p}/agent/{k}/advice" for k in range(6)]]
     kinds = ("tick", "pos", "act", "report", "ask", "hello", "join", "config")
     junk = [
-        b"", b"\x00\xffnot msgpack", b"\x93\x01\x02", b"\xc1" * 40, msgpack.packb([1, 2, 3]), msgpack.packb("tick"),  # malformed
+        b"",
+        b"\x00\xffnot msgpack",
+        b"\x93\x01\x02",
+        b"\xc1" * 40,
+        msgpack.packb([1, 2, 3]),
+        msgpack.packb("tick"),  # malformed
         b"\x01" * (200 * 1024),  # oversized
-        *[msgpack.packb({"v": 1, "t": t, "run": 5, "id": "x", "episode": -3, "step": 2.5, "cell": 10**9, "row": ["a"] * 4})
-          for t in kinds],  # wrong types and ranges
+        *[
+            msgpack.packb(
+                {"v": 1, "t": t, "run": 5, "id": "x", "episode": -3, "step": 2.5, "cell": 10**9, "row": ["a"] * 4}
+            )
+            for t in kinds
+        ],  # wrong types and ranges
         *[msgpack.packb({"v": 99, "t": t}) for t in kinds],  # wrong version
-    ]  # fmt: skip
+    ]
     captured: list[tuple[str, bytes]] = []  # real traffic of this run, replayed later
     sent = {"published": 0, "queries": 0, "replayed": 0}
     try:
         with open_session(NetOptions(swarm=sw.name, connect=(sw.endpoint,), listen=("tcp/127.0.0.1:0",))) as s:
-            keep = [s.declare_subscriber(f"{p}/**", lambda sample: captured.append((str(sample.key_expr), sample.payload.to_bytes())))]
+            keep = [
+                s.declare_subscriber(
+                    f"{p}/**", lambda sample: captured.append((str(sample.key_expr), sample.payload.to_bytes()))
+                )
+            ]
             for k in range(5):
                 sw.agent(k)
             sw.wait_episodes(1, timeout=120)
@@ -248,8 +286,10 @@ def test_hostile_traffic_does_not_break_honest_peers(tmp_path, capsys):
     run = read_run(sw.out)
     dropped = run.summary["dropped_messages"]
     with capsys.disabled():
-        print(f"\nhostile messages sent: {sent} ({sum(sent.values())}); environment dropped "
-              f"{ {k: v for k, v in dropped.items() if k != 'by_kind'} }")  # fmt: skip
+        print(
+            f"\nhostile messages sent: {sent} ({sum(sent.values())}); environment dropped "
+            f"{ {k: v for k, v in dropped.items() if k != 'by_kind'} }"
+        )
     assert sum(sent.values()) >= 10_000 and sent["replayed"] > 0
     assert run.complete and alive == [0] * 5  # every honest daemon finished its run normally
     assert episode_rows(sw.out) == simulated(cfg).rows  # the metrics are intact: exactly the simulator's
@@ -271,8 +311,25 @@ def test_the_privacy_ledger_stops_a_spy_averaging_noise_away(tmp_path, capsys):
     identical, and past the cap there is nothing more to learn. Scored against the target's real final table."""
     from brnes.experiments.inference import reconstruction, spy_swarm
 
-    base = ["--scale", "small", "--framework", "brnes", "--ldp", "piecewise", "--epsilon", "4", "--episodes", "20", "--seed", "4"]
-    settings = {"none": [], "memo": ["--ledger"], "cap": ["--privacy-cap", "20"]}  # cap 20 = 5 fresh answers at epsilon 4
+    base = [
+        "--scale",
+        "small",
+        "--framework",
+        "brnes",
+        "--ldp",
+        "piecewise",
+        "--epsilon",
+        "4",
+        "--episodes",
+        "20",
+        "--seed",
+        "4",
+    ]
+    settings = {
+        "none": [],
+        "memo": ["--ledger"],
+        "cap": ["--privacy-cap", "20"],
+    }  # cap 20 = 5 fresh answers at epsilon 4
     spy, score = {}, {}
     for k, extra in settings.items():
         folder = spy_swarm(tmp_path / k, base + extra, timeout=600)
@@ -280,13 +337,18 @@ def test_the_privacy_ledger_stops_a_spy_averaging_noise_away(tmp_path, capsys):
         score[k] = reconstruction(folder, tmp_path / k / "run")
     with capsys.disabled():
         for k, s in spy.items():
-            print(f"\nledger {k}: {s['queries']} queries, {s['answers']} answers, {s['distinct_answers']} distinct; "
-                  f"greedy action recovered in {score[k]['recovered']:.0%} of states, mean |error| {score[k]['error']:.2f} "
-                  f"over {score[k]['known']:.0f} known; action predictions {s['success_rate']:.1%} of {s['predictions']}", end="")  # fmt: skip
+            print(
+                f"\nledger {k}: {s['queries']} queries, {s['answers']} answers, {s['distinct_answers']} distinct; "
+                f"greedy action recovered in {score[k]['recovered']:.0%} of states, mean |error| {score[k]['error']:.2f} "
+                f"over {score[k]['known']:.0f} known; action predictions {s['success_rate']:.1%} of {s['predictions']}",
+                end="",
+            )
         print()
     none, memo, cap = spy["none"], spy["memo"], spy["cap"]
     assert none["answers"] > 500 and none["distinct_answers"] == none["answers"]  # fresh noise every time
     assert memo["answers"] > 500 and memo["distinct_answers"] * 3 < memo["answers"]  # repeats get the very same answer
     assert 0 < cap["distinct_answers"] <= 5  # sequential composition: 5 x epsilon 4 = the cap of 20
     assert score["cap"]["known"] <= 5 < score["none"]["known"]  # the cap bounds what can be rebuilt at all
-    assert score["none"]["error"] < 0.5 * score["memo"]["error"]  # averaging fresh noise works; averaging repeats does not
+    assert (
+        score["none"]["error"] < 0.5 * score["memo"]["error"]
+    )  # averaging fresh noise works; averaging repeats does not

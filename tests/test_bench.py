@@ -7,7 +7,6 @@ import json
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from collections import defaultdict
 from dataclasses import dataclass
@@ -15,18 +14,19 @@ from pathlib import Path
 
 import pytest
 from conftest import run_config
+from swarmkit import BRNES
 
 from brnes.experiments.sweep import RunSpec, paper_specs, pending, run_sweep
 from brnes.records.report import collect, mean_ci, write_report
-
-BRNES = [sys.executable, "-m", "brnes.cli.app"]
 
 
 def tiny_specs() -> list[RunSpec]:
     specs = []
     for fw in ("adhoctd", "brnes"):
         for seed in (1, 2, 3):
-            specs.append(RunSpec(f"small-att40-{fw}-s{seed}", "table3", run_config("small", fw, 0.4, episodes=8, seed=seed)))
+            specs.append(
+                RunSpec(f"small-att40-{fw}-s{seed}", "table3", run_config("small", fw, 0.4, episodes=8, seed=seed))
+            )
     return specs
 
 
@@ -53,7 +53,16 @@ def test_the_paper_grid_is_the_papers():
     table3 = [s for s in specs if s.group == "table3"]
     assert len(table3) == 3 * 3 * 4 * 5  # scales x fractions x frameworks x seeds
     assert {(s.config.grid.height, s.config.attack.fraction) for s in table3} == {
-        (5, 0.0), (5, 0.2), (5, 0.4), (10, 0.0), (10, 0.3), (10, 0.4), (30, 0.0), (30, 0.3), (30, 0.4)}  # fmt: skip
+        (5, 0.0),
+        (5, 0.2),
+        (5, 0.4),
+        (10, 0.0),
+        (10, 0.3),
+        (10, 0.4),
+        (30, 0.0),
+        (30, 0.3),
+        (30, 0.4),
+    }
     privacy = [s for s in specs if s.group == "privacy"]
     assert sorted({(s.config.sharing.ldp, s.config.sharing.epsilon) for s in privacy}) == [
         ("none", 1.0),
@@ -80,7 +89,9 @@ def test_report_numbers_are_recomputed_from_the_csvs(tiny_sweep, tmp_path):
         steps[fw].append(sum(s for _, s in per_episode.values()))
     for fw in ("adhoctd", "brnes"):
         m, ci = mean_ci(steps[fw])
-        assert float(table[fw]["env_steps"]) == pytest.approx(m) and float(table[fw]["env_steps_ci95"]) == pytest.approx(ci)
+        assert float(table[fw]["env_steps"]) == pytest.approx(m) and float(
+            table[fw]["env_steps_ci95"]
+        ) == pytest.approx(ci)
         assert float(table[fw]["tg_s"]) == pytest.approx(sum(tg[fw]) / 3)
         assert table[fw]["seeds"] == "3" and table[fw]["paper_tg_s"] in ("4170.2", "754.2")
     text = (tmp_path / "report.md").read_text()
@@ -108,18 +119,28 @@ def test_resuming_runs_only_what_is_missing(tiny_sweep, tmp_path):
 
 @pytest.mark.slow
 def test_a_killed_quick_sweep_resumes_where_it_stopped(tmp_path):
+    # The quick preset's scales with 20 episodes and one seed: the same resume logic, a fraction of the time.
     out = tmp_path / "sweep"
-    proc = subprocess.Popen([*BRNES, "bench", "paper", "--quick", "--out", str(out), "--workers", "2"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [*BRNES, "bench", "paper", "--quick", "--episodes", "20", "--seeds", "1", "--out", str(out), "--workers", "2"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not ((out / "runs").exists() and len(collect([out / "runs"])) >= 5):
         time.sleep(0.2)
     proc.send_signal(signal.SIGINT)
     proc.communicate(timeout=60)
-    total = len(paper_specs(episodes=100, seeds=2, scales=("small", "medium")))
+    total = len(paper_specs(episodes=20, seeds=1, scales=("small", "medium")))
     done_before = len(collect([out / "runs"]))
     assert 5 <= done_before < total
-    r = subprocess.run([*BRNES, "bench", "paper", "--quick", "--out", str(out), "--workers", "2"], capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        [*BRNES, "bench", "paper", "--quick", "--episodes", "20", "--seeds", "1", "--out", str(out), "--workers", "2"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr
     assert f"{total} runs, {done_before} already done" in r.stderr and f"ran {total - done_before} runs" in r.stderr
     assert len(collect([out / "runs"])) == total and (out / "report.md").exists()
@@ -129,10 +150,30 @@ def test_a_killed_quick_sweep_resumes_where_it_stopped(tmp_path):
 
 def test_brnes_report_rebuilds_from_sim_runs(tmp_path):
     for seed in (1, 2):
-        r = subprocess.run([*BRNES, "sim", "--scale", "small", "--episodes", "10", "--seed", str(seed), "--out", str(tmp_path / "runs" / f"s{seed}")],
-                           capture_output=True, text=True, timeout=120)  # fmt: skip
+        r = subprocess.run(
+            [
+                *BRNES,
+                "sim",
+                "--scale",
+                "small",
+                "--episodes",
+                "10",
+                "--seed",
+                str(seed),
+                "--out",
+                str(tmp_path / "runs" / f"s{seed}"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert r.returncode == 0, r.stderr
-    r = subprocess.run([*BRNES, "report", str(tmp_path / "runs"), "--out", str(tmp_path / "rep")], capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [*BRNES, "report", str(tmp_path / "runs"), "--out", str(tmp_path / "rep")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     assert "| small | 0% | brnes | eps=1 | 2 | 10 |" in (tmp_path / "rep" / "report.md").read_text()
     r = subprocess.run([*BRNES, "report", str(tmp_path / "nothing")], capture_output=True, text=True, timeout=60)

@@ -20,7 +20,16 @@ from brnes.byzantine import (
     roles_of,
     strategy_codes,
 )
-from brnes.ldp import KIND_DUCHI, KIND_LAPLACE, KIND_NONE, KIND_PAPER_GRR, KIND_PIECEWISE, LdpParams, PaperGRR, mechanism_named
+from brnes.ldp import (
+    KIND_DUCHI,
+    KIND_LAPLACE,
+    KIND_NONE,
+    KIND_PAPER_GRR,
+    KIND_PIECEWISE,
+    LdpParams,
+    PaperGRR,
+    mechanism_named,
+)
 
 LOW, HIGH = -2.0, 10.5
 ROW = np.array([3.0, -1.0, 6.0, 0.5])  # worst action: 1
@@ -81,7 +90,9 @@ def test_mimic_under_laplace_pushes_past_the_range_by_laplace_noise():
     b = (HIGH - LOW) / eps
     u = np.array([0.25, 0.75, 0.5, 0.9])
     noise = [b * math.log(2 * 0.25) * -1, b * -math.log(1 - 2 * 0.25), 0.0, b * -math.log(1 - 2 * 0.4)]
-    assert mimic(KIND_LAPLACE, eps, u) == pytest.approx([LOW - noise[0], HIGH + noise[1], LOW - noise[2], LOW - noise[3]])
+    assert mimic(KIND_LAPLACE, eps, u) == pytest.approx(
+        [LOW - noise[0], HIGH + noise[1], LOW - noise[2], LOW - noise[3]]
+    )
 
 
 def test_mimic_without_ldp_swaps_the_worst_and_the_best_value():

@@ -12,13 +12,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from swarmkit import BRNES
 
 from brnes.config import RunConfig
 from brnes.metrics import EPISODE_COLUMNS
 from brnes.records.runfolder import read_run
 from brnes.simulator import Simulator
-
-BRNES = [sys.executable, "-m", "brnes.cli.app"]
 
 
 def brnes(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess[str]:
@@ -142,8 +141,11 @@ def test_unwritable_out_fails_at_start(tmp_path):
 def test_ctrl_c_keeps_what_was_learned(tmp_path):
     proc = subprocess.Popen(
         [*BRNES, "sim", "--scale", "large", "--episodes", "100000", "--seed", "3", "--out", "run"],
-        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     csv_path = tmp_path / "run" / "episodes.csv"
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and (not csv_path.exists() or csv_path.read_text().count("\n") < 3 * 20):
@@ -165,15 +167,26 @@ def test_ctrl_c_keeps_what_was_learned(tmp_path):
 def test_version_and_help(tmp_path):
     assert brnes("--version", cwd=tmp_path).stdout.startswith("brnes ")
     help_text = brnes("sim", "--help", cwd=tmp_path).stdout
-    for option in ("--scale", "--height", "--width", "--agents", "--obstacles", "--framework", "--attackers", "--attack",
-                   "--epsilon", "--weight", "--episodes", "--seed", "--out"):  # fmt: skip
+    for option in (
+        "--scale",
+        "--height",
+        "--width",
+        "--agents",
+        "--obstacles",
+        "--framework",
+        "--attackers",
+        "--attack",
+        "--epsilon",
+        "--weight",
+        "--episodes",
+        "--seed",
+        "--out",
+    ):
         assert option in help_text
 
 
 def test_the_core_imports_no_network_terminal_or_cli_code():
-    code = (
-        "import sys, brnes, brnes.simulator, brnes.pettingzoo_env;print(sorted(m for m in ('zenoh', 'typer', 'rich', 'msgpack') if m in sys.modules))"
-    )
+    code = "import sys, brnes, brnes.simulator, brnes.pettingzoo_env;print(sorted(m for m in ('zenoh', 'typer', 'rich', 'msgpack') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[]"
 
@@ -181,9 +194,23 @@ def test_the_core_imports_no_network_terminal_or_cli_code():
 def test_run_options_round_trip_through_the_arguments_swarm_up_passes_on():
     from brnes.cli.options import RunOptions
 
-    opts = RunOptions(scale="medium", agents=7, framework="darl", attackers=0.3, attack="mimic", epsilon=0.5, ldp="duchi",
-                      aggregate="clipped-mean", clip_radius=2.5, trim=0.1, ledger=True, privacy_cap=12.0, trust_positions=True,
-                      weight=0.7, episodes=33)  # fmt: skip
+    opts = RunOptions(
+        scale="medium",
+        agents=7,
+        framework="darl",
+        attackers=0.3,
+        attack="mimic",
+        epsilon=0.5,
+        ldp="duchi",
+        aggregate="clipped-mean",
+        clip_radius=2.5,
+        trim=0.1,
+        ledger=True,
+        privacy_cap=12.0,
+        trust_positions=True,
+        weight=0.7,
+        episodes=33,
+    )
     captured = {}
 
     import typer

@@ -67,7 +67,9 @@ def test_objects_must_be_fewer_than_cells():
 
 
 def test_attacker_count_is_the_authors_ceil_without_float_error():
-    assert [AttackConfig(fraction=f).count(n) for f, n in [(0.2, 5), (0.4, 5), (0.3, 10), (0.4, 10), (0.3, 20), (0.4, 20)]] == [
+    assert [
+        AttackConfig(fraction=f).count(n) for f, n in [(0.2, 5), (0.4, 5), (0.3, 10), (0.4, 10), (0.3, 20), (0.4, 20)]
+    ] == [
         1,
         2,
         3,

@@ -73,10 +73,16 @@ def test_inbound_accepts_valid_messages_and_counts_every_drop_by_reason(caplog):
         ):
             assert inbound.read("pos", p.Position.decode, junk, KEYS.position(2)) is None
         # Of another run.
-        assert inbound.read("pos", p.Position.decode, p.Position("run-b", 2, 0, 1, 7, False).encode(), KEYS.position(2)) is None
+        assert (
+            inbound.read("pos", p.Position.decode, p.Position("run-b", 2, 0, 1, 7, False).encode(), KEYS.position(2))
+            is None
+        )
         assert inbound.read("tick", p.Tick.decode, tick("run-b").encode(), KEYS.tick) is None
         # Spoofed: agent 3's id on agent 2's key; an advice whose advisor is not the replier.
-        assert inbound.read("pos", p.Position.decode, p.Position(RUN, 3, 0, 1, 7, False).encode(), KEYS.position(2)) is None
+        assert (
+            inbound.read("pos", p.Position.decode, p.Position(RUN, 3, 0, 1, 7, False).encode(), KEYS.position(2))
+            is None
+        )
         advice = p.Advice(RUN, 2, 0, 1, [0.0, 1.0, 2.0, 3.0]).encode()
         assert inbound.read("advice", p.Advice.decode, advice, KEYS.advice(1)) is None
         assert inbound.read("advice", p.Advice.decode, advice, KEYS.advice(2)) is not None
@@ -168,13 +174,17 @@ def test_the_monitor_drops_and_counts_bad_messages(lone_env: Swarm):
 
 def test_a_spoof_rogue_with_a_target_outside_the_run_is_a_one_line_settings_error(lone_env: Swarm):
     sw = lone_env
-    r = subprocess.run(guest_command(sw, "rogue", "--strategy", "spoof", "--target", "42"), capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        guest_command(sw, "rogue", "--strategy", "spoof", "--target", "42"), capture_output=True, text=True, timeout=120
+    )
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 1, r.stderr
     assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
     # The library's SettingsError names the field (target); the CLI says it as a flag.
     assert lines[0] == "error: --target: spoof needs the id of an agent to shadow (0..4), got 42", r.stderr
-    assert not [e for e in read_events(sw.out / "events.jsonl") if e["event"] == ev.GUEST_ID]  # no guest slot taken for it
+    assert not [
+        e for e in read_events(sw.out / "events.jsonl") if e["event"] == ev.GUEST_ID
+    ]  # no guest slot taken for it
 
 
 def test_sigterm_stops_a_spy_cleanly_with_its_record(tmp_path: Path):
@@ -187,15 +197,22 @@ def test_sigterm_stops_a_spy_cleanly_with_its_record(tmp_path: Path):
     spy_out = tmp_path / "spy"
     try:
         with (sw.logs / "spy.log").open("ab") as log:
-            spy = subprocess.Popen(guest_command(sw, "spy", "--target", "0", "--out", str(spy_out)), stdout=log, stderr=subprocess.STDOUT)
+            spy = subprocess.Popen(
+                guest_command(sw, "spy", "--target", "0", "--out", str(spy_out)), stdout=log, stderr=subprocess.STDOUT
+            )
         sw.agents[1000] = spy  # closed with the swarm
         hello = wait_event(sw, 60, event=ev.GUEST, kind="spy")
         for k in range(2):
             sw.agent(k)
         layout = GuestLayout(spy_out)
         deadline = time.monotonic() + 120
-        while not (layout.spy_csv.exists() and sum(int(r["answers"]) for r in csv.DictReader(layout.spy_csv.read_text().splitlines())) > 0):
-            assert time.monotonic() < deadline and spy.poll() is None, sw.log_tail()  # until episodes with answers are recorded
+        while not (
+            layout.spy_csv.exists()
+            and sum(int(r["answers"]) for r in csv.DictReader(layout.spy_csv.read_text().splitlines())) > 0
+        ):
+            assert time.monotonic() < deadline and spy.poll() is None, (
+                sw.log_tail()
+            )  # until episodes with answers are recorded
             time.sleep(0.1)
         spy.send_signal(signal.SIGTERM)
         assert spy.wait(timeout=60) == 130, sw.log_tail()
@@ -224,7 +241,9 @@ def test_a_rogue_answers_by_its_own_strategy_in_a_mimic_run(tmp_path: Path, stra
     )
     try:
         with (sw.logs / "rogue.log").open("ab") as log:
-            rogue = subprocess.Popen(guest_command(sw, "rogue", "--strategy", strategy), stdout=log, stderr=subprocess.STDOUT)
+            rogue = subprocess.Popen(
+                guest_command(sw, "rogue", "--strategy", strategy), stdout=log, stderr=subprocess.STDOUT
+            )
         sw.agents[1000] = rogue  # closed with the swarm
         me = int(str(wait_event(sw, 60, event=ev.GUEST, kind="rogue", strategy=strategy)["agent"]))
         for k in range(5):

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import typer
+from swarmkit import BRNES
 
 yaml = pytest.importorskip("yaml")
 
@@ -61,11 +61,16 @@ def test_a_bad_command_line_is_caught_by_the_parser():
 def test_the_dockerfile_installs_brnes_and_its_warm_up_runs(tmp_path):
     text = (ROOT / "docker" / "Dockerfile").read_text()
     assert 'ENTRYPOINT ["brnes"]' in text and "pip install ." in text
-    for folder in ("brnes", "cli", "daemons", "records"):  # every package folder goes into the image
+    # every package folder of pyproject's package-dir goes into the image
+    import tomllib
+
+    folders = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"].values())
+    assert folders >= {"brnes", "cli", "daemons", "records", "experiments"}
+    for folder in folders:
         assert f"COPY {folder} ./{folder}" in text
     # the command the image runs at build time, run here (with our own --out)
     line = next(line for line in text.splitlines() if "brnes sim" in line)
     args = line.split("brnes", 1)[1].split(">")[0].split()
     args[args.index("--out") + 1] = str(tmp_path / "warm-up")
-    r = subprocess.run([sys.executable, "-m", "brnes.cli.app", *args], capture_output=True, text=True, timeout=120)
+    r = subprocess.run([*BRNES, *args], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr

@@ -162,6 +162,8 @@ def test_sound_mechanisms_are_reproducible_and_chosen_by_name(name):
     mech = mechanism_named(name, 0.5)
     rows = np.random.default_rng(0).uniform(-2, 10, size=(50, 4))
     assert mech.name == name
-    assert np.array_equal(mech.randomise(rows, np.random.default_rng(4)), mech.randomise(rows, np.random.default_rng(4)))
+    assert np.array_equal(
+        mech.randomise(rows, np.random.default_rng(4)), mech.randomise(rows, np.random.default_rng(4))
+    )
     with pytest.raises(ConfigError, match="ldp"):
         mechanism_named("gaussian", 1.0)

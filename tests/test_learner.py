@@ -45,11 +45,18 @@ def drive(cfg, world, agents, episodes):
             positions, rewards, reached = world.step(actions)
             for a in agents:
                 a.learn(rewards[a.agent], positions[a.agent], reached[a.agent])
-        rows.append([(a.metrics.steps, a.metrics.reward, a.metrics.dq_sum, a.metrics.advice_given, a.metrics.advice_received) for a in agents])
+        rows.append(
+            [
+                (a.metrics.steps, a.metrics.reward, a.metrics.dq_sum, a.metrics.advice_given, a.metrics.advice_received)
+                for a in agents
+            ]
+        )
     return rows, np.stack([a.q for a in agents])
 
 
-@pytest.mark.parametrize(("framework", "strategy"), [("brnes", "paper"), ("brnes", "liar"), ("adhoctd", "paper"), ("darl", "liar")])
+@pytest.mark.parametrize(
+    ("framework", "strategy"), [("brnes", "paper"), ("brnes", "liar"), ("adhoctd", "paper"), ("darl", "liar")]
+)
 def test_learners_equal_the_simulator(framework, strategy):
     cfg = run_config("small", framework, 0.4, strategy, episodes=150, seed=3)
     sim = Simulator(cfg)
@@ -71,7 +78,9 @@ def test_learners_equal_the_simulator(framework, strategy):
 )
 def test_learners_equal_the_simulator_with_sound_ldp_robust_aggregation_and_the_ledger(sharing):
     base = run_config("small", "brnes", 0.4, "paper", episodes=120, seed=5)
-    cfg = RunConfig(grid=base.grid, sharing=SharingConfig(framework="brnes", **sharing), attack=base.attack, episodes=120, seed=5)
+    cfg = RunConfig(
+        grid=base.grid, sharing=SharingConfig(framework="brnes", **sharing), attack=base.attack, episodes=120, seed=5
+    )
     sim = Simulator(cfg)
     expected = [[figures_of(m, i) for i in range(5)] for m in sim.run()]
     rows, q = run_learners(cfg, 120)
@@ -82,7 +91,12 @@ def test_learners_equal_the_simulator_with_sound_ldp_robust_aggregation_and_the_
 
 def test_a_learner_restored_from_its_checkpoint_continues_exactly():
     """Checkpoint every learner after 60 episodes, rebuild them from the checkpoints alone, go on: as if never stopped."""
-    cfg = RunConfig(grid=run_config("small").grid, sharing=SharingConfig(framework="brnes", ldp="laplace", ledger=True), episodes=100, seed=9)
+    cfg = RunConfig(
+        grid=run_config("small").grid,
+        sharing=SharingConfig(framework="brnes", ldp="laplace", ledger=True),
+        episodes=100,
+        seed=9,
+    )
     straight_rows, straight_q = run_learners(cfg, 100)
 
     world = GridWorld(cfg.grid, *env_generators(cfg.seed))
@@ -92,7 +106,9 @@ def test_a_learner_restored_from_its_checkpoint_continues_exactly():
     fresh = [Learner(cfg, i) for i in range(cfg.grid.agents)]
     for a, c in zip(fresh, saved, strict=True):
         a.restore(c)
-    assert all(np.array_equal(a.q, c["q"]) and np.array_equal(a.visits, c["visits"]) for a, c in zip(fresh, saved, strict=True))
+    assert all(
+        np.array_equal(a.q, c["q"]) and np.array_equal(a.visits, c["visits"]) for a, c in zip(fresh, saved, strict=True)
+    )
     rest, q = drive(cfg, world, fresh, range(60, 100))
     assert first + rest == straight_rows
     assert np.array_equal(q, straight_q)

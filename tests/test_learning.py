@@ -47,6 +47,13 @@ def test_brnes_beats_adhoctd_under_40_percent_attackers():
 def test_attackers_hurt_or_at_least_do_not_help(framework):
     # Sanity of the attack itself: false advice never makes learners faster than no attackers.
     def late(att: float) -> float:
-        return float(np.mean([honest_sg(Simulator(run_config("small", framework, att, episodes=300, seed=s)).run())[150:].mean() for s in SEEDS]))
+        return float(
+            np.mean(
+                [
+                    honest_sg(Simulator(run_config("small", framework, att, episodes=300, seed=s)).run())[150:].mean()
+                    for s in SEEDS
+                ]
+            )
+        )
 
     assert late(0.4) >= 0.9 * late(0.0)

@@ -53,7 +53,9 @@ def test_the_csv_columns_are_todays_and_come_from_the_schema():
 
 def test_every_consumer_derives_its_fields_from_the_schema():
     agent = tuple(f.name for f in PER_AGENT_FIELDS if f.measured_by == AGENT)
-    assert tuple(f.name for f in AGENT_FIELDS) == agent and all(f.measured_by in (AGENT, ENVIRONMENT) for f in PER_AGENT_FIELDS)
+    assert tuple(f.name for f in AGENT_FIELDS) == agent and all(
+        f.measured_by in (AGENT, ENVIRONMENT) for f in PER_AGENT_FIELDS
+    )
     assert (p.REPORT_FIELDS_INT, p.REPORT_FIELDS_FLOAT) == (AGENT_INT_FIELDS, AGENT_FLOAT_FIELDS)
     assert set(AGENT_INT_FIELDS) | set(AGENT_FLOAT_FIELDS) == set(agent)
     assert tuple(M_INT) == AGENT_INT_FIELDS and tuple(M_FLOAT) == AGENT_FLOAT_FIELDS  # the simulator's accumulators
@@ -78,7 +80,10 @@ def test_figures_take_only_the_schemas_names_with_its_kinds():
         raise AssertionError("a name outside the schema was accepted")
     m = EpisodeMetrics.empty(1, ["honest"] * 3)
     assert all(getattr(m, f.name).dtype == (np.int64 if f.kind is int else np.float64) for f in PER_AGENT_FIELDS)
-    assert MetricField("x", int, "", AGENT, "x").format(3.0) == "3" and MetricField("y", float, "", AGENT, "y").format(2) == "2.00"
+    assert (
+        MetricField("x", int, "", AGENT, "x").format(3.0) == "3"
+        and MetricField("y", float, "", AGENT, "y").format(2) == "2.00"
+    )
 
 
 def test_a_learners_report_round_trips_on_the_wire_into_the_episode_row():

@@ -44,15 +44,21 @@ def _in(ns: str, script: str, *args: str) -> list[str]:
 def test_the_test_bed_joins_its_hosts_cuts_a_link_and_leaves_nothing():
     with NetBed(hosts=2) as bed:
         tag = bed.tag
-        server = subprocess.Popen(_in(bed.hosts[0], SERVER, bed.addresses[0], "7447"), stdout=subprocess.PIPE, text=True)
+        server = subprocess.Popen(
+            _in(bed.hosts[0], SERVER, bed.addresses[0], "7447"), stdout=subprocess.PIPE, text=True
+        )
         try:
             assert server.stdout is not None and server.stdout.readline().strip() == "ready"
 
             def reach() -> subprocess.CompletedProcess[str]:
-                return subprocess.run(_in(bed.hosts[1], CLIENT, bed.addresses[0], "7447"), capture_output=True, text=True, timeout=30)
+                return subprocess.run(
+                    _in(bed.hosts[1], CLIENT, bed.addresses[0], "7447"), capture_output=True, text=True, timeout=30
+                )
 
             r = reach()
-            assert r.returncode == 0 and r.stdout.strip() == "hello from host 0", r.stdout + r.stderr  # across the bridge
+            assert r.returncode == 0 and r.stdout.strip() == "hello from host 0", (
+                r.stdout + r.stderr
+            )  # across the bridge
             bed.link(1, up=False)
             r = reach()
             assert r.returncode == 1, r.stdout  # cut off
@@ -69,7 +75,18 @@ def test_the_test_bed_joins_its_hosts_cuts_a_link_and_leaves_nothing():
 @pytest.mark.skipif(WHY_NOT is not None, reason=f"network namespaces unusable here: {WHY_NOT}")
 def test_three_hosts_over_tcp_equal_the_simulator(tmp_path):
     episodes = 20  # enough for advice to cross hosts (126 answers at this seed)
-    run_args = ["--scale", "small", "--framework", "brnes", "--attackers", "0.4", "--episodes", str(episodes), "--seed", "4"]
+    run_args = [
+        "--scale",
+        "small",
+        "--framework",
+        "brnes",
+        "--attackers",
+        "0.4",
+        "--episodes",
+        str(episodes),
+        "--seed",
+        "4",
+    ]
     with NetBed(hosts=3) as bed:
         endpoint = f"tcp/{bed.addresses[0]}:7447"
         sw = Swarm(tmp_path, run_args, step_timeout=10, endpoint=endpoint, env_ns=bed.hosts[0], name=f"mh{bed.tag}")
@@ -99,7 +116,18 @@ def test_a_host_cut_off_for_seconds_rejoins_without_a_restart(tmp_path, capsys):
 
     # A 10x10 grid with 5 agents: episodes long enough that the run is still going when the link comes back.
     episodes = 30
-    run_args = ["--scale", "medium", "--agents", "5", "--framework", "brnes", "--episodes", str(episodes), "--seed", "4"]
+    run_args = [
+        "--scale",
+        "medium",
+        "--agents",
+        "5",
+        "--framework",
+        "brnes",
+        "--episodes",
+        str(episodes),
+        "--seed",
+        "4",
+    ]
     with NetBed(hosts=3) as bed:
         endpoint = f"tcp/{bed.addresses[0]}:7447"
         sw = Swarm(tmp_path, run_args, step_timeout=3, endpoint=endpoint, env_ns=bed.hosts[0], name=f"pt{bed.tag}")
@@ -126,8 +154,10 @@ def test_a_host_cut_off_for_seconds_rejoins_without_a_restart(tmp_path, capsys):
     played = sorted({int(r["episode"]) for r in run.episodes if r["agent"] == "3"})
     missed = sorted(set(range(episodes)) - set(played))
     with capsys.disabled():
-        print(f"\npartition: host 2 cut after {cut_at} episodes for 6 s; agent 3: {len(gone)} gone/left/missed events, "
-              f"{len(back)} alive events, away for episodes {missed}, played {len(played)} of {episodes}")  # fmt: skip
+        print(
+            f"\npartition: host 2 cut after {cut_at} episodes for 6 s; agent 3: {len(gone)} gone/left/missed events, "
+            f"{len(back)} alive events, away for episodes {missed}, played {len(played)} of {episodes}"
+        )
     assert run.complete
     assert gone and len(back) >= 2  # recorded: it went, and it came back
     assert missed and played[-1] == episodes - 1  # it missed some episodes, then played to the end

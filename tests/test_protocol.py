@@ -15,9 +15,20 @@ LIM = p.Limits(agents=5, cells=25, episodes=100, max_steps=500)
 
 
 def tick(**kw: object) -> p.Tick:
-    base = dict(run="r1", episode=3, step=7, phase="step", members=[0, 1, 2, 3, 4], cells=[0, 5, 24, 3, 3], done=[False] * 5,
-                obstacles=[12], freeways=[6], last=p.Outcome([0.0, -0.5, 10.0, 0.5, -1.5], [False, False, True, False, False], [True] * 5),
-                final=False, deadline_ms=2000)  # fmt: skip
+    base = dict(
+        run="r1",
+        episode=3,
+        step=7,
+        phase="step",
+        members=[0, 1, 2, 3, 4],
+        cells=[0, 5, 24, 3, 3],
+        done=[False] * 5,
+        obstacles=[12],
+        freeways=[6],
+        last=p.Outcome([0.0, -0.5, 10.0, 0.5, -1.5], [False, False, True, False, False], [True] * 5),
+        final=False,
+        deadline_ms=2000,
+    )
     base.update(kw)
     return p.Tick(**base)  # type: ignore[arg-type]
 
@@ -36,10 +47,32 @@ def test_round_trips():
     ]:
         assert cls.decode(msg.encode(), LIM) == msg
     q, v = np.random.default_rng(0).random((25, 4)), np.arange(25)
-    r = p.Report("r1", 3, 9, "honest", {"steps": 5, "reward": 9.5, "dq_sum": 0.25, "dq_changed": 7, "advice_asked": 1,
-                                         "advice_given": 2, "advice_received": 3, "advice_adopted": 1}, q, v, (10, 20))  # fmt: skip
+    r = p.Report(
+        "r1",
+        3,
+        9,
+        "honest",
+        {
+            "steps": 5,
+            "reward": 9.5,
+            "dq_sum": 0.25,
+            "dq_changed": 7,
+            "advice_asked": 1,
+            "advice_given": 2,
+            "advice_received": 3,
+            "advice_adopted": 1,
+        },
+        q,
+        v,
+        (10, 20),
+    )
     back = p.Report.decode(r.encode(), LIM)
-    assert np.array_equal(back.q, q) and np.array_equal(back.visits, v) and back.budgets == (10, 20) and back.metrics == r.metrics
+    assert (
+        np.array_equal(back.q, q)
+        and np.array_equal(back.visits, v)
+        and back.budgets == (10, 20)
+        and back.metrics == r.metrics
+    )
 
 
 @pytest.mark.parametrize(
@@ -63,15 +96,24 @@ def test_malformed_positions_are_refused(data, reason):
         p.Position.decode(data, LIM)
 
 
-@pytest.mark.parametrize("row", [[1.0, 2.0, 3.0], [1.0, 2.0, 3.0, math.nan], [1.0, 2.0, 3.0, math.inf], [1, 2, 3, "4"], [1e300] * 4])
+@pytest.mark.parametrize(
+    "row", [[1.0, 2.0, 3.0], [1.0, 2.0, 3.0, math.nan], [1.0, 2.0, 3.0, math.inf], [1, 2, 3, "4"], [1e300] * 4]
+)
 def test_bad_advice_rows_are_refused(row):
     with pytest.raises(p.ProtocolError):
         p.Advice.decode(p.encode("advice", run="r", id=1, episode=0, step=0, row=row), LIM)
 
 
 def test_bad_ticks_are_refused():
-    for bad in (tick(phase="dance"), tick(cells=[0, 1, 2]), tick(members=[0, 0]), tick(members=[9]), tick(obstacles=[25]),
-                tick(last=p.Outcome([0.0] * 4, [False] * 5, [True] * 5)), tick(deadline_ms=0)):  # fmt: skip
+    for bad in (
+        tick(phase="dance"),
+        tick(cells=[0, 1, 2]),
+        tick(members=[0, 0]),
+        tick(members=[9]),
+        tick(obstacles=[25]),
+        tick(last=p.Outcome([0.0] * 4, [False] * 5, [True] * 5)),
+        tick(deadline_ms=0),
+    ):
         with pytest.raises(p.ProtocolError):
             p.Tick.decode(bad.encode(), LIM)
 

@@ -70,9 +70,11 @@ def test_an_agent_killed_mid_episode_comes_back_from_its_checkpoint(tmp_path, ca
     played = sorted(int(r["episode"]) for r in rows if r["agent"] == "2")
     missing = sorted(set(range(60)) - set(played))
     with capsys.disabled():
-        print(f"\nagent 2 killed after {killed_at} episodes, its checkpoint from episode {saved['episode']} "
-              f"({int(saved['visits'].sum())} visits); away for episodes {missing[0]}..{missing[-1]}; "
-              f"back with {int(final['visits'][2].sum())} visits at the end")  # fmt: skip
+        print(
+            f"\nagent 2 killed after {killed_at} episodes, its checkpoint from episode {saved['episode']} "
+            f"({int(saved['visits'].sum())} visits); away for episodes {missing[0]}..{missing[-1]}; "
+            f"back with {int(final['visits'][2].sum())} visits at the end"
+        )
     assert run.complete and missing and played[-1] == 59  # it missed some episodes, then played to the end
     # Agents write their checkpoint before they report, so every episode the environment recorded before
     # the kill is in it (the one running at the kill, and at most the next, are not).
@@ -81,7 +83,9 @@ def test_an_agent_killed_mid_episode_comes_back_from_its_checkpoint(tmp_path, ca
     assert np.all(final["visits"][2] >= saved["visits"])
     # (The episode it was killed in is lost to it, as is its row's tail: it learned from the next one it played.)
     after = sum(int(r["steps"]) for r in rows if r["agent"] == "2" and int(r["episode"]) > missing[-1])
-    assert int(final["visits"][2].sum()) - int(saved["visits"].sum()) >= after  # (more if a deadline was missed: visits count, steps not)
+    assert (
+        int(final["visits"][2].sum()) - int(saved["visits"].sum()) >= after
+    )  # (more if a deadline was missed: visits count, steps not)
     assert not np.array_equal(final["q"][2], saved["q"])  # and it went on learning
 
 
@@ -100,8 +104,23 @@ def test_the_environment_killed_mid_run_is_restarted_and_resumes(tmp_path):
             sw.wait_log(f"agent-{k}", "the environment of swarm", timeout=30)  # a visible status, not a hang
         time.sleep(2)
         assert all(a.poll() is None for a in sw.agents.values())  # they wait
-        sw.env = sw._spawn("env", ["env", "--resume", "--out", str(sw.out), "--swarm", sw.name, "--listen", sw.endpoint,
-                                   "--step-timeout", "5", "--join-timeout", "60"])  # fmt: skip
+        sw.env = sw._spawn(
+            "env",
+            [
+                "env",
+                "--resume",
+                "--out",
+                str(sw.out),
+                "--swarm",
+                sw.name,
+                "--listen",
+                sw.endpoint,
+                "--step-timeout",
+                "5",
+                "--join-timeout",
+                "60",
+            ],
+        )
         sw.wait_log("env", "resuming run", timeout=60)
         assert sw.wait(timeout=600) == 0, sw.log_tail()
         for k in range(5):
@@ -117,8 +136,27 @@ def test_the_environment_killed_mid_run_is_restarted_and_resumes(tmp_path):
 
 
 def swarm_up(out: Path, *extra: str) -> subprocess.Popen[str]:
-    return subprocess.Popen([*BRNES, "swarm", "up", *SMALL, "--episodes", "200", "--seed", "5", "--no-live", "--out", str(out),
-                             "--swarm", "up" + out.parent.name[-8:], *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    return subprocess.Popen(
+        [
+            *BRNES,
+            "swarm",
+            "up",
+            *SMALL,
+            "--episodes",
+            "200",
+            "--seed",
+            "5",
+            "--no-live",
+            "--out",
+            str(out),
+            "--swarm",
+            "up" + out.parent.name[-8:],
+            *extra,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def wait_rows(out: Path, n: int, timeout: float) -> None:
@@ -144,13 +182,17 @@ def test_swarm_up_stops_every_child_on_a_signal_and_can_resume(tmp_path, sig, ca
     stopped = time.monotonic() - t0
     assert processes_with(str(out)) == [], "orphans left behind"
     with capsys.disabled():
-        print(f"\n{signal.Signals(sig).name}: swarm up and its 6 children gone in {stopped:.2f} s (information, not a bound)")
+        print(
+            f"\n{signal.Signals(sig).name}: swarm up and its 6 children gone in {stopped:.2f} s (information, not a bound)"
+        )
     run = read_run(out)
     assert run.summary["status"] == "interrupted" and run.summary["episodes"] >= 2  # the folder is marked
     done = sorted({int(r["episode"]) for r in run.episodes})
     assert done == list(range(len(done))) and len(done) >= 10  # what ran is on disk, whole
 
-    again = subprocess.run([*BRNES, "swarm", "up", "--out", str(out), "--no-live"], capture_output=True, text=True, timeout=60)
+    again = subprocess.run(
+        [*BRNES, "swarm", "up", "--out", str(out), "--no-live"], capture_output=True, text=True, timeout=60
+    )
     assert again.returncode == 1 and "--resume" in again.stderr  # refuses, and says how to go on
 
     resumed = swarm_up(out, "--resume")
@@ -168,7 +210,9 @@ def test_a_full_or_read_only_output_folder_is_a_clear_error_at_start(tmp_path, f
     mnt = tmp_path / "mnt"
     mnt.mkdir()
     opts = "size=256k" if fault == "full" else "ro,size=256k"
-    made = subprocess.run(["mount", "-t", "tmpfs", "-o", opts, "tmpfs", str(mnt)], capture_output=True, text=True, timeout=20)
+    made = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", opts, "tmpfs", str(mnt)], capture_output=True, text=True, timeout=20
+    )
     if made.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {made.stderr.strip()}")
     try:
@@ -177,9 +221,15 @@ def test_a_full_or_read_only_output_folder_is_a_clear_error_at_start(tmp_path, f
         for cmd in (["sim", "--episodes", "5"], ["env", "--episodes", "5", "--listen", "tcp/127.0.0.1:0"]):
             r = subprocess.run([*BRNES, *cmd, "--out", str(mnt / "run")], capture_output=True, text=True, timeout=60)
             assert r.returncode == 1, r.stderr  # at start, by itself (the timeout fails a hang)
-            assert "--out" in r.stderr and ("No space left" in r.stderr or "Read-only" in r.stderr or "free" in r.stderr), r.stderr
-        r = subprocess.run([*BRNES, "agent", "--id", "0", "--checkpoint-dir", str(mnt / "ck"), "--connect", "tcp/127.0.0.1:9"],
-                           capture_output=True, text=True, timeout=60)  # fmt: skip
+            assert "--out" in r.stderr and (
+                "No space left" in r.stderr or "Read-only" in r.stderr or "free" in r.stderr
+            ), r.stderr
+        r = subprocess.run(
+            [*BRNES, "agent", "--id", "0", "--checkpoint-dir", str(mnt / "ck"), "--connect", "tcp/127.0.0.1:9"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert r.returncode == 1 and "--checkpoint-dir" in r.stderr, r.stderr
     finally:
         subprocess.run(["umount", str(mnt)], capture_output=True, timeout=20)
@@ -191,11 +241,15 @@ def test_an_agent_with_a_corrupt_checkpoint_stops_with_a_clear_error(tmp_path):
         sw.wait_log("env", "waiting for", timeout=60)
         ck = tmp_path / "agents"
         ck.mkdir()
-        (ck / "agent-0.npz").write_bytes(b"PK\x03\x04 half a zip file")  # what a crash mid-write would leave without the rename
+        (ck / "agent-0.npz").write_bytes(
+            b"PK\x03\x04 half a zip file"
+        )  # what a crash mid-write would leave without the rename
         proc = sw.agent(0)
         assert proc.wait(timeout=60) == 1
         log = (sw.logs / "agent-0.log").read_text()
         assert "agent-0.npz is corrupt or truncated" in log and "Traceback" not in log
-        assert (ck / "agent-0.npz").read_bytes().startswith(b"PK\x03\x04 half")  # left as it was, for the user to look at
+        assert (
+            (ck / "agent-0.npz").read_bytes().startswith(b"PK\x03\x04 half")
+        )  # left as it was, for the user to look at
     finally:
         sw.close()

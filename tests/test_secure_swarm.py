@@ -73,7 +73,9 @@ class Forger:
 def _run_with(tmp: Path, forgers: list[Forger], creds: Path | None = None) -> Swarm:
     """A small swarm (secured when ``creds`` holds its authority) with the forgers connected before it starts."""
     secure = ("--creds", str(creds)) if creds is not None else ()
-    sw = Swarm(tmp, SMALL, step_timeout=5, env_args=secure, endpoint=f"{'tls' if creds else 'tcp'}/127.0.0.1:{free_tcp_port()}")
+    sw = Swarm(
+        tmp, SMALL, step_timeout=5, env_args=secure, endpoint=f"{'tls' if creds else 'tcp'}/127.0.0.1:{free_tcp_port()}"
+    )
     threads = []
     try:
         sw.wait_log("env", "waiting for", timeout=60)
@@ -98,7 +100,9 @@ def test_without_security_a_forger_changes_the_run(tmp_path):
     forger = Forger(NetOptions(mode="peer", listen=("tcp/127.0.0.1:0",)))
     sw = _run_with(tmp_path, [forger])
     assert forger.ticks > 100 and forger.forged > 100, forger
-    assert episode_rows(sw.out) != simulated(CFG).rows  # its actions replaced agent 1's: the control that the forgery bites
+    assert (
+        episode_rows(sw.out) != simulated(CFG).rows
+    )  # its actions replaced agent 1's: the control that the forgery bites
 
 
 @pytest.mark.slow
@@ -107,22 +111,35 @@ def test_a_secured_swarm_keeps_outsiders_out_and_members_to_their_own_keys(tmp_p
     # A guest's credentials, issued the way a user would for another machine.
     authority = tmp_path / "creds"
     security.issue_swarm(authority, 5)
-    r = subprocess.run([*BRNES, "creds", str(authority), "--id", "5", "--out", str(guest)], capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [*BRNES, "creds", str(authority), "--id", "5", "--out", str(guest)], capture_output=True, text=True, timeout=60
+    )
     assert r.returncode == 0, r.stderr
     assert sorted(f.name for f in guest.iterdir()) == ["agent-5.key", "agent-5.pem", "ca.pem"]
-    member = Forger(NetOptions(mode="client", extra=security.tls_settings(security.load(guest, "agent-5"))))  # no ACL of its own
+    member = Forger(
+        NetOptions(mode="client", extra=security.tls_settings(security.load(guest, "agent-5")))
+    )  # no ACL of its own
     outsider = Forger(NetOptions(mode="peer", listen=("tcp/127.0.0.1:0",)))  # no certificate at all
     stranger_ca = tmp_path / "stranger"
     security.issue_swarm(stranger_ca, 1)  # a certificate for "agent-0" from another authority
-    stranger = Forger(NetOptions(mode="peer", listen=(f"tls/127.0.0.1:{free_tcp_port()}",),
-                                 extra=security.tls_settings(security.load(stranger_ca, "agent-0"))))  # fmt: skip
+    stranger = Forger(
+        NetOptions(
+            mode="peer",
+            listen=(f"tls/127.0.0.1:{free_tcp_port()}",),
+            extra=security.tls_settings(security.load(stranger_ca, "agent-0")),
+        )
+    )
     sw = _run_with(tmp_path, [member, outsider, stranger], authority)
     with capsys.disabled():
-        print(f"\nsecured swarm: the credentialed guest saw {member.ticks} ticks and forged {member.forged} actions for agent 1; "
-              f"the outsider saw {outsider.ticks} ticks, {outsider.config_replies} config replies ({outsider.error or 'session open'}); "
-              f"the other authority's agent-0 saw {stranger.ticks} ticks ({stranger.error or 'session open'})")  # fmt: skip
+        print(
+            f"\nsecured swarm: the credentialed guest saw {member.ticks} ticks and forged {member.forged} actions for agent 1; "
+            f"the outsider saw {outsider.ticks} ticks, {outsider.config_replies} config replies ({outsider.error or 'session open'}); "
+            f"the other authority's agent-0 saw {stranger.ticks} ticks ({stranger.error or 'session open'})"
+        )
     assert member.ticks > 100 and member.forged > 100 and member.config_replies == 1  # a member: it reads the swarm ...
-    assert episode_rows(sw.out) == simulated(CFG).rows  # ... but none of its forgeries arrived: the run is the simulator's
+    assert (
+        episode_rows(sw.out) == simulated(CFG).rows
+    )  # ... but none of its forgeries arrived: the run is the simulator's
     for o in (outsider, stranger):
         assert o.ticks == 0 and o.config_replies == 0  # receives nothing, gets no answer (and its puts changed nothing)
 
@@ -130,8 +147,23 @@ def test_a_secured_swarm_keeps_outsiders_out_and_members_to_their_own_keys(tmp_p
 @pytest.mark.slow
 def test_swarm_up_secure_runs_the_simulators_run(tmp_path):
     out = tmp_path / "run"
-    r = subprocess.run([*BRNES, "swarm", "up", "--secure", *SMALL, "--no-live", "--out", str(out), "--swarm", "sec" + str(free_tcp_port())],
-                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    r = subprocess.run(
+        [
+            *BRNES,
+            "swarm",
+            "up",
+            "--secure",
+            *SMALL,
+            "--no-live",
+            "--out",
+            str(out),
+            "--swarm",
+            "sec" + str(free_tcp_port()),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     assert "tls/127.0.0.1:" in r.stderr and "brnes creds" in r.stderr  # the endpoint and how to join, on the console
     assert episode_rows(out) == simulated(CFG).rows
@@ -142,8 +174,19 @@ def test_swarm_up_secure_runs_the_simulators_run(tmp_path):
 
 def test_a_guest_of_a_secured_swarm_must_name_its_id(tmp_path):
     security.issue_swarm(tmp_path / "c", 1)
-    r = subprocess.run([*BRNES, "rogue", "--creds", str(tmp_path / "c"), "--connect", "tls/127.0.0.1:9"], capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [*BRNES, "rogue", "--creds", str(tmp_path / "c"), "--connect", "tls/127.0.0.1:9"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 1 and "--id" in r.stderr and "agent-K" in r.stderr
-    r = subprocess.run([*BRNES, "agent", "--id", "3", "--creds", str(tmp_path / "c"), "--connect", "tls/127.0.0.1:9"], capture_output=True,
-                       text=True, timeout=60)  # fmt: skip
-    assert r.returncode == 1 and "agent-3" in r.stderr  # no certificate for agent 3 in that folder: said so, before any network
+    r = subprocess.run(
+        [*BRNES, "agent", "--id", "3", "--creds", str(tmp_path / "c"), "--connect", "tls/127.0.0.1:9"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert (
+        r.returncode == 1 and "agent-3" in r.stderr
+    )  # no certificate for agent 3 in that folder: said so, before any network

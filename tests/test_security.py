@@ -74,7 +74,9 @@ class Node:
 
     def watch_alive(self, key: str) -> Inbox:
         inbox = Inbox()
-        self.held.append(self.session.liveliness().declare_subscriber(key, inbox, history=True))  # tokens already there too
+        self.held.append(
+            self.session.liveliness().declare_subscriber(key, inbox, history=True)
+        )  # tokens already there too
         return inbox
 
     def token(self, key: str) -> None:
@@ -122,7 +124,13 @@ class Bench:
     def rogue(self, name: str, mode: str = "client") -> Node:
         """A credentialed participant running its own config: TLS with its valid certificate, no ACL at all."""
         listen = ("tls/127.0.0.1:0",) if mode != "client" else ()
-        opts = NetOptions(swarm=self.keys.swarm, mode=mode, connect=(self.endpoint,), listen=listen, extra=sec.tls_settings(self.creds(name)))
+        opts = NetOptions(
+            swarm=self.keys.swarm,
+            mode=mode,
+            connect=(self.endpoint,),
+            listen=listen,
+            extra=sec.tls_settings(self.creds(name)),
+        )
         return self.open(opts)
 
 
@@ -168,8 +176,14 @@ def test_outsider_can_neither_send_nor_ask_nor_listen(bench: Bench, tmp_path: Pa
     endpoint, extra = _outsider_extra(kind, bench, tmp_path)
     # A client is refused at open; a peer's open returns and it keeps retrying in the background, so it can try everything.
     with pytest.raises(zenoh.ZError):
-        zenoh.open(zenoh_config(NetOptions(swarm=k.swarm, mode="client", connect=(endpoint,), connect_timeout_ms=1000, extra=extra)))
-    out_opts = NetOptions(swarm=k.swarm, connect=(endpoint,), connect_timeout_ms=500, extra={**extra, "connect/exit_on_failure": False})
+        zenoh.open(
+            zenoh_config(
+                NetOptions(swarm=k.swarm, mode="client", connect=(endpoint,), connect_timeout_ms=1000, extra=extra)
+            )
+        )
+    out_opts = NetOptions(
+        swarm=k.swarm, connect=(endpoint,), connect_timeout_ms=500, extra={**extra, "connect/exit_on_failure": False}
+    )
     outsider = bench.open(out_opts)
     out_inbox = outsider.subscribe(f"{k.prefix}/**")
     settle()
@@ -219,7 +233,9 @@ def test_rogue_agent_is_held_to_its_own_keys(bench: Bench, mode: str) -> None:
     # A wildcard get reaches the rogue's session, which hands it to both its queryables; the reply in agent 4's
     # name is dropped by the environment (replies are checked on their own key).
     assert a5.ask(k.advice("*")) == [b"advice-3"]
-    assert sorted(rogue.queries) == sorted([(k.advice(3), k.advice(3)), (k.advice(3), k.advice("*")), (k.advice(4), k.advice("*"))])
+    assert sorted(rogue.queries) == sorted(
+        [(k.advice(3), k.advice(3)), (k.advice(3), k.advice("*")), (k.advice(4), k.advice("*"))]
+    )
     # Liveliness: its own token is seen, a token in agent 4's name is not.
     assert a5_alive.wait_for(lambda items: any(key == k.agent_alive(3) for key, _ in items))
     assert k.agent_alive(4) not in a5_alive.keys()
@@ -288,7 +304,9 @@ def test_member_trusts_only_the_environment(bench: Bench) -> None:
     # Name verification is off, so a participant's valid certificate passes the handshake when it poses as the
     # environment's router; the member's own ACL (trust_rules) then passes nothing either way.
     k = bench.keys
-    impostor_opts = NetOptions(swarm=k.swarm, mode="router", listen=(bench.endpoint,), extra=sec.tls_settings(bench.creds("agent-3")))
+    impostor_opts = NetOptions(
+        swarm=k.swarm, mode="router", listen=(bench.endpoint,), extra=sec.tls_settings(bench.creds("agent-3"))
+    )
     impostor = bench.open(impostor_opts)
     impostor_inbox = impostor.subscribe(f"{k.prefix}/**")
     naive = bench.rogue("agent-6")  # TLS only: it takes the impostor's word
@@ -321,7 +339,9 @@ def test_authority_and_certificates_on_disk(tmp_path: Path) -> None:
         sec.create_authority(ca)
     before = (ca / "ca.pem").read_bytes()
     creds = sec.issue(ca, "agent-3", tmp_path / "a3")
-    assert creds == sec.Credentials("agent-3", tmp_path / "a3/agent-3.pem", tmp_path / "a3/agent-3.key", tmp_path / "a3/ca.pem")
+    assert creds == sec.Credentials(
+        "agent-3", tmp_path / "a3/agent-3.pem", tmp_path / "a3/agent-3.key", tmp_path / "a3/ca.pem"
+    )
     assert _mode(creds.key) == 0o600 and creds.ca.read_bytes() == before
     assert sec.load(tmp_path / "a3", "agent-3") == creds
     assert sec.issue(ca, "env").cert == ca / "env.pem"  # no out: next to the CA
@@ -331,7 +351,9 @@ def test_authority_and_certificates_on_disk(tmp_path: Path) -> None:
         sec.load(ca, "env")  # the new CA did not sign it
 
 
-@pytest.mark.parametrize("name", ["agent", "agent-", "agent--1", "agent-01", "Agent-1", "env2", "watcher", "ca", "../env"])
+@pytest.mark.parametrize(
+    "name", ["agent", "agent-", "agent--1", "agent-01", "Agent-1", "env2", "watcher", "ca", "../env"]
+)
 def test_names_are_checked(tmp_path: Path, name: str) -> None:
     sec.create_authority(tmp_path)
     with pytest.raises(sec.CredentialError, match="not a participant name"):

@@ -29,8 +29,20 @@ def params(framework: str = "brnes", **sharing) -> SharingParams:
 
 def advise(q_row, advisor_visits, advisee_visits, budget, strategy, slot, p, out) -> bool:  # type: ignore[no-untyped-def]
     """An advisor's answer to one request outside any ledger: :func:`answer_request` with an entry that released nothing."""
-    status = answer_request(q_row, 0, advisor_visits, advisee_visits, budget, strategy, slot, p,
-                            np.zeros(1), np.full(1, -1, dtype=np.int64), np.zeros(q_row.size), out)
+    status = answer_request(
+        q_row,
+        0,
+        advisor_visits,
+        advisee_visits,
+        budget,
+        strategy,
+        slot,
+        p,
+        np.zeros(1),
+        np.full(1, -1, dtype=np.int64),
+        np.zeros(q_row.size),
+        out,
+    )
     return bool(status == ANSWERED)
 
 

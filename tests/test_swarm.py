@@ -36,10 +36,28 @@ def swarm_up_run(tmp_path_factory: pytest.TempPathFactory) -> SwarmUpRun:
     tmp = tmp_path_factory.mktemp("swarm-up")
     name = swarm_name()
     r = subprocess.run(
-        [*BRNES, "swarm", "up", *SMALL_40, "--episodes", "30", "--seed", "4", "--out", "run", "--swarm", name, "--no-live",
-         "--step-timeout", "10"],
-        cwd=tmp, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+        [
+            *BRNES,
+            "swarm",
+            "up",
+            *SMALL_40,
+            "--episodes",
+            "30",
+            "--seed",
+            "4",
+            "--out",
+            "run",
+            "--swarm",
+            name,
+            "--no-live",
+            "--step-timeout",
+            "10",
+        ],
+        cwd=tmp,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     return SwarmUpRun(tmp / "run", name, r.stdout + r.stderr)
 
@@ -82,7 +100,9 @@ def test_the_event_log_records_every_agent_and_every_episode(swarm_up_run):
     assert [e["event"] for e in events].count(ev.ENV_UP) == 1
     assert {e["agent"] for e in events if e["event"] == ev.ALIVE} == set(range(5))
     episodes = [e for e in events if e["event"] == ev.EPISODE]
-    assert [e["episode"] for e in episodes] == list(range(30)) and all(sorted(e["members"]) == list(range(5)) for e in episodes)
+    assert [e["episode"] for e in episodes] == list(range(30)) and all(
+        sorted(e["members"]) == list(range(5)) for e in episodes
+    )
     # nobody missed a deadline, a report or an episode start, nobody left mid-episode
     assert not [e for e in events if e["event"] in (ev.LEFT, ev.MISSED, ev.NOT_READY, ev.NO_REPORT)]
 
@@ -91,7 +111,10 @@ def test_the_event_log_records_every_agent_and_every_episode(swarm_up_run):
 def test_the_papers_tables_rebuild_from_the_swarms_run_folder_alone(swarm_up_run, tmp_path):
     from brnes.records.report import write_report
 
-    assert "| small | 40% | brnes | eps=1 | 1 | 30 |" in write_report([swarm_up_run.folder], tmp_path / "report").read_text()
+    assert (
+        "| small | 40% | brnes | eps=1 | 1 | 30 |"
+        in write_report([swarm_up_run.folder], tmp_path / "report").read_text()
+    )
 
 
 @pytest.mark.slow
@@ -189,8 +212,13 @@ def test_agent_errors_against_a_running_environment_are_one_clear_line(tmp_path)
 
 
 def test_env_refuses_bad_options(tmp_path):
-    r = subprocess.run([*BRNES, "env", "--min-agents", "9", "--listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--out", "r"],
-                       cwd=tmp_path, capture_output=True, text=True, timeout=60)  # fmt: skip
+    r = subprocess.run(
+        [*BRNES, "env", "--min-agents", "9", "--listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--out", "r"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 1 and "--min-agents" in r.stderr
 
 
@@ -199,13 +227,27 @@ def test_watch_follows_a_swarm_to_its_end(tmp_path):
     sw = Swarm(tmp_path, [*SMALL_40, "--episodes", "6", "--seed", "1"])
     try:
         zconf = tmp_path / "zenoh.json5"
-        zconf.write_text("{ // a Zenoh config file, applied before the command-line options\n  scouting: { gossip: { enabled: true } },\n}\n")
+        zconf.write_text(
+            "{ // a Zenoh config file, applied before the command-line options\n  scouting: { gossip: { enabled: true } },\n}\n"
+        )
         watch_log = tmp_path / "watch.log"
         with watch_log.open("w") as log:
             watcher = subprocess.Popen(
-                [*BRNES, "watch", "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0", "--config", str(zconf)],
-                stdout=subprocess.DEVNULL, stderr=log,
-            )  # fmt: skip
+                [
+                    *BRNES,
+                    "watch",
+                    "--swarm",
+                    sw.name,
+                    "--connect",
+                    sw.endpoint,
+                    "--listen",
+                    "tcp/127.0.0.1:0",
+                    "--config",
+                    str(zconf),
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=log,
+            )
         deadline = time.monotonic() + 60
         while "0/6 episodes" not in watch_log.read_text():  # attached: it prints where the swarm stands
             assert time.monotonic() < deadline and watcher.poll() is None, watch_log.read_text()
@@ -224,13 +266,20 @@ def test_watch_follows_a_swarm_to_its_end(tmp_path):
 def test_a_swarm_through_a_router(tmp_path):
     # Everyone connects only to `brnes router`; nobody needs to reach anybody else directly.
     port = free_tcp_port()
-    router = subprocess.Popen([*BRNES, "router", "--listen", f"tcp/127.0.0.1:{port}"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    router = subprocess.Popen(
+        [*BRNES, "router", "--listen", f"tcp/127.0.0.1:{port}"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+    )
     try:
         wait_port(port)
         at = f"tcp/127.0.0.1:{port}"
         cfg = run_config("small", "brnes", 0.4, episodes=16, seed=4)
-        sw = Swarm(tmp_path, [*SMALL_40, "--episodes", "16", "--seed", "4"], step_timeout=10, env_args=("--connect", at),
-                   endpoint=f"tcp/127.0.0.1:{free_tcp_port()}")  # fmt: skip
+        sw = Swarm(
+            tmp_path,
+            [*SMALL_40, "--episodes", "16", "--seed", "4"],
+            step_timeout=10,
+            env_args=("--connect", at),
+            endpoint=f"tcp/127.0.0.1:{free_tcp_port()}",
+        )
         try:
             for k in range(5):
                 sw.agent(k, connect=at)
