@@ -10,6 +10,7 @@ import uuid
 from pathlib import Path
 
 from brnes.experiments.launcher import BRNES_COMMAND, LaunchError, LocalSwarm
+from brnes.records.events import read_events
 
 BRNES = list(BRNES_COMMAND)
 
@@ -102,6 +103,17 @@ class Swarm:
             self.launcher.wait_episodes(n, timeout)
         except LaunchError as e:
             raise AssertionError(f"{e}; logs: {self.log_tail()}") from None
+
+    def wait_event(self, timeout: float, **match: object) -> dict[str, object]:
+        """The first event of ``events.jsonl`` with every field of ``match`` (e.g. ``event="guest", kind="spy"``)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            for e in read_events(self.out / "events.jsonl"):
+                if all(e.get(k) == v for k, v in match.items()):
+                    return e
+            if time.monotonic() > deadline or self.env.poll() is not None:
+                raise AssertionError(f"no event {match} after {timeout} s; logs: {self.log_tail()}")
+            time.sleep(0.1)
 
     def wait_log(self, label: str, text: str, timeout: float) -> None:
         """Wait until the log of ``label`` contains ``text``."""

@@ -45,7 +45,7 @@ def rogue_effect(tmp: Path, framework: str, seed: int, episodes: int) -> tuple[f
     )
     try:
         guest(sw, "rogue", "rogue", "--strategy", "liar", "--out", str(tmp / "rogue"))
-        sw.wait_log("env", "joined: rogue-liar", timeout=60)
+        sw.wait_event(60, event="guest", kind="rogue", strategy="liar")
         for k in range(5):
             sw.agent(k)
         assert sw.wait(timeout=600) == 0, sw.log_tail()
@@ -86,7 +86,7 @@ def spy_success(tmp: Path, framework: str, epsilon: str) -> dict[str, float]:
     )
     try:
         spy = guest(sw, "spy", "spy", "--target", "0", "--out", str(tmp / "spy"))
-        sw.wait_log("env", "joined: spy", timeout=60)
+        sw.wait_event(60, event="guest", kind="spy")
         for k in range(5):
             sw.agent(k)
         assert sw.wait(timeout=600) == 0, sw.log_tail()
@@ -121,8 +121,8 @@ def _spoof_run(tmp_path, run_args: tuple[str, ...]) -> tuple[dict, dict, dict, d
         guest(
             sw, "liar", "rogue", "--strategy", "liar", "--target", "2", "--out", str(tmp_path / "liar")
         )  # truthful control
-        sw.wait_log("env", "joined: rogue-spoof", timeout=60)
-        sw.wait_log("env", "joined: rogue-liar", timeout=60)
+        sw.wait_event(60, event="guest", kind="rogue", strategy="spoof")
+        sw.wait_event(60, event="guest", kind="rogue", strategy="liar")
         for k in range(6):
             sw.agent(k)
         assert sw.wait(timeout=600) == 0, sw.log_tail()
@@ -192,8 +192,8 @@ def test_the_run_record_shows_adversaries_joining_and_leaving(tmp_path):
         sw.wait_episodes(3, timeout=120)
         rogue = guest(sw, "rogue", "rogue", "--strategy", "paper")
         spy = guest(sw, "spy", "spy", "--target", "2", "--out", str(tmp_path / "spy"))
-        sw.wait_log("env", "joined: rogue-paper", timeout=60)
-        sw.wait_log("env", "joined: spy", timeout=60)
+        sw.wait_event(60, event="guest", kind="rogue", strategy="paper")
+        sw.wait_event(60, event="guest", kind="spy")
         start = sw.episodes_done()
         sw.wait_episodes(start + 4, timeout=120)
         rogue.send_signal(signal.SIGINT)  # the rogue leaves; the run goes on

@@ -122,14 +122,7 @@ def test_counters_shared_by_two_inbound_checks_and_the_run_set_later():
 
 def wait_event(sw: Swarm, timeout: float, **match: object) -> dict[str, object]:
     """The first event of ``sw``'s log with every field of ``match``, waiting up to ``timeout`` s."""
-    deadline = time.monotonic() + timeout
-    while True:
-        for e in read_events(sw.out / "events.jsonl"):
-            if all(e.get(k) == v for k, v in match.items()):
-                return e
-        if time.monotonic() > deadline or sw.env.poll() is not None:
-            raise AssertionError(f"no event {match} after {timeout} s; logs: {sw.log_tail()}")
-        time.sleep(0.1)
+    return sw.wait_event(timeout, **match)
 
 
 def guest_command(sw: Swarm, *args: str) -> list[str]:

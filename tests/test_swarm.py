@@ -204,7 +204,7 @@ def test_agent_errors_against_a_running_environment_are_one_clear_line(tmp_path)
         r = _agent(tmp_path, "--id", "7", "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0")
         assert r.returncode == 1 and "outside 0..4" in r.stderr
         sw.agent(0)
-        sw.wait_log("agent-0", "joined swarm", timeout=60)
+        sw.wait_event(60, event="alive", agent=0)
         r = _agent(tmp_path, "--id", "0", "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0")
         assert r.returncode == 1 and "already in the swarm" in r.stderr
     finally:
