@@ -9,6 +9,8 @@ no ``--out`` never says "--out". Anything else that escapes is a bug, and the CL
 
 from __future__ import annotations
 
+from typing import Any
+
 
 class BrnesError(Exception):
     """Root of every error BRNES raises on purpose.
@@ -21,6 +23,17 @@ class BrnesError(Exception):
         super().__init__(f"{field}: {message}" if field else message)
         self.field = field
         self.message = message
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # Rebuilt from message and field whatever a subclass's __init__ takes, so an error raised in
+        # a sweep's worker process reaches the parent as itself (not as a broken process pool).
+        return (_rebuild, (type(self), self.message, self.field))
+
+
+def _rebuild(cls: type[BrnesError], message: str, field: str | None) -> BrnesError:
+    error = cls.__new__(cls)
+    BrnesError.__init__(error, message, field=field)
+    return error
 
 
 class ConfigError(BrnesError, ValueError):

@@ -263,3 +263,25 @@ def test_records_modules_import_each_other_without_a_cycle():
 
     for module in graph:
         visit(module, ())
+
+
+def test_every_library_error_survives_pickling_as_itself():
+    # A sweep's workers send errors to the parent by pickle: each must arrive as the same error.
+    import pickle
+
+    from brnes.daemons.zconf import NetError
+    from brnes.errors import ConfigError, SettingsError
+    from brnes.records.runfolder import RunFolderError
+
+    for error in (
+        ConfigError("fraction", "must be in [0, 1], got 2"),
+        SettingsError("must be >= 1, got 0", field="workers"),
+        NetError("cannot reach tcp/10.0.0.1:7447", field="connect"),
+        RunFolderError("x already holds a run", field="out"),
+    ):
+        back = pickle.loads(pickle.dumps(error))
+        assert type(back) is type(error) and (back.field, back.message, str(back)) == (
+            error.field,
+            error.message,
+            str(error),
+        )
