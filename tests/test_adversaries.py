@@ -62,22 +62,17 @@ def rogue_effect(tmp: Path, framework: str, seed: int, episodes: int) -> tuple[f
 
 @pytest.mark.slow
 def test_a_liar_rogue_process_hurts_the_honest_agents_of_a_swarm(tmp_path, capsys):
-    # From the first episode, so the figures do not depend on when the rogue happened to join. (Injected
-    # after episode 25 instead, an earlier version of this test saw AdhocTD hurt more than BRNES; with the
-    # timing taken out, at this small scale the liar hurts BRNES with the paper's GRR more, as the
-    # simulator agrees over seeds: see docs/defences.md for the medium scale.)
-    figures = {}
-    for framework in ("adhoctd", "brnes"):
-        attacked, clean, played = rogue_effect(tmp_path / framework, framework, seed=4, episodes=80)
-        figures[framework] = (attacked, clean, attacked - clean, len(played))
+    # From the first episode, so the figure does not depend on when the rogue happened to join. In BRNES
+    # (few, zone-limited requests) the run is the same whatever the load: +24.3 steps at this seed, every
+    # time. (AdhocTD, which asks everyone, moved between +0.4 and +5.0 with missed deadlines: at this small
+    # scale the liar hurts BRNES with the paper's GRR more, as the simulator agrees over seeds; the README
+    # says so, and docs/defences.md has the medium scale, where AdhocTD is hurt far more. Its swarm ran here
+    # only for a printed figure, so it no longer runs.)
+    attacked, clean, played = rogue_effect(tmp_path / "brnes", "brnes", seed=4, episodes=80)
     with capsys.disabled():
-        for fw, (a, c, d, n) in figures.items():
-            print(f"\n{fw}: honest SG {a:.1f} with the liar vs {c:.1f} without, {d:+.1f} over {n} episodes")
-    assert min(n for *_, n in figures.values()) >= 75  # it played (nearly) every episode
-    # In BRNES (few, zone-limited requests) the run is the same whatever the load: +24.3 steps at this seed,
-    # every time. AdhocTD asks everyone every time it asks, so under load some answers miss their deadline
-    # and the figure moves between runs (+0.4 to +5.0 seen here): printed, not asserted.
-    assert figures["brnes"][2] > 10.0, figures
+        print(f"\nbrnes: honest SG {attacked:.1f} with the liar vs {clean:.1f} without, {attacked - clean:+.1f}")
+    assert len(played) >= 75  # it played (nearly) every episode
+    assert attacked - clean > 10.0, (attacked, clean)
 
 
 def spy_success(tmp: Path, framework: str, epsilon: str) -> dict[str, float]:
