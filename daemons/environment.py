@@ -149,6 +149,9 @@ class EnvironmentDaemon:
         with self._alive_cv:
             if sample.kind == zenoh.SampleKind.PUT:
                 self._alive.add(agent)
+                # Its token showed: the reservation is fulfilled. Left in place, it would outlive
+                # the holder and refuse its own restart ("already in the swarm") until it lapsed.
+                self._reserved.pop(agent, None)
             else:
                 self._alive.discard(agent)
             self._alive_cv.notify_all()
