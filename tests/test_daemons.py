@@ -120,11 +120,6 @@ def test_counters_shared_by_two_inbound_checks_and_the_run_set_later():
 # -- real processes ---------------------------------------------------------------------------------
 
 
-def wait_event(sw: Swarm, timeout: float, **match: object) -> dict[str, object]:
-    """The first event of ``sw``'s log with every field of ``match``, waiting up to ``timeout`` s."""
-    return sw.wait_event(timeout, **match)
-
-
 def guest_command(sw: Swarm, *args: str) -> list[str]:
     """``brnes <args>`` joining ``sw`` from loopback."""
     return [*BRNES, *args, "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0"]
@@ -139,7 +134,7 @@ def lone_env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Swarm]:
         env_args=("--join-timeout", "600"),
     )
     try:
-        wait_event(sw, 60, event=ev.ENV_UP)
+        sw.wait_event(60, event=ev.ENV_UP)
         yield sw
     finally:
         sw.close()
@@ -194,7 +189,7 @@ def test_sigterm_stops_a_spy_cleanly_with_its_record(tmp_path: Path):
                 guest_command(sw, "spy", "--target", "0", "--out", str(spy_out)), stdout=log, stderr=subprocess.STDOUT
             )
         sw.agents[1000] = spy  # closed with the swarm
-        hello = wait_event(sw, 60, event=ev.GUEST, kind="spy")
+        hello = sw.wait_event(60, event=ev.GUEST, kind="spy")
         for k in range(2):
             sw.agent(k)
         layout = GuestLayout(spy_out)
@@ -209,7 +204,7 @@ def test_sigterm_stops_a_spy_cleanly_with_its_record(tmp_path: Path):
             time.sleep(0.1)
         spy.send_signal(signal.SIGTERM)
         assert spy.wait(timeout=60) == 130, sw.log_tail()
-        wait_event(sw, 30, event=ev.GONE, agent=hello["agent"])  # it left the swarm, which goes on
+        sw.wait_event(30, event=ev.GONE, agent=hello["agent"])  # it left the swarm, which goes on
         assert sw.env.poll() is None
     finally:
         sw.close()
@@ -238,7 +233,7 @@ def test_a_rogue_answers_by_its_own_strategy_in_a_mimic_run(tmp_path: Path, stra
                 guest_command(sw, "rogue", "--strategy", strategy), stdout=log, stderr=subprocess.STDOUT
             )
         sw.agents[1000] = rogue  # closed with the swarm
-        me = int(str(wait_event(sw, 60, event=ev.GUEST, kind="rogue", strategy=strategy)["agent"]))
+        me = int(str(sw.wait_event(60, event=ev.GUEST, kind="rogue", strategy=strategy)["agent"]))
         for k in range(5):
             sw.agent(k)
         rows = ask_every_step(sw, me, answers=30, timeout=180)

@@ -15,6 +15,7 @@ import pytest
 from swarmkit import BRNES, Swarm, processes_with
 
 from brnes.records.checkpoint import load_checkpoint
+from brnes.records.events import read_events
 from brnes.records.runfolder import read_run
 
 SMALL = ["--scale", "small", "--framework", "brnes", "--attackers", "0.4"]
@@ -33,17 +34,6 @@ def assert_no_gap_no_duplicate(run: Path, episodes: int) -> list[dict[str, str]]
     return rows
 
 
-def events_of(run: Path) -> list[dict]:
-    return [json.loads(line) for line in (run / "events.jsonl").read_text().splitlines()]
-
-
-def wait_event(run: Path, event: str, agent: int, timeout: float) -> None:
-    deadline = time.monotonic() + timeout
-    while not any(e["event"] == event and e.get("agent") == agent for e in events_of(run)):
-        assert time.monotonic() < deadline, f"no {event!r} event for agent {agent}"
-        time.sleep(0.1)
-
-
 @pytest.mark.slow
 def test_an_agent_killed_mid_episode_comes_back_from_its_checkpoint(tmp_path, capsys):
     sw = Swarm(tmp_path, [*SMALL, "--episodes", "60", "--seed", "4"], step_timeout=5)
@@ -55,7 +45,7 @@ def test_an_agent_killed_mid_episode_comes_back_from_its_checkpoint(tmp_path, ca
         sw.agents[2].send_signal(signal.SIGKILL)  # mid-episode, most likely: episodes are short but steps are shorter
         sw.agents[2].wait(timeout=10)
         killed_at = sw.episodes_done()
-        wait_event(sw.out, "gone", 2, timeout=30)  # noticed: its connection closed
+        sw.wait_event(30, event="gone", agent=2)  # noticed: its connection closed
         run_id = json.loads((tmp_path / "run" / "events.jsonl").read_text().splitlines()[0])["run"]
         saved = load_checkpoint(ckpt, run_id=run_id, agent=2)
         sw.wait_episodes(killed_at + 3, timeout=120)  # the swarm goes on without it
@@ -130,7 +120,7 @@ def test_the_environment_killed_mid_run_is_restarted_and_resumes(tmp_path):
     run = read_run(sw.out)
     assert run.complete and run.summary["episodes"] == 40
     assert_no_gap_no_duplicate(sw.out, 40)
-    resumed = [e for e in events_of(sw.out) if e["event"] == "resumed"]
+    resumed = [e for e in read_events(sw.out / "events.jsonl") if e["event"] == "resumed"]
     assert len(resumed) == 1 and resumed[0]["episode"] == done_before and resumed[0]["epoch"] == 1
     assert all("is back" in (sw.logs / f"agent-{k}.log").read_text() for k in range(5))
 
