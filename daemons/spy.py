@@ -188,13 +188,20 @@ class SpyDaemon:
     def stop(self, status: str) -> None:
         """Write what it rebuilt and its summary (``status``: complete, interrupted or failed); undeclare everything."""
         try:
+            seen = SpyEpisode()  # the closed episodes and the one a stop cut short: nothing learned is left out
+            with self._lock:
+                seen.add(self.total)
+                seen.add(self.episode)
+                # The rebuilt table's counts are the answers by definition: a signal between the two
+                # updates in `run` cannot make the summary disagree with the table it describes.
+                seen.answers = int(self.counts.sum())
             totals = {
-                "success_rate": self.total.success_rate,
-                "predictions": self.total.predictions,
-                "hits": self.total.hits,
-                "queries": self.total.queries,
-                "answers": self.total.answers,
-                "distinct_answers": self.total.distinct,
+                "success_rate": seen.success_rate,
+                "predictions": seen.predictions,
+                "hits": seen.hits,
+                "queries": seen.queries,
+                "answers": seen.answers,
+                "distinct_answers": seen.distinct,
                 "states_known": int(np.count_nonzero(self.counts)),
                 "dropped_messages": self.counters.total,
                 "dropped_by_reason": self.counters.as_dict(),
@@ -203,8 +210,8 @@ class SpyDaemon:
             log.info(
                 "spy %d: success rate %.1f%% over %d predictions (%s)",
                 self.me,
-                100 * self.total.success_rate,
-                self.total.predictions,
+                100 * seen.success_rate,
+                seen.predictions,
                 status,
             )
         finally:
