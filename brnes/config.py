@@ -26,6 +26,10 @@ ATTACK_STRATEGIES: tuple[str, ...] = get_args(AttackStrategy)
 SCALES: tuple[str, ...] = get_args(Scale)
 
 
+def _count(n: int, thing: str) -> str:
+    return f"{n} {thing}{'' if n == 1 else 's'}"
+
+
 def _check(ok: bool, name: str, message: str) -> None:
     if not ok:
         raise ConfigError(name, message)
@@ -89,15 +93,34 @@ class GridConfig:
         gx, gy = self.goal
         _check_int(gx, "goal_x", 0, self.width - 1)
         _check_int(gy, "goal_y", 0, self.height - 1)
-        objects = self.agents + self.obstacles + self.freeways + 1
-        grid = f"{self.height}x{self.width} grid"
-        total = f"agents + obstacles + freeways + goal = {objects}"
-        message = f"{total} must be fewer than the {self.cells} cells of a {grid}"
-        _check(objects < self.cells, "obstacles", message)
+        self._check_fit()
         for name in ("reward_goal", "reward_freeway", "penalty_obstacle", "penalty_wall"):
             _check_real(getattr(self, name), name, -1e6, 1e6)
         _check(self.reward_goal > self.reward_freeway, "reward_goal", "must exceed reward_freeway (paper section III)")
         _check_int(self.step_cap_factor, "step_cap_factor", 1)
+
+    def _check_fit(self) -> None:
+        """Every body, obstacle, freeway and the goal need a cell of their own, with one cell to spare.
+
+        The error names the field that overflows: ``agents`` when the agents alone (with the
+        freeways and the goal) leave no cell free, else ``obstacles``; its message gives every
+        term of the sum and the largest value of that field that fits.
+        """
+        objects = self.agents + self.obstacles + self.freeways + 1
+        if objects < self.cells:
+            return
+        grid = f"the {self.cells} cells of a {self.height}x{self.width} grid"
+        total = (
+            f"{_count(self.agents, 'agent')} + {_count(self.obstacles, 'obstacle')} + "
+            f"{_count(self.freeways, 'freeway')} + the goal = {objects} must be fewer than {grid}"
+        )
+        room = self.cells - 1 - self.freeways - 1  # cells left for agents and obstacles together
+        if self.agents > room:
+            fits = f"at most {_count(room, 'agent')} {'fits' if room == 1 else 'fit'}" if room >= 1 else "no agent fits"
+            raise ConfigError("agents", f"{total}: {fits}, even with no obstacles")
+        fewer = f"at most {_count(room - self.agents, 'obstacle')} fit beside {_count(self.agents, 'agent')}"
+        other = f"at most {_count(room - self.obstacles, 'agent')} beside {_count(self.obstacles, 'obstacle')}"
+        raise ConfigError("obstacles", f"{total}: {fewer}" + (f" (or {other})" if room > self.obstacles else ""))
 
     @property
     def cells(self) -> int:

@@ -14,9 +14,10 @@ import tempfile
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, NoReturn
+from typing import TYPE_CHECKING, Annotated, NoReturn
 
 import typer
+from typer.core import TyperArgument, TyperCommand, TyperGroup, TyperOption
 
 from brnes import __version__
 from brnes.cli import display, net
@@ -25,7 +26,62 @@ from brnes.cli.options import OFF, RunOptions
 from brnes.daemons.zconf import NetOptions
 from brnes.errors import BrnesError, OptionError
 
+if TYPE_CHECKING:  # Typer vendors Click and exports no name for a parameter's type
+    from typer._click.core import Parameter
+
+def _plain_params(params: list[Parameter]) -> list[Parameter]:
+    """The parameters as help should show them: a flag without a type, an argument by its NAME.
+
+    Typer's help gives every option a ``<type>`` column, flags too (``--resume <bool>``, though a
+    flag takes no value), and names arguments in lower case. An empty metavar leaves a flag's
+    type column blank; an argument's metavar is its name in capitals (``PATHS...`` when it takes
+    several), which the arguments panel and Click's error hints ("Missing argument 'AUTHORITY'") show.
+    """
+    for param in params:
+        if isinstance(param, TyperOption) and param.is_flag and not param.count:
+            param.metavar = ""
+        elif isinstance(param, TyperArgument) and param.metavar is None and param.name:
+            param.metavar = param.name.upper() + ("..." if param.nargs != 1 else "")
+    return params
+
+
+def _usage_pieces(command: TyperCommand, ctx: typer.Context) -> list[str]:
+    """Click's usage line: ``[OPTIONS] AUTHORITY``, ``[OPTIONS] PATHS...``, ``[NAME]`` when optional.
+
+    Typer's own wraps a required argument in braces (``{authority}``), which reads as literal text to type.
+    """
+    pieces = [command.options_metavar] if command.options_metavar else []
+    for param in command.get_params(ctx):
+        if isinstance(param, TyperArgument):
+            name = param.metavar or str(param.name).upper()
+            pieces.append(name if param.required else f"[{name}]")
+        else:
+            pieces.extend(param.get_usage_pieces(ctx))
+    return pieces
+
+
+class _Command(TyperCommand):
+    """A command whose help shows flags as flags and arguments as ``NAME`` (:func:`_plain_params`)."""
+
+    def get_params(self, ctx: typer.Context) -> list[Parameter]:
+        """Every parameter, the help option included, as help shows them."""
+        return _plain_params(super().get_params(ctx))
+
+    def collect_usage_pieces(self, ctx: typer.Context) -> list[str]:
+        """The usage line after the command's name."""
+        return _usage_pieces(self, ctx)
+
+
+class _Group(TyperGroup):
+    """A group of commands, with the same help rendering as :class:`_Command`."""
+
+    def get_params(self, ctx: typer.Context) -> list[Parameter]:
+        """Every parameter, the help option included, as help shows them."""
+        return _plain_params(super().get_params(ctx))
+
+
 app = typer.Typer(
+    cls=_Group,
     name="brnes",
     help="BRNES: Byzantine-robust, private experience sharing among Q-learning agents.",
     no_args_is_help=True,
@@ -82,9 +138,9 @@ def sim(
     raise typer.Exit(run_sim(options, seed, out))
 
 
-swarm_app = typer.Typer(help="Run a whole swarm on this machine.", no_args_is_help=True)
+swarm_app = typer.Typer(cls=_Group, help="Run a whole swarm on this machine.", no_args_is_help=True)
 app.add_typer(swarm_app, name="swarm")
-bench_app = typer.Typer(help="Reproduce the paper's experiments.", no_args_is_help=True)
+bench_app = typer.Typer(cls=_Group, help="Reproduce the paper's experiments.", no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
 TIMING = "Timing options"
 GUEST_ID = "the first free guest id"
@@ -129,8 +185,7 @@ def env(
 
     net.setup_daemon_process("env")
     _swarm_can_run(options)
-    if step_timeout <= 0 or join_timeout <= 0:
-        raise OptionError("--step-timeout and --join-timeout: must be > 0")
+    _positive(("--step-timeout", step_timeout), ("--join-timeout", join_timeout))
     if not 0 <= guests <= 1000:
         raise OptionError(f"--guests: must be an integer in [0, 1000], got {guests}")
     settings = env_settings(
@@ -185,6 +240,8 @@ def watch(network: NetOptions, join_timeout: JoinTimeout = 15.0) -> None:
     """Attach the live view to a running swarm."""
     from brnes.cli.swarm import run_watch
 
+    _positive(("--join-timeout", join_timeout))
+
     raise typer.Exit(run_watch(network, join_timeout))
 
 
@@ -201,11 +258,11 @@ def rogue(
         ),
     ] = "liar",
     target: Annotated[
-        int,
+        int | None,
         typer.Option(
             "--target", help="The agent a spoof rogue shadows (and whose requests are tallied).", show_default="none"
         ),
-    ] = -1,
+    ] = None,
     rogue_id: Annotated[
         int | None, typer.Option("--id", help="A guest id N..N+guests-1.", show_default=GUEST_ID)
     ] = None,
@@ -218,7 +275,10 @@ def rogue(
     from brnes.cli.swarm import rogue_settings, run_rogue
 
     net.setup_daemon_process("rogue")
-    raise typer.Exit(run_rogue(rogue_settings(strategy, target, rogue_id, out, network, join_timeout)))
+    if target is not None and target < 0:
+        raise OptionError(f"--target: must be an agent id >= 0, got {target}")
+    settings = rogue_settings(strategy, -1 if target is None else target, rogue_id, out, network, join_timeout)
+    raise typer.Exit(run_rogue(settings))
 
 
 @app.command()
@@ -280,8 +340,7 @@ def swarm_up(
 
     net.stop_like_ctrl_c()
     _swarm_can_run(options)
-    if step_timeout <= 0:
-        raise OptionError(f"--step-timeout: must be > 0, got {step_timeout}")
+    _positive(("--step-timeout", step_timeout))
     if secure and network.connect:
         raise OptionError("--connect: a secured swarm's environment is its router; every process connects to it alone")
     raise typer.Exit(up(options, seed, out, network, step_timeout, live, secure=secure, resume=resume))
@@ -368,6 +427,13 @@ def report_cmd(
     raise typer.Exit(report(paths, out))
 
 
+def _positive(*values: tuple[str, float]) -> None:
+    """Each ``(flag, value)`` must be > 0; the error names the first flag that is not, and only it."""
+    for flag, value in values:
+        if not value > 0:  # NaN too
+            raise OptionError(f"{flag}: must be > 0, got {value:g}")
+
+
 def _swarm_can_run(options: RunOptions) -> None:
     if options.attack == "spoof" and options.attackers > 0:
         raise OptionError(
@@ -448,6 +514,11 @@ def main(argv: list[str] | None = None) -> None:
     except Exception as e:
         _internal_error(e, args)
 
+
+for _typer in (app, swarm_app, bench_app):
+    for _info in _typer.registered_commands:
+        if _info.cls is TyperCommand:  # Typer's default: every command's help as _Command renders it
+            _info.cls = _Command
 
 if __name__ == "__main__":
     main()

@@ -11,7 +11,9 @@ from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
+from brnes.config import RunConfig
 from brnes.metrics import EpisodeMetrics
+from brnes.sharing import FRAMEWORK_RULES
 
 console = Console(stderr=True)
 """Progress and messages go to stderr, so stdout stays clean for piping."""
@@ -21,6 +23,11 @@ out = Console()
 def error(message: str, *, label: str = "error") -> None:
     """One red line on stderr: ``<label>: <message>`` (the message is shown as is, never read as Rich markup)."""
     console.print(f"[bold red]{label}:[/] {escape(message)}", highlight=False, soft_wrap=True)
+
+
+def warning(message: str) -> None:
+    """One yellow line on stderr: ``warning: <message>``; the command goes on."""
+    console.print(f"[bold yellow]warning:[/] {escape(message)}", highlight=False, soft_wrap=True)
 
 
 class EpisodeProgress:
@@ -69,6 +76,34 @@ class EpisodeProgress:
                 file=sys.stderr,
                 flush=True,
             )
+
+
+def sharing_rows(config: RunConfig) -> list[tuple[str, str]]:
+    """What a run's advice went through: the LDP mechanism and its epsilon, the aggregator, the weight w.
+
+    A setting the framework does not use says so instead of a value that would read as applied.
+    """
+    s = config.sharing
+    rules = FRAMEWORK_RULES[s.framework]
+    unused = f"- ({s.framework} shares no advice)" if not rules.shares else ""
+    if rules.private:
+        ldp = f"{s.ldp}, epsilon {s.epsilon:g} per answer" if s.ldp != "none" else "none (answers are not perturbed)"
+    else:
+        ldp = unused or f"- ({s.framework} answers are not perturbed)"
+    aggregate = {
+        "trimmed-mean": f"trimmed-mean, trim {s.trim:g}",
+        "clipped-mean": f"clipped-mean, radius {s.clip_radius:g}",
+    }
+    weight = f"{s.weight:g}" if rules.weighted else unused or f"- ({s.framework} replaces the row by the advice)"
+    rows = [
+        ("LDP", ldp),
+        ("aggregator", unused or aggregate.get(s.aggregate, s.aggregate)),
+        ("weight w", weight),
+    ]
+    if rules.shares and s.ledger:
+        cap = "no cap" if s.privacy_cap is None else f"cap {s.privacy_cap:g} per requester"
+        rows.append(("privacy ledger", cap))
+    return rows
 
 
 def summary_table(title: str, rows: list[tuple[str, str]]) -> Table:

@@ -31,6 +31,7 @@ from brnes.config import (
     SharingConfig,
     scale_grid,
 )
+from brnes.cli import display
 from brnes.errors import BrnesError
 
 RUN = "Run options"
@@ -252,6 +253,25 @@ class RunOptions:
         )
 
 
+def useless_options(config: RunConfig) -> list[str]:
+    """Options a user gave that change nothing in this run, each said as a warning (the run goes on).
+
+    ``--attackers`` under ``independent``: its agents never ask or answer, so a Byzantine agent
+    has nobody to lie to; a user comparing frameworks at one attacker fraction may mean it, so
+    it is not an error.
+    """
+    notes: list[str] = []
+    n, attack = config.grid.agents, config.attack
+    if config.sharing.framework == "independent" and attack.fraction > 0:
+        count = attack.count(n)
+        notes.append(
+            f"--attackers {attack.fraction:g} with --framework independent: independent agents share no advice, "
+            f"so the {count} Byzantine agent{'s' if count != 1 else ''} of {n} give no false advice; "
+            "they only learn alone and are left out of the honest figures"
+        )
+    return notes
+
+
 # The run options every run-starting command takes, in --help order: (name, annotation).
 _RUN_PARAMETERS: list[tuple[str, Any]] = [
     ("scale", Scale),
@@ -331,7 +351,9 @@ def with_run_options(*, episodes: int = 1000) -> Callable[[Command], Command]:
 
     def build(values: dict[str, Any]) -> RunOptions:
         options = RunOptions(**values)
-        options.to_config()  # reject bad options before a seed is drawn, a folder made or a process spawned
+        config = options.to_config()  # reject bad options before a seed is drawn, a folder made or a process spawned
+        for note in useless_options(config):
+            display.warning(note)
         return options
 
     return add_options("options", params, build)

@@ -59,6 +59,7 @@ def summary_rows(sim: Simulator, history: list[EpisodeMetrics], path: Path) -> l
     rows = [
         ("framework", sim.config.sharing.framework),
         ("Byzantine agents", f"{int(sim.byzantine.sum())} of {sim.config.grid.agents} ({sim.config.attack.strategy})"),
+        *display.sharing_rows(sim.config),
         ("episodes", str(t.episodes)),
         ("TG (s)", f"{t.wall_s:.2f}"),
         ("environment steps", f"{t.env_steps:,}"),

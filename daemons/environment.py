@@ -211,7 +211,8 @@ class EnvironmentDaemon:
         self.roles[hello.agent] = hello.role
         h = hello
         self._event(ev.GUEST, agent=h.agent, kind=h.kind, strategy=h.strategy, target=h.target, body=h.body)
-        log.info("guest %d joined: %s (target %d)", hello.agent, hello.role, hello.target)
+        target = "no target" if hello.target < 0 else f"target agent {hello.target}"
+        log.info("guest %d joined: %s (%s)", hello.agent, hello.role, target)
 
     # -- the run ---------------------------------------------------------------------------
 

@@ -129,7 +129,8 @@ class RogueTally:
         self.stats = RogueStats()
         self.started = time.time()
         s = settings
-        log.info("rogue %d (%s) joining swarm %r, target %d", me, s.strategy, s.net.swarm, s.target)
+        target = "no target" if s.target < 0 else f"target agent {s.target}"
+        log.info("rogue %d (%s) joining swarm %r, %s", me, s.strategy, s.net.swarm, target)
 
     def stepped(self, tick: p.Tick, published: int, shadow_cell: int) -> None:
         """Where the target is seen (``shadow_cell``), and whether the published and the true cell lie in its zone."""

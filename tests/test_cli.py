@@ -99,7 +99,8 @@ def test_seed_is_drawn_and_printed_when_absent(tmp_path):
         (["--attackers", "1.5"], "--attackers"),
         (["--attackers", "-0.1"], "--attackers"),
         (["--obstacles", "30"], "--obstacles"),
-        (["--height", "2", "--width", "2"], "--obstacles"),
+        (["--agents", "30"], "--agents"),  # the agents alone overflow the 5x5 grid: not --obstacles
+        (["--height", "2", "--width", "2"], "--agents"),  # 5 agents cannot fit in 4 cells, whatever the obstacles
         (["--framework", "nope"], "--framework"),
         (["--weight", "1.2"], "--weight"),
         (["--epsilon", "0"], "--epsilon"),

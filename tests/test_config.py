@@ -66,6 +66,24 @@ def test_objects_must_be_fewer_than_cells():
     GridConfig(height=5, width=5, agents=5, obstacles=17)
 
 
+@pytest.mark.parametrize(
+    ("agents", "obstacles", "field", "says"),
+    [
+        # 30 agents + the freeway + the goal overflow 25 cells with no obstacle at all: the agents are to blame
+        (30, 1, "agents", "30 agents + 1 obstacle + 1 freeway + the goal = 33 must be fewer than the 25 cells"),
+        (23, 0, "agents", "at most 22 agents fit, even with no obstacles"),
+        # 5 agents fit; 30 obstacles beside them do not
+        (5, 30, "obstacles", "at most 17 obstacles fit beside 5 agents"),
+        # either could give way: both remedies are said
+        (20, 5, "obstacles", "at most 2 obstacles fit beside 20 agents (or at most 17 agents beside 5 obstacles)"),
+    ],
+)
+def test_a_grid_too_small_blames_the_field_that_overflows(agents, obstacles, field, says):
+    with pytest.raises(ConfigError) as info:
+        GridConfig(height=5, width=5, agents=agents, obstacles=obstacles)
+    assert info.value.field == field and says in info.value.message, info.value.message
+
+
 def test_attacker_count_is_the_authors_ceil_without_float_error():
     assert [
         AttackConfig(fraction=f).count(n) for f, n in [(0.2, 5), (0.4, 5), (0.3, 10), (0.4, 10), (0.3, 20), (0.4, 20)]
