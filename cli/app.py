@@ -27,7 +27,8 @@ from brnes.daemons.zconf import NetOptions
 from brnes.errors import BrnesError, OptionError
 
 if TYPE_CHECKING:  # Typer vendors Click and exports no name for a parameter's type
-    from typer._click.core import Parameter
+    from typer._click.core import Context, Parameter
+
 
 def _plain_params(params: list[Parameter]) -> list[Parameter]:
     """The parameters as help should show them: a flag without a type, an argument by its NAME.
@@ -45,7 +46,7 @@ def _plain_params(params: list[Parameter]) -> list[Parameter]:
     return params
 
 
-def _usage_pieces(command: TyperCommand, ctx: typer.Context) -> list[str]:
+def _usage_pieces(command: TyperCommand, ctx: Context) -> list[str]:
     """Click's usage line: ``[OPTIONS] AUTHORITY``, ``[OPTIONS] PATHS...``, ``[NAME]`` when optional.
 
     Typer's own wraps a required argument in braces (``{authority}``), which reads as literal text to type.
@@ -63,11 +64,11 @@ def _usage_pieces(command: TyperCommand, ctx: typer.Context) -> list[str]:
 class _Command(TyperCommand):
     """A command whose help shows flags as flags and arguments as ``NAME`` (:func:`_plain_params`)."""
 
-    def get_params(self, ctx: typer.Context) -> list[Parameter]:
+    def get_params(self, ctx: Context) -> list[Parameter]:
         """Every parameter, the help option included, as help shows them."""
         return _plain_params(super().get_params(ctx))
 
-    def collect_usage_pieces(self, ctx: typer.Context) -> list[str]:
+    def collect_usage_pieces(self, ctx: Context) -> list[str]:
         """The usage line after the command's name."""
         return _usage_pieces(self, ctx)
 
@@ -75,7 +76,7 @@ class _Command(TyperCommand):
 class _Group(TyperGroup):
     """A group of commands, with the same help rendering as :class:`_Command`."""
 
-    def get_params(self, ctx: typer.Context) -> list[Parameter]:
+    def get_params(self, ctx: Context) -> list[Parameter]:
         """Every parameter, the help option included, as help shows them."""
         return _plain_params(super().get_params(ctx))
 

@@ -16,6 +16,7 @@ from typing import Annotated, Any
 
 import typer
 
+from brnes.cli import display
 from brnes.config import (
     AGGREGATORS,
     ATTACK_STRATEGIES,
@@ -31,7 +32,6 @@ from brnes.config import (
     SharingConfig,
     scale_grid,
 )
-from brnes.cli import display
 from brnes.errors import BrnesError
 
 RUN = "Run options"
