@@ -18,6 +18,7 @@ import json
 import time
 from pathlib import Path
 
+from brnes.cli.display import CHANCE, FEW_PREDICTIONS, success_text, wilson_interval
 from brnes.experiments.inference import reconstruction, spy_swarm
 
 SETTINGS = {
@@ -49,6 +50,7 @@ def main() -> None:
         str(args.seed),
     ]
     results = {}
+    totals: dict[str, tuple[int, int]] = {}  # hits, predictions over the whole run
     for label, extra in SETTINGS.items():
         t0 = time.perf_counter()
         folder = args.out / label.replace(" ", "-").replace(",", "").replace("(", "").replace(")", "")
@@ -62,15 +64,17 @@ def main() -> None:
             f"{summary['distinct_answers']} distinct; "
             f"rebuilt {score['known']:.0f} of {score['states']:.0f} states, "
             f"mean |error| vs the target's final table {score['error']:.2f}; "
-            f"action predictions right {summary['success_rate']:.1%} ({time.perf_counter() - t0:.0f} s)"
+            f"action predictions right {success_text(summary['hits'], summary['predictions'])} "
+            f"({time.perf_counter() - t0:.0f} s)"
         )
+        totals[label] = (int(summary["hits"]), int(summary["predictions"]))
     windows = [(lo, min(lo + 10, args.episodes)) for lo in range(0, args.episodes, 10)]
     print(
         "\nspy success rate by window of episodes "
-        f"(target: agent 0; piecewise, epsilon {args.epsilon:g} per answer; chance ~25 %)"
+        f"(target: agent 0; piecewise, epsilon {args.epsilon:g} per answer; chance {CHANCE:.0%})"
     )
-    print(f"{'episodes':>10} | " + " | ".join(f"{label:^34}" for label in SETTINGS))
-    print(f"{'':>10} | " + " | ".join(f"{'queries':>9} {'distinct':>9} {'success':>12}" for _ in SETTINGS))
+    print(f"{'episodes':>10} | " + " | ".join(f"{label:^42}" for label in SETTINGS))
+    print(f"{'':>10} | " + " | ".join(f"{'queries':>9} {'distinct':>9} {'success [95% CI]':>22}" for _ in SETTINGS))
     for lo, hi in windows:
         cells = []
         for label in SETTINGS:
@@ -81,9 +85,26 @@ def main() -> None:
             distinct = sum(int(r["distinct_answers"]) for r in upto)
             preds = sum(int(r["predictions"]) for r in inside)
             hits = sum(int(r["hits"]) for r in inside)
-            rate = f"{hits / preds:.1%} of {preds}" if preds else "-"
-            cells.append(f"{queries:>9} {distinct:>9} {rate:>12}")
+            low, high = wilson_interval(hits, preds)
+            rate = f"{hits / preds:.0%} of {preds} [{100 * low:.0f}-{100 * high:.0f}]" if preds else "-"
+            if 0 < preds < FEW_PREDICTIONS:
+                rate = f"too few ({preds})"
+            cells.append(f"{queries:>9} {distinct:>9} {rate:>22}")
         print(f"{lo:>4}-{hi - 1:<5} | " + " | ".join(cells))
+    print(
+        f"[a-b]: the rate's 95% interval (Wilson); a window of under {FEW_PREDICTIONS} predictions shows no rate. "
+        "Rates whose intervals overlap are not told apart by this run."
+    )
+    base_label, *others = SETTINGS
+    base_low, base_high = wilson_interval(*totals[base_label])
+    print(f"whole run: {base_label}: {success_text(*totals[base_label])}")
+    for label in others:
+        low, high = wilson_interval(*totals[label])
+        apart = low > base_high or high < base_low
+        verdict = (
+            f"differs from {base_label}" if apart else f"is not told apart from {base_label}: the intervals overlap"
+        )
+        print(f"whole run: {label}: {success_text(*totals[label])}\n  {verdict}")
 
 
 if __name__ == "__main__":

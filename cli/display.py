@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 from collections import deque
 from types import TracebackType
@@ -13,6 +14,7 @@ from rich.table import Table
 
 from brnes.config import RunConfig
 from brnes.metrics import EpisodeMetrics
+from brnes.qlearning import N_ACTIONS
 from brnes.sharing import FRAMEWORK_RULES
 
 console = Console(stderr=True)
@@ -23,6 +25,46 @@ out = Console()
 def error(message: str, *, label: str = "error") -> None:
     """One red line on stderr: ``<label>: <message>`` (the message is shown as is, never read as Rich markup)."""
     console.print(f"[bold red]{label}:[/] {escape(message)}", highlight=False, soft_wrap=True)
+
+
+CHANCE = 1 / N_ACTIONS
+"""A spy's success rate by guessing: one of the four actions at random."""
+FEW_PREDICTIONS = 30
+"""Below this many predictions a success rate is not told apart from chance or from another rate."""
+
+
+def wilson_interval(hits: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The 95 % (``z`` = 1.96) Wilson score interval of a rate of ``hits`` in ``n`` trials; ``(0, 1)`` for none.
+
+    Unlike the normal approximation it stays inside [0, 1] and is honest for small ``n``
+    and rates near 0 or 1 (Wilson 1927; Brown, Cai & DasGupta 2001).
+    """
+    if n <= 0:
+        return 0.0, 1.0
+    p = hits / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def success_text(hits: int, n: int) -> str:
+    """A spy's success rate for a reader: ``40.9% of 171 (95% CI 33.8-48.4%; chance 25%: above chance)``.
+
+    With its 95 % interval and the chance level, and whether the interval clears chance, so a
+    rate over a few predictions does not read as a finding.
+    """
+    if n == 0:
+        return f"no predictions yet (chance {CHANCE:.0%})"
+    low, high = wilson_interval(hits, n)
+    if n < FEW_PREDICTIONS:
+        verdict = f"too few predictions to tell from chance (under {FEW_PREDICTIONS})"
+    elif low > CHANCE:
+        verdict = "above chance"
+    elif high < CHANCE:
+        verdict = "below chance"
+    else:
+        verdict = "not told apart from chance"
+    return f"{hits / n:.1%} of {n} (95% CI {100 * low:.1f}-{high:.1%}; chance {CHANCE:.0%}: {verdict})"
 
 
 def warning(message: str) -> None:

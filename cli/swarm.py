@@ -165,15 +165,19 @@ def run_spy(settings: SpySettings) -> int:
     from brnes.daemons.spy import main
     from brnes.records.guest import read_guest_summary
 
+    so_far = [0, 0]  # hits, predictions
+
     def show(episode: int, e: object, rate: float) -> None:
         hits, preds = getattr(e, "hits", 0), getattr(e, "predictions", 0)
-        line = f"spy: episode {episode}: {hits}/{preds} predicted right; success rate so far {rate:.1%}"
-        display.console.print(line, highlight=False)
+        so_far[0] += hits
+        so_far[1] += preds
+        line = f"spy: episode {episode}: {hits}/{preds} predicted right; so far {display.success_text(*so_far)}"
+        display.console.print(line, highlight=False, soft_wrap=True)
 
     code = main(settings, show)
     summary = read_guest_summary(settings.out)
-    rate, predictions = summary["success_rate"], summary["predictions"]
-    display.console.print(f"spy: success rate {rate:.1%} over {predictions} predictions; see {settings.out}")
+    rate = display.success_text(int(summary["hits"]), int(summary["predictions"]))
+    display.console.print(f"spy: success rate {rate}; see {settings.out}", highlight=False, soft_wrap=True)
     return code
 
 
@@ -195,7 +199,7 @@ def run_watch(net: NetOptions, join_timeout: float) -> int:
     from brnes.daemons.monitor import WatchSettings, main
 
     settings = WatchSettings(security.secured(net, security.WATCH), join_timeout)
-    return main(settings, lambda monitor: live.watch(monitor, until=lambda: False))
+    return main(settings, live.watch_to_end)
 
 
 def swarm_up(

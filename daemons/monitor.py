@@ -24,6 +24,15 @@ from brnes.daemons.join import fetch_config
 from brnes.daemons.lifecycle import stop_signals
 from brnes.daemons.zconf import NetOptions, open_session
 
+STILL_RUNNING = "running"
+"""The run goes on (the observer stopped watching)."""
+COMPLETE = "complete"
+"""The environment stopped the run after its last episode."""
+STOPPED_EARLY = "stopped early"
+"""The environment stopped the run before its last episode (interrupted, or failed)."""
+ENV_GONE = "environment gone"
+"""The environment's liveliness token went away without a stop tick (killed, or unreachable)."""
+
 
 @dataclass
 class SwarmView:
@@ -33,10 +42,58 @@ class SwarmView:
     run: str
     roles: list[str]
     tick: p.Tick | None = None
+    """The last tick of the run (a stop tick is not kept: the view goes on showing the last real one)."""
     alive: set[int] = field(default_factory=set)
     reports: dict[int, p.Report] = field(default_factory=dict)
     episodes_done: int = 0
+    """Episodes the run has finished, as the ticks tell: from the first tick seen, so a resumed run starts there."""
+    misses: dict[int, int] = field(default_factory=dict)
+    """Deadline misses per agent seen in the ticks: a member that was not done at a step and did not act in it."""
     stopped: bool = False
+    """The environment's stop tick came."""
+    finished: bool = False
+    """The end tick of the run's last episode came."""
+    env_gone: bool = False
+    """The environment's liveliness token went away."""
+
+    def fold_tick(self, tick: p.Tick) -> None:
+        """Take in the next tick of the run.
+
+        A miss is counted as the environment counts it (``daemons/environment.py``): an agent
+        that was a member and not done at step ``k`` and whose action did not arrive, which the
+        tick of step ``k + 1`` (or the episode's end tick) carries in ``last.acted``. Only pairs of
+        consecutive ticks count, so a tick the observer lost never turns into a miss.
+        """
+        if tick.phase == p.PHASE_STOP:
+            self.stopped = True
+            return
+        before = self.tick
+        follows = before is not None and (before.epoch, before.episode, before.step + 1) == (
+            tick.epoch,
+            tick.episode,
+            tick.step,
+        )
+        if before is not None and follows and before.phase == p.PHASE_STEP and tick.last is not None:
+            for i in before.members:
+                if not before.done[i] and not tick.last.acted[i]:
+                    self.misses[i] = self.misses.get(i, 0) + 1
+        self.tick = tick
+        self.episodes_done = tick.episode + (1 if tick.phase == p.PHASE_END else 0)
+        self.finished = tick.phase == p.PHASE_END and tick.final
+
+    @property
+    def over(self) -> bool:
+        """Whether the run has ended for this observer: stopped, or its environment gone."""
+        return self.stopped or self.env_gone
+
+    @property
+    def status(self) -> str:
+        """:data:`COMPLETE`, :data:`STOPPED_EARLY`, :data:`ENV_GONE` or :data:`STILL_RUNNING`."""
+        if self.finished or self.episodes_done >= self.config.episodes:
+            return COMPLETE
+        if self.stopped:
+            return STOPPED_EARLY
+        return ENV_GONE if self.env_gone else STILL_RUNNING
 
 
 class SwarmMonitor:
@@ -71,6 +128,7 @@ class SwarmMonitor:
                 )
             )
             declare(session.liveliness().declare_subscriber(self.keys.agent_alive(), self._on_alive, history=True))
+            declare(session.liveliness().declare_subscriber(self.keys.env_alive, self._on_env_alive, history=True))
         except BaseException:
             self._handles.close()
             raise
@@ -83,12 +141,12 @@ class SwarmMonitor:
 
     def _on_tick(self, tick: p.Tick) -> None:
         with self.lock:
-            if tick.phase == p.PHASE_STOP:
-                self.view.stopped = True  # keep showing the last real tick
-            else:
-                self.view.tick = tick
-            if tick.phase == p.PHASE_END:
-                self.view.episodes_done = tick.episode + 1
+            self.view.fold_tick(tick)
+
+    def _on_env_alive(self, sample: zenoh.Sample) -> None:
+        with self.lock:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self.view.env_gone = True
 
     def _on_report(self, report: p.Report) -> None:
         with self.lock:
