@@ -232,3 +232,52 @@ def test_run_options_round_trip_through_the_arguments_swarm_up_passes_on():
 def test_a_swarm_refuses_the_simulators_spoof_model(tmp_path):
     r = brnes("env", "--attack", "spoof", "--attackers", "0.2", "--out", str(tmp_path / "x"), cwd=tmp_path)
     assert r.returncode == 1 and "brnes rogue --strategy spoof" in r.stderr
+
+
+def test_attackers_under_independent_are_said_to_do_nothing_and_the_run_goes_on(tmp_path):
+    r = brnes(
+        "sim", "--framework", "independent", "--attackers", "0.4", "--episodes", "2", "--out", "run", cwd=tmp_path
+    )
+    assert r.returncode == 0, r.stderr
+    (warning,) = [ln for ln in r.stderr.splitlines() if ln.startswith("warning:")]
+    assert warning == (
+        "warning: --attackers 0.4 with --framework independent: independent agents share no advice, so the 2 "
+        "Byzantine agents of 5 give no false advice; they only learn alone and are left out of the honest figures"
+    )
+    assert read_run(tmp_path / "run").complete
+    r = brnes("sim", "--framework", "brnes", "--attackers", "0.4", "--episodes", "1", "--out", "other", cwd=tmp_path)
+    assert r.returncode == 0 and "warning:" not in r.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "rows"),
+    [
+        (
+            ["--ldp", "piecewise", "--epsilon", "4", "--aggregate", "median", "--weight", "0.7"],
+            {"LDP": "piecewise, epsilon 4 per answer", "aggregator": "median", "weight w": "0.7"},
+        ),
+        (
+            ["--framework", "darl", "--aggregate", "trimmed-mean", "--trim", "0.1", "--privacy-cap", "3"],
+            {
+                "LDP": "paper-grr, epsilon 1 per answer",
+                "aggregator": "trimmed-mean, trim 0.1",
+                "weight w": "- (darl replaces the row by the advice)",
+                "privacy ledger": "cap 3 per requester",
+            },
+        ),
+        (
+            ["--framework", "independent"],
+            {"LDP": "- (independent shares no advice)", "aggregator": "- (independent shares no advice)"},
+        ),
+    ],
+)
+def test_the_sim_summary_shows_how_advice_was_shared(tmp_path, args, rows):
+    r = brnes("sim", *args, "--episodes", "1", "--seed", "2", "--out", "run", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    shown = {}
+    for line in r.stdout.splitlines():
+        cells = [c.strip() for c in line.strip("│┃ ").split("│")]
+        if len(cells) == 2:
+            shown[cells[0]] = cells[1]
+    for figure, value in rows.items():
+        assert shown.get(figure) == value, (figure, shown)

@@ -402,3 +402,37 @@ def test_sim_help_describes_the_commands_own_options():
     assert "Run folder." in option_row(text, "--out")
     text = runner.invoke(app, ["env", "--help"], env={"COLUMNS": "1000"}).output
     assert "BRNES_SWARM" in option_row(text, "--swarm") and "Per-step deadline" in option_row(text, "--step-timeout")
+
+
+@pytest.mark.parametrize(("name", "command"), all_commands(), ids=[name or "brnes" for name, _ in all_commands()])
+def test_help_shows_flags_as_flags_and_arguments_by_name(name, command):
+    text = runner.invoke(app, [*name.split(), "--help"], env={"COLUMNS": "1000"}).output
+    assert "<bool>" not in text  # a flag takes no value: no type beside it
+    for param in command.params:
+        if getattr(param, "is_flag", False) and param.param_type_name == "option":
+            row = option_row(text, param.opts[0])
+            assert "<" not in row.split(param.help.split()[0])[0], row  # nothing between the flag and its help
+    (usage,) = [line.strip() for line in text.splitlines() if "Usage:" in line]
+    assert "{" not in usage and "}" not in usage, usage
+
+
+def test_usage_lines_name_arguments_in_capitals():
+    def usage(*args: str) -> str:
+        text = runner.invoke(app, [*args, "--help"], env={"COLUMNS": "200"}).output
+        (line,) = [ln.strip() for ln in text.splitlines() if "Usage:" in ln]
+        return line
+
+    assert usage("creds") == "Usage: brnes creds [OPTIONS] AUTHORITY"
+    assert usage("report") == "Usage: brnes report [OPTIONS] PATHS..."
+    assert usage("sim") == "Usage: brnes sim [OPTIONS]"
+    assert usage("swarm") == "Usage: brnes swarm [OPTIONS] COMMAND [ARGS]..."
+
+
+def test_rogue_target_shows_none_for_its_default_and_hands_on_no_target(record):
+    text = runner.invoke(app, ["rogue", "--help"], env={"COLUMNS": "1000"}).output
+    row = option_row(text, "--target")
+    assert "[default: (none)]" in row and "-1" not in row
+    rogue = record(cli_swarm, "run_rogue")
+    invoke("rogue --strategy liar")
+    (settings,) = rogue.args
+    assert settings.target == -1  # RogueSettings' "no target"

@@ -175,12 +175,34 @@ def test_bench_paper_into_a_file_is_one_line(capsys, tmp_path):
         (["sim", "--episodes", "many"], "--episodes"),
         (["agent"], "--id"),
         (["swarm", "down"], "down"),
-        (["report"], "paths"),
+        (["report"], "PATHS..."),  # the argument as the usage line names it
     ],
 )
 def test_a_parse_error_is_one_line_and_exit_code_1(capsys, args, named):
     line = one_error_line(capsys, *args)
     assert named in line and "--help" in line
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        # one wrong value among two checked together: only its flag is named
+        ("env --join-timeout -1", "error: --join-timeout: must be > 0, got -1"),
+        ("env --step-timeout 0 --join-timeout 5", "error: --step-timeout: must be > 0, got 0"),
+        ("swarm up --step-timeout -2", "error: --step-timeout: must be > 0, got -2"),
+        ("watch --join-timeout 0", "error: --join-timeout: must be > 0, got 0"),
+        ("bench paper --episodes -1", "error: --episodes: must be >= 1, got -1"),
+        ("bench paper --seeds 0 --episodes 5", "error: --seeds: must be >= 1, got 0"),
+        ("rogue --target -1", "error: --target: must be an agent id >= 0, got -1"),  # no target: leave it out
+        # a grid too small: the field that overflows, with the largest value that fits
+        ("sim --agents 30", "error: --agents: 30 agents + 1 obstacle + 1 freeway + the goal = 33 must be fewer"),
+        ("sim --obstacles 30", "error: --obstacles: 5 agents + 30 obstacles + 1 freeway + the goal = 37 must be"),
+    ],
+)
+def test_an_error_names_the_one_flag_that_is_wrong(capsys, args, expected):
+    line = one_error_line(capsys, *args.split())
+    assert line.startswith(expected), line
+    assert line.count("--") == 1, line  # no other flag named beside it
 
 
 def test_no_arguments_shows_the_help(capsys):

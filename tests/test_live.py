@@ -215,7 +215,8 @@ def test_a_rate_is_shown_with_its_interval_and_the_chance_level():
 
 @pytest.mark.slow
 def test_watch_and_spy_on_a_real_swarm(tmp_path):
-    """``brnes watch`` follows a run to its end and says so; ``brnes spy`` shows its rate beside chance."""
+    """``brnes watch`` follows a run to its end and says so; ``brnes spy`` shows its rate beside chance; a rogue
+    without ``--target`` says it has none."""
     sw = Swarm(tmp_path, ["--scale", "small", "--episodes", "3", "--seed", "3"], step_timeout=5)
     net = ["--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0"]
     try:
@@ -232,6 +233,11 @@ def test_watch_and_spy_on_a_real_swarm(tmp_path):
         )
         sw.agents[1001] = spy
         sw.wait_event(60, event="guest", kind="spy")
+        rogue_log = tmp_path / "rogue.log"
+        with rogue_log.open("wb") as log:  # a rogue without --target: it has none, and says so
+            sw.agents[1002] = subprocess.Popen([*BRNES, "rogue", "--strategy", "liar", *net], stdout=log, stderr=log)
+        sw.wait_event(60, event="guest", kind="rogue")
+        sw.wait_log("env", "(no target)", 30)
         for k in range(5):
             sw.agent(k)
         assert sw.wait(timeout=300) == 0, sw.log_tail()
@@ -251,3 +257,5 @@ def test_watch_and_spy_on_a_real_swarm(tmp_path):
     episodes = [ln for ln in spied.splitlines() if ln.startswith("spy: episode")]
     assert len(episodes) == 3 and all("chance 25%" in ln and "95% CI" in ln for ln in episodes), spied
     assert "spy: success rate" in spied and "chance 25%" in spied.splitlines()[-1]
+    assert "joining swarm" in rogue_log.read_text() and ", no target" in rogue_log.read_text()
+    assert "target -1" not in rogue_log.read_text() + (sw.logs / "env.log").read_text()
