@@ -85,7 +85,7 @@ def grid_text(view: SwarmView) -> Text:
 
 def grid_legend(view: SwarmView) -> Text:
     """What each mark of the grid means, one per line (shown beside the grid)."""
-    text = Text(style=LEGEND_STYLE)
+    text = Text()  # the marks in the grid's own styles, their meanings dim
     marks = [
         ("G", "bold green", "goal"),
         ("F", "bold yellow", "freeway"),
@@ -97,7 +97,7 @@ def grid_legend(view: SwarmView) -> Text:
     ]
     for k, (mark, style, meaning) in enumerate(marks):
         text.append(f"{mark:>2}" if _wide(view) else mark, style=style)
-        text.append(f"  {meaning}" + ("\n" if k < len(marks) - 1 else ""))
+        text.append(f"  {meaning}" + ("\n" if k < len(marks) - 1 else ""), style=LEGEND_STYLE)
     return text
 
 
