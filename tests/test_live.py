@@ -8,6 +8,7 @@ test watches a real swarm through the real ``brnes watch`` and ``brnes spy`` com
 from __future__ import annotations
 
 import re
+import signal
 import subprocess
 
 import pytest
@@ -259,3 +260,25 @@ def test_watch_and_spy_on_a_real_swarm(tmp_path):
     assert "spy: success rate" in spied and "chance 25%" in spied.splitlines()[-1]
     assert "joining swarm" in rogue_log.read_text() and ", no target" in rogue_log.read_text()
     assert "target -1" not in rogue_log.read_text() + (sw.logs / "env.log").read_text()
+
+
+@pytest.mark.slow
+def test_watch_ends_when_the_environment_is_killed(tmp_path):
+    """A killed environment sends no stop tick: ``brnes watch`` sees its token go and ends, saying so (it used to hang)."""
+    sw = Swarm(tmp_path, ["--scale", "small", "--episodes", "500", "--seed", "3"], step_timeout=5)
+    net = ["--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0"]
+    try:
+        watch = subprocess.Popen([*BRNES, "watch", *net], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        sw.agents[1000] = watch
+        assert watch.stdout is not None
+        assert watch.stdout.readline().startswith("swarm: 0/500 episodes")
+        for k in range(5):
+            sw.agent(k)
+        sw.wait_episodes(2, timeout=120)
+        sw.env.send_signal(signal.SIGKILL)
+        rest, _ = watch.communicate(timeout=60)
+    finally:
+        sw.close()
+    last = rest.strip().splitlines()[-1]
+    assert watch.returncode == 0
+    assert re.fullmatch(r"watch: run \w+: environment gone after \d+ of 500 episodes, without stopping the run.*", last)
