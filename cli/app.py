@@ -242,7 +242,6 @@ def watch(network: NetOptions, join_timeout: JoinTimeout = 15.0) -> None:
     from brnes.cli.swarm import run_watch
 
     _positive(("--join-timeout", join_timeout))
-
     raise typer.Exit(run_watch(network, join_timeout))
 
 
