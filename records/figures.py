@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from collections import defaultdict
+from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
 from typing import TYPE_CHECKING
@@ -162,6 +164,62 @@ def fig6a_tg(rows: list[Table3Row], out: Path) -> Path | None:
     ax.set_ylabel("TG: environment steps")
     ax.legend(fontsize=7)
     return _save(fig, out / "fig6a_tg.png")
+
+
+CHANCE_PERCENT = 25.0
+"""A spy guessing the target's next action among the four at random is right this often."""
+
+
+@dataclass(frozen=True)
+class SpyRecord:
+    """One spy's run (Fig. 6b): the privacy setting of the swarm it attacked and its hits per episode."""
+
+    path: Path
+    epsilon: float | None
+    """The swarm's privacy budget; ``None``: no LDP (the non-LDP baseline)."""
+    seed: int
+    predictions: list[int]
+    hits: list[int]
+
+    @property
+    def label(self) -> str:
+        """``non-LDP`` or ``eps=<epsilon>``."""
+        return "non-LDP" if self.epsilon is None else f"eps={self.epsilon:g}"
+
+    @property
+    def success_percent(self) -> float:
+        """Hits over predictions of the whole run, in percent (nan without a prediction)."""
+        total = sum(self.predictions)
+        return 100.0 * sum(self.hits) / total if total else float("nan")
+
+    @property
+    def cumulative_percent(self) -> list[float]:
+        """Success so far after each episode (hits / predictions up to it), in percent."""
+        hits = np.cumsum(self.hits)
+        preds = np.maximum(np.cumsum(self.predictions), 1)
+        return list(100.0 * hits / preds)
+
+
+def read_spy(folder: Path) -> SpyRecord:
+    """The spy record in ``folder`` (``config.json`` with the attacked swarm's config, ``spy.csv``)."""
+    meta = json.loads(RunLayout(folder).config.read_text())
+    swarm = meta["swarm_config"]
+    s = swarm["sharing"]
+    private = s["framework"] in ("brnes", "darl") and s.get("ldp") != "none"
+    with (folder / "spy.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    return SpyRecord(
+        path=folder,
+        epsilon=float(s["epsilon"]) if private else None,
+        seed=int(swarm["seed"]),
+        predictions=[int(r["predictions"]) for r in rows],
+        hits=[int(r["hits"]) for r in rows],
+    )
+
+
+def privacy_order(epsilon: float | None) -> float:
+    """Sort key of a privacy setting from the least private (no LDP) to the most private (smallest epsilon)."""
+    return -math.inf if epsilon is None else -epsilon
 
 
 def fig6b_inference(spy_dirs: list[Path], out: Path) -> Path | None:

@@ -51,6 +51,8 @@ class RunFigures:
     honest_sg: list[float]
     honest_reward: list[float]
     honest_dq: list[float]
+    byzantine_answers: int = 0
+    """Requests the run's Byzantine agents answered (their ``advice_given``); 0 means they changed nothing."""
 
     @classmethod
     def of(cls, run: RunRecord) -> RunFigures:
@@ -61,6 +63,7 @@ class RunFigures:
         sg: dict[int, list[float]] = defaultdict(list)
         reward: dict[int, list[float]] = defaultdict(list)
         dq: dict[int, list[float]] = defaultdict(list)
+        byzantine_answers = 0
         for r in run.episodes:
             e = int(r["episode"])
             wall[e], length[e] = float(r["wall_s"]), int(r["episode_steps"])
@@ -68,6 +71,8 @@ class RunFigures:
                 sg[e].append(float(r["steps"]))
                 reward[e].append(float(r["reward"]))
                 dq[e].append(float(r["dq_mean"]))
+            elif r["role"].startswith("byzantine"):
+                byzantine_answers += int(r["advice_given"])
         s = cfg.sharing
         privacy = "none" if s.framework in ("adhoctd", "independent") or s.ldp == "none" else f"eps={s.epsilon:g}"
         order = sorted(wall)
@@ -84,6 +89,7 @@ class RunFigures:
             honest_sg=[_mean(sg[e]) for e in order],
             honest_reward=[_mean(reward[e]) for e in order],
             honest_dq=[_mean(dq[e]) for e in order],
+            byzantine_answers=byzantine_answers,
         )
 
 
@@ -107,6 +113,8 @@ class Table3Row:
     env_steps_ci95: float
     paper_tg_s: float | None
     """The paper's TG for this case (its Table III), where it ran it."""
+    attacker_answers: float = 0.0
+    """Requests the Byzantine agents answered, mean over seeds (0: the attackers changed nothing)."""
 
     @property
     def canonical(self) -> bool:
