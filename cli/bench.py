@@ -63,8 +63,10 @@ def bench_paper(out: Path | None, quick: bool, episodes: int | None, seeds: int 
             manifest={"preset": "quick" if quick else "paper", **preset},
             on_done=done,
         )
-    display.console.print("inference stage (Fig. 6b): one swarm with a spy per privacy setting", highlight=False)
-    inferred = run_inference(out, episodes=30 if quick else 200)
+    display.console.print(
+        "inference stage (Fig. 6b): one swarm with a spy per privacy setting and seed", highlight=False
+    )
+    inferred = run_inference(out, episodes=30 if quick else 200, seeds=tuple(range(1, preset["seeds"] + 1)))
     wall = time.perf_counter() - t0
     report = write_report([out], out)
     display.console.print(

@@ -1,8 +1,9 @@
 """The inference stage of the paper's sweep (Fig. 6b): real swarms, each with a `brnes spy` process.
 
-For each privacy setting of BRNES (the paper's epsilons and the non-LDP baseline) it starts an
-environment, the agents and a spy on loopback, as separate processes, and keeps the spy's run
-folder. Resumable like the rest of the sweep: a setting whose spy summary is complete is skipped.
+For each privacy setting of BRNES (the privacy sweep's epsilons and the non-LDP baseline) and
+each seed it starts an environment, the agents and a spy on the first honest agent, on loopback,
+as separate processes, and keeps the spy's run folder (``inference/<setting>-s<seed>``). Resumable
+like the rest of the sweep: a setting and seed whose spy summary is complete is skipped.
 """
 
 from __future__ import annotations
@@ -13,17 +14,23 @@ from pathlib import Path
 
 import numpy as np
 
+from brnes.byzantine import choose_byzantine
+from brnes.config import AttackConfig, RunConfig, scale_grid
 from brnes.experiments.launcher import LocalSwarm
 from brnes.records.runfolder import STATUS_COMPLETE
 
 SPY_EXIT_S = 60.0
 """How long the spy may take to write its record and end after the run."""
-INFERENCE_EPSILONS: tuple[float | None, ...] = (0.1, 0.5, 1.0, None)  # None: the non-LDP baseline
+INFERENCE_EPSILONS: tuple[float | None, ...] = (0.01, 0.1, 0.5, 1.0, None)  # the privacy sweep's; None: no LDP
+INFERENCE_SEEDS: tuple[int, ...] = (1, 2)
+"""Seeds per setting by default: more than one, so that Fig. 6b has a band and the report an interval."""
+ATTACKERS = 0.4
 
 
-def label_of(epsilon: float | None) -> str:
-    """Folder name of a setting."""
-    return "noldp" if epsilon is None else f"eps{epsilon:g}"
+def label_of(epsilon: float | None, seed: int | None = None) -> str:
+    """Folder name of a setting (and seed)."""
+    name = "noldp" if epsilon is None else f"eps{epsilon:g}"
+    return name if seed is None else f"{name}-s{seed}"
 
 
 def spy_done(folder: Path) -> bool:
@@ -34,37 +41,44 @@ def spy_done(folder: Path) -> bool:
         return False
 
 
+def honest_target(scale: str, seed: int) -> int:
+    """The first honest agent of the swarm of ``seed``: a spy on a Byzantine agent would read its false answers."""
+    cfg = RunConfig(grid=scale_grid(scale), attack=AttackConfig(fraction=ATTACKERS), seed=seed)
+    return int(np.flatnonzero(~choose_byzantine(cfg))[0])
+
+
 def run_inference(
     root: Path,
     *,
     episodes: int,
     epsilons: tuple[float | None, ...] = INFERENCE_EPSILONS,
-    seed: int = 4,
+    seeds: tuple[int, ...] = INFERENCE_SEEDS,
     scale: str = "small",
     timeout: float = 1800.0,
 ) -> list[str]:
-    """Run the settings not done yet under ``root/inference``; return the labels that ran."""
+    """Run the settings and seeds not done yet under ``root/inference``; return the labels that ran."""
     ran = []
-    for eps in epsilons:
-        folder = root / "inference" / label_of(eps)
-        if spy_done(folder):
-            continue
-        privacy = ["--ldp", "none"] if eps is None else ["--epsilon", repr(eps)]
-        run_args = [
-            "--scale",
-            scale,
-            "--framework",
-            "brnes",
-            *privacy,
-            "--attackers",
-            "0.4",
-            "--episodes",
-            str(episodes),
-            "--seed",
-            str(seed),
-        ]
-        spy_swarm(folder, run_args, timeout=timeout)
-        ran.append(label_of(eps))
+    for seed in seeds:
+        for eps in epsilons:
+            folder = root / "inference" / label_of(eps, seed)
+            if spy_done(folder):
+                continue
+            privacy = ["--ldp", "none"] if eps is None else ["--epsilon", repr(eps)]
+            run_args = [
+                "--scale",
+                scale,
+                "--framework",
+                "brnes",
+                *privacy,
+                "--attackers",
+                str(ATTACKERS),
+                "--episodes",
+                str(episodes),
+                "--seed",
+                str(seed),
+            ]
+            spy_swarm(folder, run_args, target=honest_target(scale, seed), timeout=timeout)
+            ran.append(label_of(eps, seed))
     return ran
 
 

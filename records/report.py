@@ -632,8 +632,7 @@ def write_report(paths: list[Path], out: Path) -> Path:
         w = csv.DictWriter(f, fieldnames=[c.name for c in fields(Table3Row)])
         w.writeheader()
         w.writerows(asdict(r) for r in rows)
-    spy_dirs = collect_spies(paths)
-    spies = [read_spy(d) for d in spy_dirs]
+    spies = [read_spy(d) for d in collect_spies(paths)]
     judged = claims(runs, spies)
     lines = [
         "# BRNES: the paper's tables and claims, from our runs",
@@ -679,7 +678,7 @@ def write_report(paths: list[Path], out: Path) -> Path:
         lines += claim_lines(c)
     lines += ["## Figures", ""]
     try:
-        figures = all_figures(runs, rows, spy_dirs, out)
+        figures = all_figures(runs, rows, spies, out)
     except ImportError:  # matplotlib is loaded by the first figure drawn
         figures = []
         lines.append("matplotlib is not installed (`pip install -e '.[figures]'`): no figures drawn.")
