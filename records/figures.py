@@ -128,7 +128,8 @@ def draw_fig4(runs: list[RunFigures], scale: str = "medium") -> Figure | None:
         axes[0][c].set_ylabel(SG_LABEL)
         axes[1][c].set_ylabel(REWARD_LABEL)
     axes[0][0].legend(fontsize=7)
-    return _finish(fig, f"Fig. 4a-d: steps to goal and reward per episode, {scale} scale", band_note(window))
+    paper = "" if scale == "medium" else " (the paper's are at the medium scale)"
+    return _finish(fig, f"Fig. 4a-d{paper}: steps to goal and reward per episode, {scale} scale", band_note(window))
 
 
 def draw_fig4e(runs: list[RunFigures]) -> Figure | None:
@@ -169,12 +170,13 @@ def draw_fig5(runs: list[RunFigures]) -> Figure | None:
     axes = fig.subplots(1, 2, sharex=True)  # |dQ|, not reward: (b)'s baselines would flatten (a) on one range
     window = 0
     for privacy in sorted(by_eps, key=_privacy_key):
-        window = max(window, _band(axes[0], by_eps[privacy], "honest_dq", f"BRNES {privacy}"))
+        colour = COLOURS["brnes"] if privacy == "eps=1" else "tab:purple"  # eps=1 is (b)'s BRNES: one colour
+        window = max(window, _band(axes[0], by_eps[privacy], "honest_dq", f"BRNES {privacy}", colour))
     for fw in ("adhoctd", "darl", "brnes"):
         if fw in by_fw:
             window = max(window, _band(axes[1], by_fw[fw], "honest_dq", LABELS[fw], COLOURS[fw]))
     axes[0].set_title("(a) BRNES by privacy budget")
-    axes[1].set_title("(b) by framework (eps=1; AdhocTD without LDP)")
+    axes[1].set_title("(b) by framework")
     for ax in axes:
         ax.set_xlabel("episode")
         ax.set_ylabel(DQ_LABEL)
@@ -193,7 +195,7 @@ def draw_fig6a(rows: list[Table3Row]) -> Figure | None:
     if not scales:
         return None
     fig = _figure(max(4.5, 4.2 * len(scales)), 6.4)
-    axes = fig.subplots(2, len(scales), squeeze=False)
+    axes = fig.subplots(2, len(scales), squeeze=False, sharex="col")
     frameworks = [fw for fw in FRAMEWORK_ORDER if any(r.framework == fw for r in shown)]
     width = 0.8 / len(frameworks)
     for c, scale in enumerate(scales):
@@ -208,9 +210,9 @@ def draw_fig6a(rows: list[Table3Row]) -> Figure | None:
                 yerr = np.vstack([np.minimum(es, ys), es])
                 label = LABELS[fw] if (row, c) == (0, 0) else None
                 axes[row][c].bar(xs, ys, width, yerr=yerr, label=label, capsize=2, color=COLOURS[fw])
+        axes[1][c].set_xticks(range(len(cases)), [f"{f:.0%}" for f in cases])
+        axes[1][c].set_xlabel("attackers")
         for row in range(2):
-            axes[row][c].set_xticks(range(len(cases)), [f"{f:.0%}" for f in cases])
-            axes[row][c].set_xlabel("attackers")
             axes[row][c].set_ylim(bottom=0)
         axes[0][c].set_title(f"{scale} scale")
         axes[0][c].set_ylabel("TG (s), learning only")
@@ -365,7 +367,6 @@ def draw_fig3(runs: list[RunFigures]) -> Figure | None:
                 ax.set_ylabel(f"{r.fraction:.0%} attackers", fontsize=9)
     assert image is not None
     fig.colorbar(image, ax=axes.ravel().tolist(), shrink=0.8, label="visits over the run (square-root scale)")
-    axes[0][0].legend(loc="upper left", fontsize=6, handlelength=1)
     r0 = pair[0]
     title = f"Fig. 3: visit counts per agent, BRNES, {r0.scale} scale, seed {r0.seed}, {r0.episodes} episodes"
     note = (

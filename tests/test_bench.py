@@ -189,8 +189,9 @@ def png_size(path) -> tuple[int, int]:  # type: ignore[no-untyped-def]
 def test_figures_are_valid_pngs_of_the_expected_size(tiny_sweep, tmp_path):
     pytest.importorskip("matplotlib")
     report = write_report([tiny_sweep.runs], tmp_path).read_text()
-    # one attacker case: 2 rows x 1 column of 4 x 3 inches at 100 dpi
-    assert png_size(tmp_path / "fig4_sg_reward_small.png") == (400, 600)
-    assert png_size(tmp_path / "fig6a_tg.png")[1] == 380
-    assert png_size(tmp_path / "fig3_heatmap.png") == (1100, 220)  # five agents in a row, 2.2 inches each
+    # one attacker case: 2 rows x 1 column, 4 x 6.4 inches at 100 dpi
+    assert png_size(tmp_path / "fig4_sg_reward_small.png") == (400, 640)
+    assert png_size(tmp_path / "fig6a_tg.png") == (450, 640)  # one scale: TG in seconds over TG in steps
+    # five agents in a row, 2 inches each and 1.2 for the colour bar; one block (no 0 % run to compare with)
+    assert png_size(tmp_path / "fig3_heatmap.png") == (1120, 310)
     assert "![fig4_sg_reward_small](fig4_sg_reward_small.png)" in report
