@@ -533,10 +533,13 @@ def claim_lines(claim: Claim) -> list[str]:
     ]
     for c in claim.cases:
         ci = "no interval" if math.isnan(c.margin_ci95) else f"± {_fmt(c.margin_ci95, claim.unit)}"
+        margin = f"{_fmt(c.margin, claim.unit)} {ci}"
+        if claim.unit == "%":  # a difference of two rates: percentage points
+            margin = margin.replace(" %", "") + " points"
         note = f" ({c.note})" if c.note else ""
         row = (
             f"| {c.name} | {c.favoured}: {_fmt(c.favoured_mean, claim.unit)} | {c.other}: "
-            f"{_fmt(c.other_mean, claim.unit)} | {_fmt(c.margin, claim.unit)} {ci} | {c.seeds} | "
+            f"{_fmt(c.other_mean, claim.unit)} | {margin} | {c.seeds} | "
             f"**{c.verdict}**{note} |"
         )
         lines.append(row + (f" {c.also} |" if claim.also else ""))
@@ -554,6 +557,7 @@ def format_seconds(mean: float, ci: float) -> str:
 
 
 PAPER_EPISODES, PAPER_SEEDS = 1000, 5  # the paper's runs: 1000 episodes (its seeds are not stated; our full preset: 5)
+PAPER_SPY_EPISODES = 3000  # Fig. 6b's horizon
 TG_NOTE = (
     "TG here is the sum of the episodes' wall times on this machine: the learning loop only (the compiled "
     "simulator's steps, sharing included; no kernel compilation, no file writing; a swarm's is the environment's "
@@ -571,19 +575,25 @@ SILENT_ATTACKERS = (
 )
 
 
-def _caveat(runs: list[RunFigures], rows: list[Table3Row]) -> list[str]:
+def _caveat(runs: list[RunFigures], rows: list[Table3Row], spies: list[SpyRecord]) -> list[str]:
     episodes = min(r.episodes for r in runs)
     seeds = min(r.seeds for r in rows)
-    if episodes >= PAPER_EPISODES and seeds >= PAPER_SEEDS:
+    spy_episodes = min((len(s.hits) for s in spies), default=PAPER_SPY_EPISODES)
+    if episodes >= PAPER_EPISODES and seeds >= PAPER_SEEDS and spy_episodes >= PAPER_SPY_EPISODES:
         return []
     t = _T975[seeds - 2] if seeds >= 2 else math.nan
     quantile = f"t = {t:.2f}" if seeds >= 2 else "no interval at all"
+    spy = (
+        f" The spy runs have {spy_episodes} episodes (the paper's Fig. 6b: {PAPER_SPY_EPISODES:,})."
+        if spy_episodes < PAPER_SPY_EPISODES
+        else ""
+    )
     return [
         f"**Caveat: few episodes, few seeds.** Some cases here have {episodes} episodes (the paper: "
         f"{PAPER_EPISODES}) and {_plural(seeds, 'seed')} (the full preset: {PAPER_SEEDS}), as the `--quick` preset "
         f"runs. With {_plural(seeds, 'seed')} a 95 % interval uses {quantile}, so most verdicts are inconclusive, and "
-        f"{episodes} episodes cover only the start of learning, before the paper's curves settle. A verdict here "
-        "is about these short runs, not a replication of the paper: run `brnes bench paper` (1000 episodes, "
+        f"{episodes} episodes cover only the start of learning, before the paper's curves settle.{spy} A verdict "
+        "here is about these short runs, not a replication of the paper: run `brnes bench paper` (1000 episodes, "
         "5 seeds) for that.",
         "",
     ]
@@ -645,7 +655,7 @@ def write_report(paths: list[Path], out: Path) -> Path:
         "",
         TG_NOTE,
         "",
-        *_caveat(runs, rows),
+        *_caveat(runs, rows, spies),
         "## Table III analogue",
         "",
         "| scale | attackers | framework | privacy | seeds | episodes | TG, learning only | env steps "
