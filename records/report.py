@@ -185,11 +185,12 @@ def headline(rows: list[Table3Row]) -> dict[str, dict[str, float]]:
 
 SUPPORTED, CONTRADICTED, INCONCLUSIVE = "supported", "contradicted", "inconclusive"
 VERDICT_RULE = (
-    "Each claim is checked case by case on pairs of runs with the same seed (the same seed gives both sides the "
-    "same starts, obstacles and draws). Per seed we take the claim's margin (how much better the side the paper "
-    "favours did; positive agrees with the paper), then the mean margin and its 95 % interval over seeds "
-    "(Student t). **supported**: the whole interval is above 0; **contradicted**: the whole interval is below 0; "
-    "**inconclusive**: the interval holds 0, or fewer than two seeds are paired (no interval)."
+    "Each claim is checked case by case on pairs of runs with the same seed (runs of one seed share their "
+    "random streams, so pairing takes some of the luck of the draw out). Per seed we take the claim's margin "
+    "(how much better the side the paper favours did; positive agrees with the paper), then the mean margin and "
+    "its 95 % interval over seeds (Student t). **supported**: the whole interval is above 0; **contradicted**: "
+    "the whole interval is below 0; **inconclusive**: the interval holds 0, or fewer than two seeds are paired "
+    "(no interval)."
 )
 
 
@@ -312,6 +313,18 @@ def _scale_key(case: tuple[str, float]) -> tuple[int, str, float]:
     return (list(SCALE_GRIDS).index(scale) if scale in SCALE_GRIDS else 9, scale, fraction)
 
 
+def _tg_case(name: str, favoured: tuple[str, dict[int, RunFigures]], other: tuple[str, dict[int, RunFigures]]) -> Case:
+    """A TG case: judged by environment steps, with the verdict by TG in seconds beside."""
+    (fav_label, fav), (oth_label, oth) = favoured, other
+    return compare(
+        name,
+        (fav_label, _values(fav, "steps")),
+        (oth_label, _values(oth, "steps")),
+        lower_is_better=True,
+        also=(_values(fav, "tg"), _values(oth, "tg")),
+    )
+
+
 def claims(runs: list[RunFigures], spies: list[SpyRecord] | None = None) -> list[Claim]:
     """Every claim of the paper's results, each case judged by :func:`verdict` (:data:`VERDICT_RULE`)."""
     g = _per_seed(runs)
@@ -326,15 +339,7 @@ def claims(runs: list[RunFigures], spies: list[SpyRecord] | None = None) -> list
         for scale, fraction in cases_at:
             b, r = canon(scale, fraction, "brnes"), canon(scale, fraction, rival)
             if fraction > 0 and b and r:
-                cases.append(
-                    compare(
-                        f"{scale}, {fraction:.0%} attackers",
-                        ("BRNES", _values(b, "steps")),
-                        (LABEL[rival], _values(r, "steps")),
-                        lower_is_better=True,
-                        also=(_values(b, "tg"), _values(r, "tg")),
-                    )
-                )
+                cases.append(_tg_case(f"{scale}, {fraction:.0%} attackers", ("BRNES", b), (LABEL[rival], r)))
         out.append(
             Claim(
                 f"Under attackers BRNES reaches the goal faster than {LABEL[rival]}",
@@ -354,15 +359,7 @@ def claims(runs: list[RunFigures], spies: list[SpyRecord] | None = None) -> list
         for rival in ("brnes", "darl"):
             r = canon(scale, fraction, rival)
             if r:
-                cases.append(
-                    compare(
-                        f"{scale}, no attackers, vs {LABEL[rival]}",
-                        ("AdhocTD", _values(a, "steps")),
-                        (LABEL[rival], _values(r, "steps")),
-                        lower_is_better=True,
-                        also=(_values(a, "tg"), _values(r, "tg")),
-                    )
-                )
+                cases.append(_tg_case(f"{scale}, no attackers, vs {LABEL[rival]}", ("AdhocTD", a), (LABEL[rival], r)))
     out.append(
         Claim(
             "With no attackers AdhocTD (no LDP noise) is the fastest",
@@ -545,7 +542,7 @@ def claim_lines(claim: Claim) -> list[str]:
         lines.append(row + (f" {c.also} |" if claim.also else ""))
     counts = {v: sum(c.verdict == v for c in claim.cases) for v in (SUPPORTED, CONTRADICTED, INCONCLUSIVE)}
     summary = ", ".join(f"{n} {v}" for v, n in counts.items() if n)
-    return [*lines, "", f"In {len(claim.cases)} case(s): {summary}.", ""]
+    return [*lines, "", f"In {_plural(len(claim.cases), 'case')}: {summary}.", ""]
 
 
 def format_seconds(mean: float, ci: float) -> str:
