@@ -377,6 +377,21 @@ def draw_fig3(runs: list[RunFigures]) -> Figure | None:
     return _finish(fig, title, note)
 
 
+CAPTIONS = {
+    "fig4_sg_reward": "Fig. 4a-d, steps to goal and reward per episode and attacker case",
+    "fig4e_privacy": "Fig. 4e, BRNES by privacy budget",
+    "fig5_convergence": "Fig. 5, convergence of mean |dQ|",
+    "fig6a_tg": "Fig. 6a, time to goal in seconds and in environment steps",
+    "fig6b_inference": "Fig. 6b, the spy's cumulative success by privacy budget",
+    "fig3_heatmap": "Fig. 3, visit counts per agent without and with attackers",
+}
+
+
+def caption(path: Path) -> str:
+    """What the figure in ``path`` shows, in a few words (the report's list of figures)."""
+    return next((text for stem, text in CAPTIONS.items() if path.stem.startswith(stem)), path.stem)
+
+
 def draw_all(runs: list[RunFigures], rows: list[Table3Row], spies: list[SpyRecord]) -> dict[str, Figure]:
     """Every figure the runs allow, by file name."""
     scales = sorted({r.scale for r in runs})

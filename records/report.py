@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 from brnes.config import SCALE_GRIDS
-from brnes.records.figures import SpyRecord, all_figures, privacy_order, read_spy
+from brnes.records.figures import SpyRecord, all_figures, caption, privacy_order, read_spy
 from brnes.records.layout import RunLayout
 from brnes.records.runfolder import RunFolderError, read_run
 from brnes.records.runstats import CANONICAL, FRAMEWORK_ORDER, RunFigures, Table3Row, is_canonical
@@ -689,7 +689,7 @@ def write_report(paths: list[Path], out: Path) -> Path:
     except ImportError:  # matplotlib is loaded by the first figure drawn
         figures = []
         lines.append("matplotlib is not installed (`pip install -e '.[figures]'`): no figures drawn.")
-    lines += [f"- ![{f.stem}]({f.name})" for f in figures]
+    lines += [f"- {caption(f)}: ![{f.stem}]({f.name})" for f in figures]
     if not spies:
         lines.append(
             "- Fig. 6b (inference success) needs spy runs: `brnes spy --target K --out DIR` "
