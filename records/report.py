@@ -16,6 +16,7 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 from brnes.config import SCALE_GRIDS
+from brnes.errors import BrnesError
 from brnes.records.figures import SpyRecord, all_figures, caption, privacy_order, read_spy
 from brnes.records.layout import RunLayout
 from brnes.records.runfolder import RunFolderError, read_run
@@ -639,7 +640,7 @@ def write_report(paths: list[Path], out: Path) -> Path:
         w = csv.DictWriter(f, fieldnames=[c.name for c in fields(Table3Row)])
         w.writeheader()
         w.writerows(asdict(r) for r in rows)
-    spies = [read_spy(d) for d in collect_spies(paths)]
+    spies = _read_spies(collect_spies(paths))
     judged = claims(runs, spies)
     lines = [
         "# BRNES: the paper's tables and claims, from our runs",
@@ -698,6 +699,17 @@ def write_report(paths: list[Path], out: Path) -> Path:
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def _read_spies(folders: list[Path]) -> list[SpyRecord]:
+    """The spy records that read back; one of another version's config or a torn ``spy.csv`` is passed over."""
+    out = []
+    for folder in folders:
+        try:
+            out.append(read_spy(folder))
+        except (BrnesError, OSError, KeyError, ValueError, TypeError):
+            continue
+    return out
 
 
 def _headline_lines(rows: list[Table3Row], judged: list[Claim]) -> list[str]:
