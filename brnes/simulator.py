@@ -29,9 +29,9 @@ from typing import NamedTuple
 import numpy as np
 
 from brnes import qlearning
-from brnes._jit import kernel
+from brnes._jit import CompileLog, kernel, watch_compiles
 from brnes.byzantine import SPOOF, choose_byzantine, roles_of, strategy_codes
-from brnes.config import RunConfig
+from brnes.config import RunConfig, SharingConfig, scale_grid
 from brnes.draws import ACTION_UNIFORM, EXPLORE_COIN, HEADER, DrawLayout
 from brnes.grid import GridParams, GridWorld, WorldArrays, move_bodies, place_obstacles
 from brnes.metrics import AGENT_FLOAT_FIELDS, AGENT_INT_FIELDS, EpisodeMetrics, RunTotals
@@ -427,3 +427,19 @@ class Simulator:
             if on_episode is not None:
                 on_episode(m)
         return out
+
+
+def warm_up(on_compile: Callable[[], None] | None = None) -> CompileLog:
+    """Compile every kernel a simulator run calls (or load it from numba's cache), on a throwaway run.
+
+    Call it before a run's clock starts, so TG counts learning only: the kernels' types do not
+    depend on the config (its choices are codes and flags inside the same named tuples), so one
+    tiny run of one step compiles what any run needs. ``on_compile`` runs as a compilation starts
+    (never when everything comes from the cache); the log says what compiling took.
+    """
+    with watch_compiles(on_compile) as log:
+        config = RunConfig(grid=scale_grid("small"), sharing=SharingConfig(framework="brnes"), episodes=1, seed=0)
+        sim = Simulator(config)
+        sim.begin_episode()
+        sim.advance(1)
+    return log

@@ -8,12 +8,13 @@ from pathlib import Path
 
 import numpy as np
 
+from brnes._jit import CompileLog
 from brnes.cli import display
 from brnes.cli.options import RunOptions
 from brnes.metrics import EpisodeMetrics
 from brnes.records.runfolder import STATUS_COMPLETE, STATUS_FAILED, STATUS_INTERRUPTED, RunFolder
 from brnes.seeding import draw_seed
-from brnes.simulator import Simulator
+from brnes.simulator import Simulator, warm_up
 
 ADVICE = ("advice_asked", "advice_given", "advice_received", "advice_adopted")
 
@@ -29,6 +30,7 @@ def run_sim(options: RunOptions, seed: int | None, out: Path | None) -> int:
         seed = draw_seed()
         display.console.print(f"seed: [bold]{seed}[/] (pass --seed {seed} to repeat this run)", highlight=False)
     config = RunOptions(**{**options.__dict__, "seed": seed}).to_config()
+    compiled = warm_up_kernels()  # before the folder and the clock: TG counts learning only
     folder = RunFolder.create(out or default_out("sim", seed), config, command=sys.argv)
     sim = Simulator(config)
     history: list[EpisodeMetrics] = []
@@ -45,12 +47,32 @@ def run_sim(options: RunOptions, seed: int | None, out: Path | None) -> int:
     except KeyboardInterrupt:
         status = STATUS_INTERRUPTED
     finally:
-        folder.finish_simulation(status, sim)
-    display.out.print(display.summary_table(f"brnes sim: {status}", summary_rows(sim, history, folder.path)))
+        folder.finish_simulation(status, sim, extra=compile_record(compiled))
+    rows = summary_rows(sim, history, folder.path)
+    if compiled.kernels:
+        rows.insert(4, ("kernels compiled (s)", f"{compiled.seconds:.1f}, not in TG"))
+    display.out.print(display.summary_table(f"brnes sim: {status}", rows))
     if status == STATUS_INTERRUPTED:
         display.error(f"interrupted after {len(history)} episodes; what ran is saved in {folder.path}")
         return 130
     return 0
+
+
+def warm_up_kernels() -> CompileLog:
+    """Compile the simulator's kernels (or load them from numba's cache); say so while it compiles."""
+    t0 = time.perf_counter()
+    log = warm_up(on_compile=lambda: display.console.print("compiling kernels (first run only) ...", highlight=False))
+    if log.kernels:
+        display.console.print(
+            f"kernels compiled in {time.perf_counter() - t0:.1f} s (kept in numba's cache; not counted in TG)",
+            highlight=False,
+        )
+    return log
+
+
+def compile_record(log: CompileLog) -> dict[str, object]:
+    """The summary's record of compiling, apart from TG: seconds (0.0 when loaded from the cache) and how many."""
+    return {"compile_seconds": round(log.seconds, 3), "kernels_compiled": log.kernels}
 
 
 def summary_rows(sim: Simulator, history: list[EpisodeMetrics], path: Path) -> list[tuple[str, str]]:
@@ -60,7 +82,7 @@ def summary_rows(sim: Simulator, history: list[EpisodeMetrics], path: Path) -> l
         ("framework", sim.config.sharing.framework),
         ("Byzantine agents", f"{int(sim.byzantine.sum())} of {sim.config.grid.agents} ({sim.config.attack.strategy})"),
         ("episodes", str(t.episodes)),
-        ("TG (s)", f"{t.wall_s:.2f}"),
+        ("TG (s)", f"{t.wall_s:.3f}"),
         ("environment steps", f"{t.env_steps:,}"),
         ("agent-steps", f"{t.agent_steps:,}"),
     ]

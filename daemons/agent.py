@@ -35,7 +35,8 @@ from typing import Protocol
 import numpy as np
 import zenoh
 
-from brnes.config import RunConfig
+from brnes._jit import CompileLog, watch_compiles
+from brnes.config import RunConfig, SharingConfig, scale_grid
 from brnes.daemons import protocol as p
 from brnes.daemons.counters import REPLAYED, STALE, Counters
 from brnes.daemons.inbound import Inbound
@@ -138,7 +139,14 @@ def serve(
     join_timeout: float = 30.0,
     idle_timeout: float = 120.0,
 ) -> int:
-    """An agent of ``role`` in this process: one session; start, run, stop. SIGTERM stops it like Ctrl-C."""
+    """An agent of ``role`` in this process: one session; start, run, stop. SIGTERM stops it like Ctrl-C.
+
+    The kernels are compiled (or loaded from numba's cache) first, before the session opens:
+    an agent that compiled inside its first steps would miss their deadlines, and its token,
+    which tells the environment and the launcher that it is ready, comes only after.
+    """
+    with stop_signals():
+        warm_up()
     with stop_signals(), open_session(net) as session:
         agent = AgentDaemon.start(
             session,
@@ -156,6 +164,28 @@ def serve(
         finally:
             agent.stop()
     return 0
+
+
+def warm_up() -> CompileLog:
+    """Compile every kernel a :class:`Learner` calls (or load it from numba's cache), driving a throwaway one.
+
+    Its kernels' types do not depend on the run's config, so a small BRNES run, whose agents
+    ask, answer, merge, act and learn, compiles what any agent, rogue or not, will call.
+    """
+    t0 = time.perf_counter()
+    config = RunConfig(grid=scale_grid("small"), sharing=SharingConfig(framework="brnes"), episodes=1, seed=0)
+    with watch_compiles(lambda: log.info("compiling kernels (first run only)")) as compiled:
+        learner = Learner(config, 0)
+        learner.begin_episode(0)
+        learner.observe(0, 0, False)  # the EHC
+        learner.wants_to_ask(1)  # the zone
+        learner.answer(1, 0, 0)  # the EGC, the LDP mechanisms, the Byzantine strategies
+        learner.merge(1, {1: np.zeros(len(learner.q[0]))})  # the aggregators and the merge
+        learner.act()
+        learner.learn(0.0, 1, False)
+    if compiled.kernels:
+        log.info("kernels compiled in %.1f s (%d compilations)", time.perf_counter() - t0, compiled.kernels)
+    return compiled
 
 
 class AgentDaemon:

@@ -193,10 +193,11 @@ class RunFolder:
             self._writer.writerows(m.rows())
         self._csv_file.flush()
 
-    def finish_simulation(self, status: str, sim: Simulator) -> None:
-        """:meth:`finish` with what an in-process simulator learned and measured."""
+    def finish_simulation(self, status: str, sim: Simulator, extra: dict[str, Any] | None = None) -> None:
+        """:meth:`finish` with what an in-process simulator learned and measured (``extra``: more summary fields)."""
         st, g = sim.state, sim.config.grid
         self.finish(
+            extra=extra,
             status=status,
             totals=sim.totals,
             q=st.q,
