@@ -10,7 +10,10 @@ A cell is marked ``BEATS`` when it is below the control in the same column and t
 intervals do not overlap, ``worse`` when above with the intervals apart, ``~`` otherwise.
 
 Runs in worker processes with the in-process simulator; each finished run is appended to
-``defences.csv`` in ``--out`` at once, and a rerun skips what is there (resumable).
+``defences.csv`` in ``--out`` at once, and a rerun skips what is there (resumable). The first
+Ctrl-C or SIGTERM stops it within seconds, workers included, keeping every finished run.
+``--quick`` (seconds) runs five rows (the control, the baselines, ``brnes paper-grr mean``
+and ``brnes piecewise median``) for 30 episodes and 3 seeds into ``runs/defences-quick``.
 
     python benchmarks/defences.py [--episodes 1000] [--seeds 5] [--workers N] [--out runs/defences] [--quick]
 """
@@ -19,15 +22,17 @@ from __future__ import annotations
 
 import argparse
 import csv
-import multiprocessing
 import os
+import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
 
+from brnes.cli.progress import JobProgress
 from brnes.config import AttackConfig, RunConfig, SharingConfig, scale_grid
+from brnes.experiments.jobs import duration, estimate_seconds, run_jobs
+from brnes.experiments.sweep import warm_up
 from brnes.records.report import mean_ci
 from brnes.simulator import Simulator
 
@@ -98,10 +103,12 @@ def verdict(cell: tuple[float, float], control: tuple[float, float]) -> str:
     return "~"
 
 
-def table(done: dict[tuple[str, str, int], dict[str, str]], seeds: int) -> list[str]:
-    """The table as Markdown lines."""
+def table(
+    done: dict[tuple[str, str, int], dict[str, str]], seeds: int, chosen: list[tuple[str, dict[str, object]]]
+) -> list[str]:
+    """The table of the ``chosen`` rows as Markdown lines."""
     stats: dict[tuple[str, str], tuple[float, float]] = {}
-    for label, _ in rows():
+    for label, _ in chosen:
         for column, _, _ in COLUMNS:
             values = [
                 float(done[(label, column, s)]["honest_sg"]) for s in range(1, seeds + 1) if (label, column, s) in done
@@ -112,7 +119,7 @@ def table(done: dict[tuple[str, str, int], dict[str, str]], seeds: int) -> list[
         "| row | " + " | ".join(c for c, _, _ in COLUMNS) + " | beats the control in |",
         "|---|" + "---|" * (len(COLUMNS) + 1),
     ]
-    for label, _ in rows():
+    for label, _ in chosen:
         cells, wins = [], 0
         for column, _, _ in COLUMNS:
             if (label, column) not in stats:
@@ -134,60 +141,98 @@ def table(done: dict[tuple[str, str, int], dict[str, str]], seeds: int) -> list[
     return lines
 
 
-def main() -> None:
+QUICK_ROWS = ("independent", "adhoctd (paper)", "darl (paper)", "brnes paper-grr mean", "brnes piecewise median")
+"""The rows of ``--quick``: the control, the baselines, the paper's BRNES, a sound mechanism and a robust mean."""
+
+REFERENCE_S_PER_EPISODE = 2.5e-3
+"""Seconds per episode of one run when none is recorded yet: the full preset, 575 runs of 1000 episodes, took 12 min
+on 2 workers here."""
+
+
+def expected_s(
+    done: dict[tuple[str, str, int], dict[str, str]], todo: list[tuple[object, ...]], episodes: int, workers: int
+) -> tuple[float, str]:
+    """Expected wall time of the ``todo`` runs, and where the per-run cost comes from.
+
+    A run costs what the runs of its row on disk took on average, else what all runs on disk
+    took, else :data:`REFERENCE_S_PER_EPISODE` per episode.
+    """
+    by_row: dict[str, list[float]] = {}
+    for (label, _, _), r in done.items():
+        by_row.setdefault(label, []).append(float(r["seconds"]))
+    recorded = [x for xs in by_row.values() for x in xs]
+    fallback = sum(recorded) / len(recorded) if recorded else REFERENCE_S_PER_EPISODE * episodes
+    costs = [sum(by_row[str(j[0])]) / len(by_row[str(j[0])]) if str(j[0]) in by_row else fallback for j in todo]
+    source = f"the {len(recorded)} runs on disk" if recorded else "the full preset's 12 min here"
+    return estimate_seconds(costs, workers), source
+
+
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--episodes", type=int, default=1000)
-    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--episodes", type=int, default=None, help="episodes per run (1000; 30 with --quick)")
+    ap.add_argument("--seeds", type=int, default=None, help="seeds per cell (5; 3 with --quick)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    ap.add_argument("--out", type=Path, default=Path("runs/defences"))
-    ap.add_argument("--quick", action="store_true", help="300 episodes, 3 seeds")
+    ap.add_argument("--out", type=Path, default=None, help="results folder (runs/defences; runs/defences-quick)")
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"seconds, not minutes: {len(QUICK_ROWS)} rows, 30 episodes, 3 seeds",
+    )
     args = ap.parse_args()
-    if args.quick:
-        args.episodes, args.seeds = 300, 3
-    args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / "defences.csv"
-    done = load(path, args.episodes)
+    episodes = args.episodes or (30 if args.quick else 1000)
+    seeds = args.seeds or (3 if args.quick else 5)
+    out = args.out or Path("runs/defences-quick" if args.quick else "runs/defences")
+    chosen = [(label, sharing) for label, sharing in rows() if not args.quick or label in QUICK_ROWS]
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "defences.csv"
+    done = load(path, episodes)
     todo = [
-        (label, sharing, column, fraction, strategy, seed)
-        for label, sharing in rows()
+        (label, sharing, column, fraction, strategy, seed, episodes)
+        for label, sharing in chosen
         for column, fraction, strategy in COLUMNS
-        for seed in range(1, args.seeds + 1)
+        for seed in range(1, seeds + 1)
         if (label, column, seed) not in done
     ]
+    expected, source = expected_s(done, todo, episodes, args.workers)
     print(
-        f"{len(todo)} runs to do ({len(done)} on disk), medium scale, {args.episodes} episodes, "
-        f"{args.seeds} seeds, {args.workers} workers"
+        f"{len(todo)} runs to do ({len(done)} on disk), medium scale, {episodes} episodes, {seeds} seeds, "
+        f"{args.workers} workers; expected about {duration(expected)} (from {source})",
+        flush=True,
     )
     t0 = time.perf_counter()
     new = not path.exists()
-    with (
-        path.open("a", newline="") as f,
-        ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn")) as pool,
-    ):
+    with path.open("a", newline="") as f:
         w = csv.DictWriter(f, FIELDS)
         if new:
             w.writeheader()
-        futures = [pool.submit(one_run, *job, args.episodes) for job in todo]
-        for k, fut in enumerate(as_completed(futures), 1):
-            result = fut.result()
-            w.writerow(result)
             f.flush()
-            done[(str(result["row"]), str(result["column"]), int(result["seed"]))] = {
-                key: str(v) for key, v in result.items()
-            }  # type: ignore[arg-type]
-            if k % 25 == 0 or k == len(futures):
-                print(f"  {k}/{len(futures)} runs, {time.perf_counter() - t0:.0f} s", flush=True)
-    lines = table(done, args.seeds)
+        try:
+            with JobProgress("defences", len(todo)) as progress:
+                for result in run_jobs(one_run, todo, workers=args.workers, initializer=warm_up):
+                    w.writerow(result)
+                    f.flush()  # on disk at once: a stop keeps every finished run
+                    key = (str(result["row"]), str(result["column"]), int(str(result["seed"])))
+                    done[key] = {k: str(v) for k, v in result.items()}
+                    progress.advance(f"{result['row']}, {result['column']}")
+        except KeyboardInterrupt:
+            print(
+                f"interrupted: {len(done)} runs are kept in {path}; the same command goes on with the rest",
+                file=sys.stderr,
+                flush=True,
+            )
+            return 130
+    lines = table(done, seeds, chosen)
     header = [
-        f"Honest agents' mean steps to goal per episode (lower is better), medium scale, {args.episodes} episodes, "
-        f"mean +- 95 % interval over {args.seeds} seeds. BEATS: below the `independent` control (no sharing) with the "
+        f"Honest agents' mean steps to goal per episode (lower is better), medium scale, {episodes} episodes, "
+        f"mean +- 95 % interval over {seeds} seeds. BEATS: below the `independent` control (no sharing) with the "
         "intervals apart; worse: above it, apart; ~: within noise.",
         "",
     ]
-    (args.out / "defences.md").write_text("\n".join(header + lines) + "\n")
+    (out / "defences.md").write_text("\n".join(header + lines) + "\n")
     print("\n".join(header + lines))
-    print(f"\nwall time {time.perf_counter() - t0:.0f} s; table in {args.out / 'defences.md'}")
+    print(f"\nwall time {time.perf_counter() - t0:.0f} s; table in {out / 'defences.md'}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -2,23 +2,34 @@
 
 from __future__ import annotations
 
+import multiprocessing
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
 from brnes.cli import display
+from brnes.cli.progress import JobProgress
+from brnes.cli.sim import warm_up_kernels
+from brnes.daemons.lifecycle import stop_signals
 from brnes.errors import OptionError
-from brnes.experiments.inference import run_inference
-from brnes.experiments.sweep import QUICK, paper_specs, pending, run_sweep
+from brnes.experiments.inference import INFERENCE_EPSILONS, label_of, run_inference, spy_done
+from brnes.experiments.jobs import duration
+from brnes.experiments.sweep import QUICK, estimate_s, manifest_differences, paper_specs, pending, run_sweep
 from brnes.records.report import write_report
 from brnes.records.runfolder import RunFolderError, check_writable
 
+FLAG_OF_MANIFEST = {"episodes": "--episodes", "seeds": "--seeds", "scales": "--quick"}
+"""The sweep manifest's fields as the flags that set them (the scales come with --quick or without it)."""
+
 
 def bench_paper(out: Path | None, quick: bool, episodes: int | None, seeds: int | None, workers: int | None) -> int:
-    """Run (or resume) the paper's sweep into ``out`` and write its report (``episodes``, ``seeds`` >= 1 when given)."""
+    """Run (or resume) the paper's sweep into ``out`` and write its report (``episodes``, ``seeds`` >= 1 when given).
+
+    The first Ctrl-C or SIGTERM stops it within seconds, workers included; finished runs are kept
+    and the same command goes on with the rest. A folder holding a sweep of other options is
+    refused before anything is written.
+    """
     preset: dict[str, Any] = (
         dict(QUICK) if quick else {"episodes": 1000, "seeds": 5, "scales": ("small", "medium", "large")}
     )
@@ -31,40 +42,51 @@ def bench_paper(out: Path | None, quick: bool, episodes: int | None, seeds: int 
         check_writable(out, "out")  # a file, or a folder that cannot be written: said now, not after the sweep
     except RunFolderError as e:  # this command's --out (its field "out" names the sweep's own run folders)
         raise OptionError(f"--out: {e.message}") from e
+    manifest = {"preset": "quick" if quick else "paper", **preset}
+    differences = manifest_differences(out, manifest)
+    if differences:
+        held = ", ".join(f"{FLAG_OF_MANIFEST[k]} {_shown(old)}" for k, (old, _) in differences.items())
+        asked = ", ".join(f"{FLAG_OF_MANIFEST[k]} {_shown(new)}" for k, (_, new) in differences.items())
+        raise OptionError(
+            f"--out: {out} holds a sweep run with {held}, not {asked}; "
+            "repeat its options to resume it, or choose another --out"
+        )
     specs = paper_specs(episodes=preset["episodes"], seeds=preset["seeds"], scales=tuple(preset["scales"]))
-    todo = len(pending(specs, out)) if (out / "runs").exists() else len(specs)
-    display.console.print(f"sweep: {len(specs)} runs, {len(specs) - todo} already done, into {out}", highlight=False)
+    todo = pending(specs, out) if (out / "runs").exists() else specs
+    n_workers = workers or multiprocessing.cpu_count()
+    expected, source = estimate_s(todo, out, n_workers)
+    spies = [e for e in INFERENCE_EPSILONS if not spy_done(out / "inference" / label_of(e))]
+    spy_episodes = 30 if quick else 200
+    display.console.print(
+        f"sweep: {len(specs)} runs, {len(specs) - len(todo)} already done, into {out}; "
+        f"expected about {duration(expected)} on {n_workers} workers (from {source}), "
+        f"then {len(spies)} inference swarms, about {duration(len(spies) * swarm_s(spy_episodes))}",
+        highlight=False,
+    )
     t0 = time.perf_counter()
     steps = {"agent": 0}
-    progress = Progress(
-        TextColumn("[bold]paper sweep"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("{task.fields[steps]:>14,} agent-steps"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=display.console,
-        disable=not display.console.is_terminal,
-    )
-    with progress:
-        task = progress.add_task("sweep", total=todo, steps=0)
+    ran: list[dict[str, Any]] = []
+    with stop_signals():
+        try:
+            warm_up_kernels()  # once here, so the workers load them from numba's cache
+            with JobProgress("paper sweep", len(todo), console=display.console) as progress:
 
-        def done(result: dict[str, Any]) -> None:
-            steps["agent"] += int(result["agent_steps"])
-            progress.update(task, advance=1, steps=steps["agent"])
-            if not display.console.is_terminal:
-                print(f"done {result['name']} ({result['tg_seconds']:.1f} s)", file=sys.stderr, flush=True)
+                def done(result: dict[str, Any]) -> None:
+                    steps["agent"] += int(result["agent_steps"])
+                    ran.append(result)
+                    progress.advance(f"{result['name']}, {result['tg_seconds']:.1f} s")
 
-        ran = run_sweep(
-            specs,
-            out,
-            workers=workers,
-            command=sys.argv,
-            manifest={"preset": "quick" if quick else "paper", **preset},
-            on_done=done,
-        )
-    display.console.print("inference stage (Fig. 6b): one swarm with a spy per privacy setting", highlight=False)
-    inferred = run_inference(out, episodes=30 if quick else 200)
+                run_sweep(specs, out, workers=n_workers, command=sys.argv, manifest=manifest, on_done=done)
+            display.console.print("inference stage (Fig. 6b): a swarm with a spy per privacy setting", highlight=False)
+            inferred = run_inference(out, episodes=spy_episodes)
+        except KeyboardInterrupt:
+            finished = len(specs) - len(todo) + len(ran)
+            display.console.print(
+                f"interrupted: {finished} of {len(specs)} runs are done and kept in {out}; "
+                "the same command goes on with the rest",
+                highlight=False,
+            )
+            return 130
     wall = time.perf_counter() - t0
     report = write_report([out], out)
     display.console.print(
@@ -74,6 +96,17 @@ def bench_paper(out: Path | None, quick: bool, episodes: int | None, seeds: int 
         f"ran {len(ran)} runs in {wall:.1f} s ({steps['agent']:,} agent-steps); report: {report}", highlight=False
     )
     return 0
+
+
+def swarm_s(episodes: int) -> float:
+    """Rough wall time of one small-scale inference swarm: recorded here, 55 s for 30 episodes (start-up included)."""
+    return 20.0 + 1.2 * episodes
+
+
+def _shown(value: object) -> str:
+    if isinstance(value, list | tuple):
+        return "(scales " + ", ".join(map(str, value)) + ")"
+    return str(value)
 
 
 def report(paths: list[Path], out: Path | None) -> int:

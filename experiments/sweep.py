@@ -9,16 +9,18 @@ again runs exactly what is missing.
 
 from __future__ import annotations
 
+import json
 import multiprocessing
 import shutil
 import time
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from brnes.config import AttackConfig, Framework, RunConfig, SharingConfig, scale_grid
+from brnes.errors import BrnesError
+from brnes.experiments.jobs import estimate_seconds, run_jobs
 from brnes.records.runfolder import STATUS_COMPLETE, RunFolder, RunFolderError, atomic_write_json, read_run
 
 # Table III's attacker fractions per scale.
@@ -84,9 +86,16 @@ QUICK = {"episodes": 100, "seeds": 2, "scales": ("small", "medium")}
 """The ``--quick`` preset: fewer episodes and seeds, small and medium scales only (what CI runs)."""
 
 
+def warm_up() -> None:
+    """Compile (or load) the simulator's kernels in a worker before its first run: TG counts learning only."""
+    from brnes.simulator import warm_up as compile_kernels  # imported in the worker, where the kernels load
+
+    compile_kernels()
+
+
 def run_one(name: str, group: str, config: dict[str, Any], out: str, command: list[str]) -> dict[str, Any]:
     """Run one spec into ``out`` (in a worker process); return its summary figures."""
-    from brnes.simulator import Simulator  # imported in the worker, where the kernels load
+    from brnes.simulator import Simulator
 
     cfg = RunConfig.from_dict(config)
     folder = RunFolder.create(Path(out), cfg, command, extra={"mode": "sweep", "sweep_run": name, "group": group})
@@ -114,6 +123,68 @@ def pending(specs: list[RunSpec], root: Path) -> list[RunSpec]:
     return todo
 
 
+MANIFEST_KEYS = ("episodes", "seeds", "scales")
+"""The manifest's fields that decide which runs a sweep holds (its preset's name is only a label)."""
+
+REFERENCE_S_PER_COST = 2.5e-6
+"""Seconds per unit of :attr:`RunSpec.cost` when no run of the sweep has finished yet: measured here (2 cores),
+a medium-scale run of 1000 episodes (cost 10^6) takes about 2.5 s."""
+
+
+class SweepMismatchError(BrnesError):
+    """The folder holds a sweep asked with other options: resuming it would mix two sweeps."""
+
+    def __init__(self, message: str, differences: dict[str, tuple[Any, Any]]) -> None:
+        super().__init__(message, field="out")
+        self.differences = differences
+        """Field -> (the folder's value, this call's value)."""
+
+
+def manifest_differences(root: Path, manifest: dict[str, Any]) -> dict[str, tuple[Any, Any]]:
+    """The fields of :data:`MANIFEST_KEYS` where ``root/sweep.json`` (if any) differs from ``manifest``."""
+    path = root / "sweep.json"
+    if not path.exists():
+        return {}
+    try:
+        held = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}  # unreadable: the run folders themselves decide what is done
+    out = {}
+    for key in MANIFEST_KEYS:
+        if key in held and key in manifest and _plain(held[key]) != _plain(manifest[key]):
+            out[key] = (held[key], manifest[key])
+    return out
+
+
+def _plain(value: Any) -> Any:
+    return list(value) if isinstance(value, tuple | list) else value  # JSON keeps a tuple as a list
+
+
+def estimate_s(todo: list[RunSpec], root: Path, workers: int) -> tuple[float, str]:
+    """Expected wall time of ``todo`` on ``workers`` processes, and what the per-run cost comes from.
+
+    The cost per unit of :attr:`RunSpec.cost` is the one measured on this sweep's finished runs
+    when there are any (their TG), else :data:`REFERENCE_S_PER_COST`.
+    """
+    spent, units = 0.0, 0
+    runs = root / "runs"
+    if runs.exists():
+        for path in runs.iterdir():
+            try:
+                record = read_run(path)
+            except RunFolderError:
+                continue
+            if record.complete:
+                g, episodes = record.config.grid, record.config.episodes
+                spent += float(record.summary.get("tg_seconds", 0.0))
+                units += g.cells * g.agents * episodes
+    if units and spent > 0:
+        rate, source = spent / units, "the pace of this sweep's finished runs"
+    else:
+        rate, source = REFERENCE_S_PER_COST, "a medium-scale 1000-episode run taking 2.5 s here"
+    return estimate_seconds([s.cost * rate for s in todo], workers), source
+
+
 def run_sweep(
     specs: list[RunSpec],
     root: Path,
@@ -123,7 +194,17 @@ def run_sweep(
     manifest: dict[str, Any] | None = None,
     on_done: Callable[[dict[str, Any]], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """Run every pending spec with ``workers`` processes (default: every core); return what ran."""
+    """Run every pending spec with ``workers`` processes (default: every core); return what ran.
+
+    Refuses (:class:`SweepMismatchError`, nothing written) a ``manifest`` whose runs differ from
+    the folder's ``sweep.json``. Each run is written into its own folder as it goes; the first
+    Ctrl-C or SIGTERM terminates the workers and raises ``KeyboardInterrupt`` (what finished is
+    kept, a run cut short is run again next time).
+    """
+    differences = manifest_differences(root, manifest or {})
+    if differences:
+        said = ", ".join(f"{k} {old!r} (asked: {new!r})" for k, (old, new) in differences.items())
+        raise SweepMismatchError(f"{root} holds a sweep with {said}", differences)
     root.mkdir(parents=True, exist_ok=True)
     (root / "runs").mkdir(exist_ok=True)
     atomic_write_json(
@@ -131,24 +212,9 @@ def run_sweep(
     )
     todo = sorted(pending(specs, root), key=lambda s: -s.cost)
     done: list[dict[str, Any]] = []
-    if not todo:
-        return done
-    ctx = multiprocessing.get_context("spawn")  # never fork a process that may hold numba or zenoh threads
-    with ProcessPoolExecutor(max_workers=workers or multiprocessing.cpu_count(), mp_context=ctx) as pool:
-        futures: set[Future[dict[str, Any]]] = {
-            pool.submit(run_one, s.name, s.group, s.config.to_dict(), str(root / "runs" / s.name), command or [])
-            for s in todo
-        }
-        try:
-            while futures:
-                finished, futures = wait(futures, return_when=FIRST_COMPLETED)
-                for f in finished:
-                    result = f.result()
-                    done.append(result)
-                    if on_done is not None:
-                        on_done(result)
-        except BaseException:
-            for f in futures:
-                f.cancel()
-            raise
+    jobs = [(s.name, s.group, s.config.to_dict(), str(root / "runs" / s.name), command or []) for s in todo]
+    for result in run_jobs(run_one, jobs, workers=workers or multiprocessing.cpu_count(), initializer=warm_up):
+        done.append(result)
+        if on_done is not None:
+            on_done(result)
     return done

@@ -1,0 +1,105 @@
+"""Long jobs on worker processes that stop like a short command: at once, leaving nothing behind.
+
+:func:`run_jobs` runs a function over many arguments on a pool of worker processes and hands
+back each result as it finishes (so a caller writes it to disk at once: what finished is
+kept). The first Ctrl-C or SIGTERM stops it within a second or so: the pool is terminated
+(every worker gets SIGTERM, and is joined), and ``KeyboardInterrupt`` goes up to the caller,
+which says what is kept and how to go on. Workers ignore SIGINT, so a terminal's Ctrl-C, which
+reaches the whole process group, is handled once, by the parent; a worker whose parent died
+without stopping it (``kill -9``) exits on its own within a second.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any, TypeVar
+
+from brnes.daemons.lifecycle import stop_signals
+
+R = TypeVar("R")
+
+ORPHAN_CHECK_S = 1.0
+"""How often a worker checks that its parent is still there."""
+
+
+def _watch_parent(parent: int) -> None:
+    while True:
+        time.sleep(ORPHAN_CHECK_S)
+        if os.getppid() != parent:
+            os._exit(1)  # the parent is gone: nobody wants this work any more
+
+
+def _worker_start(parent: int, initializer: Callable[[], object] | None) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C, once, for everyone
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # how the parent stops a worker
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="parent-watch").start()
+    if initializer is not None:
+        initializer()
+
+
+def _call(job: tuple[Callable[..., R], tuple[Any, ...]]) -> R:
+    fn, args = job
+    return fn(*args)
+
+
+def run_jobs(
+    fn: Callable[..., R],
+    jobs: Iterable[tuple[Any, ...]],
+    *,
+    workers: int | None = None,
+    initializer: Callable[[], object] | None = None,
+) -> Iterator[R]:
+    """Yield ``fn(*args)`` for every ``args`` of ``jobs``, in the order they finish, from ``workers`` processes.
+
+    ``fn`` and ``initializer`` (run once in each worker, e.g. to compile kernels) must be
+    importable module-level functions: workers are spawned, never forked (a parent may hold
+    numba's or Zenoh's threads). Jobs start in the order given. SIGTERM and SIGINT raise
+    ``KeyboardInterrupt`` in the caller while this runs; on it, or on a worker's error, or when
+    the caller stops iterating, every worker is terminated before this returns or raises.
+    """
+    todo = [(fn, tuple(args)) for args in jobs]
+    if not todo:
+        return
+    ctx = multiprocessing.get_context("spawn")
+    with stop_signals():
+        pool = ctx.Pool(
+            processes=min(len(todo), workers or os.cpu_count() or 1),
+            initializer=_worker_start,
+            initargs=(os.getpid(), initializer),
+        )
+        try:
+            results = pool.imap_unordered(_call, todo, chunksize=1)
+            for _ in range(len(todo)):
+                while True:
+                    try:
+                        result = results.next(timeout=0.5)  # short waits: a signal is acted on at once
+                        break
+                    except multiprocessing.TimeoutError:
+                        continue
+                yield result
+            pool.close()
+        finally:
+            pool.terminate()
+            pool.join()
+
+
+def estimate_seconds(costs: Iterable[float], workers: int) -> float:
+    """Wall time of jobs of ``costs`` seconds each on ``workers`` processes (longest first, greedy)."""
+    loads = [0.0] * max(1, workers)
+    for c in sorted(costs, reverse=True):
+        loads[loads.index(min(loads))] += c
+    return max(loads)
+
+
+def duration(seconds: float) -> str:
+    """``"40 s"``, ``"12 min"``, ``"2.5 h"``: a duration as a person reads it."""
+    if seconds < 90:
+        return f"{max(1.0, seconds):.0f} s"
+    if seconds < 90 * 60:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
