@@ -35,6 +35,7 @@ from brnes.experiments.jobs import duration, estimate_seconds, run_jobs
 from brnes.experiments.sweep import warm_up
 from brnes.records.report import mean_ci
 from brnes.simulator import Simulator
+from brnes.simulator import warm_up as compile_kernels
 
 LDPS = ("paper-grr", "piecewise", "duchi", "laplace", "none")
 AGGREGATORS = ("mean", "median", "trimmed-mean", "clipped-mean")
@@ -200,6 +201,8 @@ def main() -> int:
         flush=True,
     )
     t0 = time.perf_counter()
+    # Compiled once here, so that the workers load the kernels from numba's cache instead of each compiling them.
+    compile_kernels(on_compile=lambda: print("compiling kernels (first run only) ...", file=sys.stderr, flush=True))
     new = not path.exists()
     with path.open("a", newline="") as f:
         w = csv.DictWriter(f, FIELDS)

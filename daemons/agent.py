@@ -22,12 +22,16 @@ given a rogue's role.
 
 from __future__ import annotations
 
+import fcntl
+import hashlib
 import logging
+import os
 import queue
+import tempfile
 import threading
 import time
-from collections.abc import Callable
-from contextlib import ExitStack
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -172,10 +176,10 @@ def warm_up() -> CompileLog:
     Its kernels' types do not depend on the run's config, so a small BRNES run, whose agents
     ask, answer, merge, act and learn, compiles what any agent, rogue or not, will call.
     """
-    t0 = time.perf_counter()
     config = RunConfig(grid=scale_grid("small"), sharing=SharingConfig(framework="brnes"), episodes=1, seed=0)
-    with watch_compiles(lambda: log.info("compiling kernels (first run only)")) as compiled:
-        learner = Learner(config, 0)
+    with _compile_lock(), watch_compiles(lambda: log.info("compiling kernels (first run only)")) as compiled:
+        t0 = time.perf_counter()
+        learner = Learner(config, 0)  # one agent of the swarm compiles; the others, waiting, load its cache
         learner.begin_episode(0)
         learner.observe(0, 0, False)  # the EHC
         learner.wants_to_ask(1)  # the zone
@@ -186,6 +190,21 @@ def warm_up() -> CompileLog:
     if compiled.kernels:
         log.info("kernels compiled in %.1f s (%d compilations)", time.perf_counter() - t0, compiled.kernels)
     return compiled
+
+
+@contextmanager
+def _compile_lock() -> Iterator[None]:
+    """Hold a lock per numba cache while warming up: agents started together compile once, not once each.
+
+    Five agents compiling at once on two cores take five times as long as one (over a minute
+    here, against the launcher's two for readiness); the first compiles into the cache and the
+    others, let in one by one, load from it in a second.
+    """
+    cache = os.environ.get("NUMBA_CACHE_DIR") or str(Path(__file__).resolve().parents[1])
+    name = f"brnes-kernels-{hashlib.sha256(cache.encode()).hexdigest()[:12]}.lock"
+    with open(Path(tempfile.gettempdir()) / name, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)  # released when the file closes, or the process dies
+        yield
 
 
 class AgentDaemon:

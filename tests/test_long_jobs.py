@@ -1,0 +1,246 @@
+"""Long jobs behave like short ones: kernels compile before the clock, stops are clean, what finished is kept.
+
+Benchmarks and ``brnes bench paper`` run here as real processes, each in a process group of its
+own (as a terminal starts a command): a test waits until a first result is on disk, sends the
+signal a user would (Ctrl-C reaches the whole group; ``kill`` reaches the parent only), and
+checks, through ``/proc``, that no process of the group is left.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import run_config, simulated
+from swarmkit import BRNES, episode_rows, swarm_name
+
+from brnes.daemons.zconf import free_tcp_port
+from brnes.experiments.sweep import run_sweep
+from brnes.records.report import collect
+
+ROOT = Path(__file__).resolve().parents[1]
+PYTHON = sys.executable
+STOP_WAIT_S = 60.0
+"""How long a stopped job may take to exit (a bound for the test, not the claim: it stops in about a second)."""
+
+
+def group_members(pgid: int) -> list[int]:
+    """Live processes of process group ``pgid`` (from ``/proc``; zombies are not counted)."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+        except OSError:
+            continue
+        fields = stat.rsplit(")", 1)[1].split()  # after "pid (comm)": state, ppid, pgrp, ...
+        if int(fields[2]) == pgid and fields[0] != "Z":
+            pids.append(int(d.name))
+    return pids
+
+
+def wait_group_gone(pgid: int, timeout: float = 15.0) -> list[int]:
+    """Wait until no process of ``pgid`` is alive; return those still alive at the timeout."""
+    deadline = time.monotonic() + timeout
+    while (left := group_members(pgid)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return left
+
+
+def start(args: list[str], cwd: Path, env: dict[str, str] | None = None) -> subprocess.Popen[str]:
+    """``args`` in a process group of its own (its pgid is its pid), output collected."""
+    return subprocess.Popen(
+        args,
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        process_group=0,
+        env=env,
+    )
+
+
+def wait_for(predicate, proc: subprocess.Popen[str], timeout: float, what: str) -> None:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if proc.poll() is not None:
+            out, err = proc.communicate()
+            raise AssertionError(f"exited ({proc.returncode}) before {what}: {out}{err}")
+        if time.monotonic() > deadline:
+            os.killpg(proc.pid, signal.SIGKILL)
+            raise AssertionError(f"no {what} after {timeout} s")
+        time.sleep(0.1)
+
+
+def stopped(proc: subprocess.Popen[str]) -> tuple[int, str, str]:
+    """Wait (bounded) for ``proc`` to exit; its code and output; no process of its group may be left."""
+    try:
+        out, err = proc.communicate(timeout=STOP_WAIT_S)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        raise AssertionError(f"still running {STOP_WAIT_S} s after the signal") from None
+    left = wait_group_gone(proc.pid)
+    if left:
+        os.killpg(proc.pid, signal.SIGKILL)
+    assert left == [], f"processes left behind: {left}"
+    return proc.returncode, out, err
+
+
+def defence_rows(path: Path) -> list[dict[str, str]]:
+    if not path.exists():
+        return []
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+DEFENCES = [PYTHON, str(ROOT / "benchmarks" / "defences.py"), "--quick", "--episodes", "60", "--workers", "2"]
+DEFENCE_RUNS = 5 * 5 * 3  # --quick: 5 rows x 5 columns x 3 seeds
+
+
+def test_defences_stops_on_the_first_ctrl_c_keeps_its_runs_and_resumes(tmp_path):
+    out = tmp_path / "defences"
+    proc = start([*DEFENCES, "--out", str(out)], tmp_path)
+    wait_for(lambda: len(defence_rows(out / "defences.csv")) >= 1, proc, 120, "first result on disk")
+    os.killpg(proc.pid, signal.SIGINT)  # a terminal's Ctrl-C: the whole foreground group
+    code, stdout, stderr = stopped(proc)
+    assert code == 130, stdout + stderr
+    assert "Traceback" not in stdout + stderr
+    assert "interrupted:" in stderr and "the same command goes on with the rest" in stderr
+    kept = defence_rows(out / "defences.csv")
+    assert 1 <= len(kept) < DEFENCE_RUNS
+    assert f"{DEFENCE_RUNS} runs to do (0 on disk)" in stdout and "expected about" in stdout
+
+    again = subprocess.run([*DEFENCES, "--out", str(out)], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stdout + again.stderr
+    print(again.stdout.splitlines()[0])
+    assert f"{DEFENCE_RUNS - len(kept)} runs to do ({len(kept)} on disk)" in again.stdout
+    rows = defence_rows(out / "defences.csv")
+    assert len(rows) == DEFENCE_RUNS == len({(r["row"], r["column"], r["seed"]) for r in rows})
+    assert rows[: len(kept)] == kept  # what finished before the stop is kept as it was
+    assert "| brnes piecewise median |" in again.stdout
+
+
+@pytest.mark.parametrize("how", ["SIGTERM", "SIGKILL"])
+def test_defences_killed_leaves_no_worker_behind(tmp_path, how):
+    out = tmp_path / "defences"
+    proc = start([*DEFENCES, "--out", str(out)], tmp_path)
+    wait_for(lambda: len(defence_rows(out / "defences.csv")) >= 1, proc, 120, "first result on disk")
+    workers = [p for p in group_members(proc.pid) if p != proc.pid]
+    assert workers, "no worker process seen"
+    proc.send_signal(getattr(signal, how))  # `kill` / `kill -9`: the parent only
+    code, stdout, stderr = stopped(proc)  # the workers are gone too (for SIGKILL: they notice within a second)
+    if how == "SIGTERM":
+        assert code == 130 and "Traceback" not in stderr and "interrupted:" in stderr, stdout + stderr
+    assert len(defence_rows(out / "defences.csv")) >= 1
+
+
+SWEEP = [*BRNES, "bench", "paper", "--quick", "--episodes", "20", "--seeds", "1", "--workers", "2"]
+
+
+@pytest.mark.slow
+def test_bench_paper_stops_on_ctrl_c_or_sigterm_and_resumes_what_is_missing(tmp_path):
+    out = tmp_path / "sweep"
+    proc = start([*SWEEP, "--out", str(out)], tmp_path)
+    wait_for(lambda: (out / "runs").exists() and len(collect([out / "runs"])) >= 1, proc, 180, "first run on disk")
+    os.killpg(proc.pid, signal.SIGINT)
+    code, stdout, stderr = stopped(proc)
+    assert code == 130 and "Traceback" not in stdout + stderr, stdout + stderr
+    assert "interrupted:" in stderr and "expected about" in stderr
+    kept = len(collect([out / "runs"]))
+    assert kept >= 1
+    manifest = (out / "sweep.json").read_text()
+
+    # Run again: only what is missing; stopped by SIGTERM to the parent alone (`kill`), once it has said so.
+    again = start([*SWEEP, "--out", str(out)], tmp_path)
+    wait_for(lambda: len(collect([out / "runs"])) > kept, again, 180, "a new run on disk")
+    again.terminate()
+    code, stdout, stderr = stopped(again)
+    assert code == 130 and "Traceback" not in stdout + stderr, stdout + stderr
+    print(stderr.splitlines()[0])
+    assert f"runs, {kept} already done" in stderr
+    assert json.loads((out / "sweep.json").read_text())["episodes"] == json.loads(manifest)["episodes"]
+
+
+def test_bench_paper_refuses_a_folder_holding_a_sweep_of_other_options(tmp_path):
+    out = tmp_path / "paper-quick"
+    run_sweep([], out, manifest={"preset": "quick", "episodes": 100, "seeds": 2, "scales": ["small", "medium"]})
+    before = (out / "sweep.json").read_bytes()
+    r = subprocess.run(
+        [*BRNES, "bench", "paper", "--quick", "--episodes", "50", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 1, r.stdout + r.stderr
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    print(lines)
+    assert len(lines) == 1 and "Traceback" not in r.stderr
+    assert "--episodes 100" in lines[0] and "not --episodes 50" in lines[0] and "--seeds" not in lines[0]
+    assert (out / "sweep.json").read_bytes() == before  # nothing rewritten
+    assert sorted(p.name for p in out.iterdir()) == ["runs", "sweep.json"]
+
+
+@pytest.mark.slow
+def test_a_cold_sim_reports_compiling_apart_from_tg(tmp_path):
+    cache = tmp_path / "numba-cache"
+    cache.mkdir()
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
+    args = [*BRNES, "sim", "--scale", "small", "--episodes", "20", "--seed", "3"]
+    cold = subprocess.run([*args, "--out", "cold"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    warm = subprocess.run([*args, "--out", "warm"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert cold.returncode == 0 and warm.returncode == 0, cold.stderr + warm.stderr
+    assert "compiling kernels (first run only)" in cold.stderr
+    assert "compiling kernels" not in warm.stderr  # numba's cache had them: no word of compiling
+    s_cold = json.loads((tmp_path / "cold" / "summary.json").read_text())
+    s_warm = json.loads((tmp_path / "warm" / "summary.json").read_text())
+    print({k: (s_cold[k], s_warm[k]) for k in ("tg_seconds", "compile_seconds", "kernels_compiled")})
+    assert s_cold["kernels_compiled"] > 0 and s_cold["compile_seconds"] > 0
+    assert s_warm["kernels_compiled"] == 0 and s_warm["compile_seconds"] == 0
+    # Compiling is not in TG: the cold run's TG is less than its compile time (were it inside, TG would exceed it).
+    assert s_cold["tg_seconds"] < s_cold["compile_seconds"]
+    with (tmp_path / "cold" / "episodes.csv").open() as f:
+        wall = {r["episode"]: float(r["wall_s"]) for r in csv.DictReader(f)}  # a row per agent, the episode's time
+    assert sum(wall.values()) == pytest.approx(s_cold["tg_seconds"])
+
+
+@pytest.mark.slow
+def test_a_swarm_on_a_cold_numba_cache_misses_no_deadline_and_equals_the_simulator(tmp_path):
+    cache = tmp_path / "numba-cache"
+    cache.mkdir()
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}  # every process of the swarm compiles from nothing
+    cfg = run_config("small", "brnes", 0.4, episodes=10, seed=4)
+    r = subprocess.run(
+        [
+            *BRNES,
+            "swarm",
+            "up",
+            *("--scale", "small", "--framework", "brnes", "--attackers", "0.4", "--episodes", "10", "--seed", "4"),
+            *("--out", "run", "--swarm", swarm_name(), "--no-live"),
+            *("--listen", f"tcp/127.0.0.1:{free_tcp_port()}"),
+        ],  # the default --step-timeout, as a user runs it
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    logs = sorted((tmp_path / "run" / "logs").glob("agent-*.log"))
+    assert len(logs) == 5
+    for log in logs:
+        text = log.read_text()
+        assert "compiling kernels (first run only)" in text, text
+        assert text.index("kernels compiled in") < text.index("joined swarm"), text  # compiled before its token
+    rows = episode_rows(tmp_path / "run")
+    assert sum(int(r["deadline_misses"]) for r in rows) == 0
+    assert rows == simulated(cfg).rows
+    assert np.array_equal(np.load(tmp_path / "run" / "qtables.npz")["q"], simulated(cfg).q)
