@@ -7,7 +7,12 @@ ledger with a cap of 20 (five fresh answers per requester). Prints, per window o
 queries sent so far, the distinct answers got so far, and the spy's success rate in that window;
 and how well it rebuilt the target's table, scored against the target's real final table.
 
-    python benchmarks/ledger.py [--episodes 40] [--out runs/ledger]
+Each setting's swarm leaves its folder in ``--out``; the first Ctrl-C or SIGTERM stops the swarm
+going (the launcher stops every process of it) and keeps the settings that finished, which the
+same command does not run again. ``--quick`` (a minute or two: three swarms) runs each setting for 4
+episodes into ``runs/ledger-quick``, in windows of 2 episodes.
+
+    python benchmarks/ledger.py [--episodes 40] [--out runs/ledger] [--quick]
 """
 
 from __future__ import annotations
@@ -15,25 +20,48 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import sys
 import time
 from pathlib import Path
 
-from brnes.experiments.inference import reconstruction, spy_swarm
+from brnes.cli.progress import JobProgress
+from brnes.daemons.lifecycle import stop_signals
+from brnes.experiments.inference import reconstruction, spy_done, spy_swarm
+from brnes.experiments.jobs import duration
 
 SETTINGS = {
     "no ledger": [],
     "ledger (memo only)": ["--ledger"],
     "ledger, cap 20": ["--privacy-cap", "20"],
 }
+ASKED = "asked.json"
+"""A setting's record of the run options it ran with: a finished setting of the same options is not run again."""
 
 
-def main() -> None:
+def swarm_s(episodes: int) -> float:
+    """Rough wall time of one setting's swarm, recorded here: start-up, then about 1.2 s per small-scale episode."""
+    return 20.0 + 1.2 * episodes
+
+
+def finished(folder: Path, args: list[str]) -> bool:
+    """Whether ``folder`` holds a finished setting run with ``args``."""
+    try:
+        return spy_done(folder) and json.loads((folder / ASKED).read_text()) == args
+    except (OSError, ValueError):
+        return False
+
+
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--episodes", type=int, default=40)
+    ap.add_argument("--episodes", type=int, default=None, help="episodes per swarm (40; 4 with --quick)")
     ap.add_argument("--epsilon", type=float, default=4.0)
     ap.add_argument("--seed", type=int, default=4)
-    ap.add_argument("--out", type=Path, default=Path("runs/ledger"))
+    ap.add_argument("--out", type=Path, default=None, help="results folder (runs/ledger; runs/ledger-quick)")
+    ap.add_argument("--quick", action="store_true", help="a minute or two, not ten: 4 episodes per setting")
     args = ap.parse_args()
+    args.episodes = args.episodes or (4 if args.quick else 40)
+    args.out = args.out or Path("runs/ledger-quick" if args.quick else "runs/ledger")
+    window = 2 if args.quick else 10
     base = [
         "--scale",
         "small",
@@ -48,23 +76,48 @@ def main() -> None:
         "--seed",
         str(args.seed),
     ]
+    folders = {
+        label: args.out / label.replace(" ", "-").replace(",", "").replace("(", "").replace(")", "")
+        for label in SETTINGS
+    }
+    todo = [label for label in SETTINGS if not finished(folders[label], base + SETTINGS[label])]
+    print(
+        f"{len(todo)} of {len(SETTINGS)} swarms to run ({len(SETTINGS) - len(todo)} done before), "
+        f"{args.episodes} episodes each; expected about {duration(len(todo) * swarm_s(args.episodes))}",
+        flush=True,
+    )
     results = {}
-    for label, extra in SETTINGS.items():
-        t0 = time.perf_counter()
-        folder = args.out / label.replace(" ", "-").replace(",", "").replace("(", "").replace(")", "")
-        spy = spy_swarm(folder, base + extra)
-        with (spy / "spy.csv").open() as f:
-            results[label] = list(csv.DictReader(f))
-        summary = json.loads((spy / "summary.json").read_text())
-        score = reconstruction(spy, folder / "run")
-        print(
-            f"{label}: {summary['queries']} queries, {summary['answers']} answers, "
-            f"{summary['distinct_answers']} distinct; "
-            f"rebuilt {score['known']:.0f} of {score['states']:.0f} states, "
-            f"mean |error| vs the target's final table {score['error']:.2f}; "
-            f"action predictions right {summary['success_rate']:.1%} ({time.perf_counter() - t0:.0f} s)"
-        )
-    windows = [(lo, min(lo + 10, args.episodes)) for lo in range(0, args.episodes, 10)]
+    with stop_signals():
+        try:
+            with JobProgress("ledger", len(todo), unit="swarms") as progress:
+                for label, extra in SETTINGS.items():
+                    t0 = time.perf_counter()
+                    folder = folders[label]
+                    if label in todo:
+                        spy_swarm(folder, base + extra)
+                        (folder / ASKED).write_text(json.dumps(base + extra))
+                        progress.advance(label)
+                    spy = folder / "spy"
+                    with (spy / "spy.csv").open() as f:
+                        results[label] = list(csv.DictReader(f))
+                    summary = json.loads((spy / "summary.json").read_text())
+                    score = reconstruction(spy, folder / "run")
+                    print(
+                        f"{label}: {summary['queries']} queries, {summary['answers']} answers, "
+                        f"{summary['distinct_answers']} distinct; "
+                        f"rebuilt {score['known']:.0f} of {score['states']:.0f} states, "
+                        f"mean |error| vs the target's final table {score['error']:.2f}; "
+                        f"action predictions right {summary['success_rate']:.1%} ({time.perf_counter() - t0:.0f} s)",
+                        flush=True,
+                    )
+        except KeyboardInterrupt:
+            print(
+                f"interrupted: the settings above are kept in {args.out}; the same command goes on with the rest",
+                file=sys.stderr,
+                flush=True,
+            )
+            return 130
+    windows = [(lo, min(lo + window, args.episodes)) for lo in range(0, args.episodes, window)]
     print(
         "\nspy success rate by window of episodes "
         f"(target: agent 0; piecewise, epsilon {args.epsilon:g} per answer; chance ~25 %)"
@@ -84,7 +137,8 @@ def main() -> None:
             rate = f"{hits / preds:.1%} of {preds}" if preds else "-"
             cells.append(f"{queries:>9} {distinct:>9} {rate:>12}")
         print(f"{lo:>4}-{hi - 1:<5} | " + " | ".join(cells))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

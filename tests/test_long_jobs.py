@@ -236,9 +236,10 @@ def test_a_swarm_on_a_cold_numba_cache_misses_no_deadline_and_equals_the_simulat
     assert r.returncode == 0, r.stdout + r.stderr
     logs = sorted((tmp_path / "run" / "logs").glob("agent-*.log"))
     assert len(logs) == 5
-    for log in logs:
-        text = log.read_text()
-        assert "compiling kernels (first run only)" in text, text
+    texts = [log.read_text() for log in logs]
+    compiled = [t for t in texts if "compiling kernels (first run only)" in t]
+    assert compiled, texts  # the cache was cold: an agent compiled (the others waited for it, then loaded its cache)
+    for text in compiled:
         assert text.index("kernels compiled in") < text.index("joined swarm"), text  # compiled before its token
     rows = episode_rows(tmp_path / "run")
     assert sum(int(r["deadline_misses"]) for r in rows) == 0
