@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 import time
+from contextlib import ExitStack
 from pathlib import Path
 
 import numpy as np
@@ -59,9 +60,22 @@ def run_sim(options: RunOptions, seed: int | None, out: Path | None) -> int:
 
 
 def warm_up_kernels() -> CompileLog:
-    """Compile the simulator's kernels (or load them from numba's cache); say so while it compiles."""
+    """Compile the simulator's kernels (or load them from numba's cache); say so while it compiles.
+
+    Said only when numba really compiles (its cache answers first, without a word): on a
+    terminal a spinner until it is done, elsewhere one line.
+    """
     t0 = time.perf_counter()
-    log = warm_up(on_compile=lambda: display.console.print("compiling kernels (first run only) ...", highlight=False))
+    said = "compiling kernels (first run only) ..."
+    with ExitStack() as stack:
+
+        def started() -> None:
+            if display.console.is_terminal:
+                stack.enter_context(display.console.status(said))
+            else:
+                display.console.print(said, highlight=False)
+
+        log = warm_up(on_compile=started)
     if log.kernels:
         display.console.print(
             f"kernels compiled in {time.perf_counter() - t0:.1f} s (kept in numba's cache; not counted in TG)",

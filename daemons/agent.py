@@ -198,13 +198,21 @@ def _compile_lock() -> Iterator[None]:
 
     Five agents compiling at once on two cores take five times as long as one (over a minute
     here, against the launcher's two for readiness); the first compiles into the cache and the
-    others, let in one by one, load from it in a second.
+    others, let in one by one, load from it. Once a warm-up has succeeded for these sources
+    and this cache (a marker beside the lock says so), agents load in parallel, unlocked.
     """
-    cache = os.environ.get("NUMBA_CACHE_DIR") or str(Path(__file__).resolve().parents[1])
-    name = f"brnes-kernels-{hashlib.sha256(cache.encode()).hexdigest()[:12]}.lock"
-    with open(Path(tempfile.gettempdir()) / name, "a") as f:
+    cache = os.environ.get("NUMBA_CACHE_DIR") or ""
+    core = Path(__file__).resolve().parents[1] / "brnes"
+    stamps = sorted((f.name, f.stat().st_mtime_ns, f.stat().st_size) for f in core.glob("*.py"))
+    key = hashlib.sha256(repr((cache, str(core), stamps)).encode()).hexdigest()[:16]
+    marker = Path(tempfile.gettempdir()) / f"brnes-kernels-{key}.warm"
+    if marker.exists():
+        yield
+        return
+    with open(Path(tempfile.gettempdir()) / f"brnes-kernels-{key}.lock", "a") as f:
         fcntl.flock(f, fcntl.LOCK_EX)  # released when the file closes, or the process dies
         yield
+        marker.touch()
 
 
 class AgentDaemon:

@@ -131,6 +131,10 @@ REFERENCE_S_PER_COST = 2.5e-6
 a medium-scale run of 1000 episodes (cost 10^6) takes about 2.5 s."""
 
 
+RUN_OVERHEAD_S = 0.3
+"""Seconds a run costs beyond its learning here (its folder, its tables, the report to the parent; early episodes)."""
+
+
 class SweepMismatchError(BrnesError):
     """The folder holds a sweep asked with other options: resuming it would mix two sweeps."""
 
@@ -182,7 +186,7 @@ def estimate_s(todo: list[RunSpec], root: Path, workers: int) -> tuple[float, st
         rate, source = spent / units, "the pace of this sweep's finished runs"
     else:
         rate, source = REFERENCE_S_PER_COST, "a medium-scale 1000-episode run taking 2.5 s here"
-    return estimate_seconds([s.cost * rate for s in todo], workers), source
+    return estimate_seconds([RUN_OVERHEAD_S + s.cost * rate for s in todo], workers), source
 
 
 def run_sweep(
