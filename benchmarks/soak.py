@@ -11,7 +11,7 @@ the end, each process's RSS at the first sample and at the last, and the growth.
 The first Ctrl-C or SIGTERM ends the soak early, cleanly (the launcher stops every process of
 the swarm), with the summary of the samples taken so far; every sample is written to
 ``samples.csv`` in ``--out`` as it is taken. A soak is measured afresh each time (nothing is
-resumed). ``--quick`` (seconds) soaks the small scale's 5 agents for 12 s, a sample every 3 s.
+resumed). ``--quick`` (seconds) soaks the small scale's 5 agents for 6 s, a sample every 2 s.
 
     python benchmarks/soak.py [--minutes 30] [--every 60] [--out runs/soak] [--quick]
 """
@@ -63,14 +63,14 @@ def progress_of(run: Path) -> tuple[int, int, int]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--minutes", type=float, default=None, help="how long (30; 0.2 with --quick)")
-    ap.add_argument("--every", type=float, default=None, help="seconds between samples (60; 3 with --quick)")
+    ap.add_argument("--minutes", type=float, default=None, help="how long (30; 0.1 with --quick)")
+    ap.add_argument("--every", type=float, default=None, help="seconds between samples (60; 2 with --quick)")
     ap.add_argument("--out", type=Path, default=None, help="folder (runs/soak; runs/soak-quick with --quick)")
     ap.add_argument("--step-timeout", type=float, default=2.0)
-    ap.add_argument("--quick", action="store_true", help="seconds: 5 agents (small scale) for 12 s")
+    ap.add_argument("--quick", action="store_true", help="seconds: 5 agents (small scale) for 6 s")
     args = ap.parse_args()
-    minutes = args.minutes or (0.2 if args.quick else 30.0)
-    every = args.every or (3.0 if args.quick else 60.0)
+    minutes = args.minutes or (0.1 if args.quick else 30.0)
+    every = args.every or (2.0 if args.quick else 60.0)
     out = args.out or Path("runs/soak-quick" if args.quick else "runs/soak")
     scale, agents = ("small", 5) if args.quick else ("medium", 10)
     if out.exists():

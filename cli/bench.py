@@ -62,6 +62,7 @@ def bench_paper(out: Path | None, quick: bool, episodes: int | None, seeds: int 
         f"expected about {duration(expected)} on {n_workers} workers (from {source}), "
         f"then {len(spies)} inference swarms, about {duration(len(spies) * swarm_s(spy_episodes))}",
         highlight=False,
+        soft_wrap=True,
     )
     t0 = time.perf_counter()
     steps = {"agent": 0}
@@ -85,6 +86,7 @@ def bench_paper(out: Path | None, quick: bool, episodes: int | None, seeds: int 
                 f"interrupted: {finished} of {len(specs)} runs are done and kept in {out}; "
                 "the same command goes on with the rest",
                 highlight=False,
+                soft_wrap=True,
             )
             return 130
     wall = time.perf_counter() - t0
