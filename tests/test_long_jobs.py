@@ -245,3 +245,57 @@ def test_a_swarm_on_a_cold_numba_cache_misses_no_deadline_and_equals_the_simulat
     assert sum(int(r["deadline_misses"]) for r in rows) == 0
     assert rows == simulated(cfg).rows
     assert np.array_equal(np.load(tmp_path / "run" / "qtables.npz")["q"], simulated(cfg).q)
+
+
+@pytest.mark.slow
+def test_the_paper_benchmark_stops_keeps_its_time_and_resumes(tmp_path):
+    out = tmp_path / "paper-bench"
+    args = [PYTHON, str(ROOT / "benchmarks" / "paper.py"), "--quick", "--out", str(out)]
+    proc = start(args, tmp_path)
+    wait_for(lambda: (out / "runs").exists() and len(collect([out / "runs"])) >= 1, proc, 180, "first run on disk")
+    os.killpg(proc.pid, signal.SIGINT)
+    code, stdout, stderr = stopped(proc)
+    assert code == 130 and "Traceback" not in stdout + stderr and "interrupted:" in stderr, stdout + stderr
+    state = json.loads((out / "paper-bench.json").read_text())
+    kept = len(collect([out / "runs"]))
+    assert state["finished"] is False and state["spent_s"] > 0
+    again = subprocess.run(args, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stdout + again.stderr
+    print(again.stdout.splitlines()[0])
+    assert f"{28 - kept} of 28 runs to do" in again.stdout  # the quick grid: 28 runs
+    assert json.loads((out / "paper-bench.json").read_text())["finished"] is True
+    assert "wall time:" in again.stdout and (out / "report.md").exists()
+
+
+def swarm_processes(name: str) -> list[int]:
+    """Live processes whose command line names swarm ``name`` (a swarm's children have process groups of their own)."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = (d / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if f" {name} " in f"{cmd} " and state != "Z":
+            pids.append(int(d.name))
+    return pids
+
+
+@pytest.mark.slow
+def test_the_soak_benchmark_stops_on_sigterm_and_leaves_no_swarm_process(tmp_path):
+    out = tmp_path / "soak"
+    args = [PYTHON, str(ROOT / "benchmarks" / "soak.py"), "--quick", "--minutes", "10", "--out", str(out)]
+    proc = start(args, tmp_path)
+    wait_for(lambda: len(defence_rows(out / "samples.csv")) >= 1, proc, 240, "a first sample on disk")
+    name = f"soak{proc.pid}"
+    assert swarm_processes(name), "no swarm process seen"
+    proc.terminate()
+    code, stdout, stderr = stopped(proc)
+    assert code == 130 and "Traceback" not in stdout + stderr and "interrupted:" in stderr, stdout + stderr
+    deadline = time.monotonic() + 15
+    while swarm_processes(name) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert swarm_processes(name) == []
+    assert "largest memory growth" in stdout  # the summary of the samples taken
