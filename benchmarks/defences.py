@@ -150,6 +150,10 @@ REFERENCE_S_PER_EPISODE = 2.5e-3
 on 2 workers here."""
 
 
+RUN_OVERHEAD_S = 0.15
+"""Seconds a run costs here beyond the reference's average episodes (a short run's early episodes are the long ones)."""
+
+
 def expected_s(
     done: dict[tuple[str, str, int], dict[str, str]], todo: list[tuple[object, ...]], episodes: int, workers: int
 ) -> tuple[float, str]:
@@ -162,7 +166,7 @@ def expected_s(
     for (label, _, _), r in done.items():
         by_row.setdefault(label, []).append(float(r["seconds"]))
     recorded = [x for xs in by_row.values() for x in xs]
-    fallback = sum(recorded) / len(recorded) if recorded else REFERENCE_S_PER_EPISODE * episodes
+    fallback = sum(recorded) / len(recorded) if recorded else RUN_OVERHEAD_S + REFERENCE_S_PER_EPISODE * episodes
     costs = [sum(by_row[str(j[0])]) / len(by_row[str(j[0])]) if str(j[0]) in by_row else fallback for j in todo]
     source = f"the {len(recorded)} runs on disk" if recorded else "the full preset's 12 min here"
     return estimate_seconds(costs, workers), source
