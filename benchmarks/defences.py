@@ -25,6 +25,7 @@ import csv
 import os
 import sys
 import time
+from contextlib import closing
 from pathlib import Path
 
 import numpy as np
@@ -214,8 +215,9 @@ def main() -> int:
             w.writeheader()
             f.flush()
         try:
-            with JobProgress("defences", len(todo)) as progress:
-                for result in run_jobs(one_run, todo, workers=args.workers, initializer=warm_up):
+            jobs = closing(run_jobs(one_run, todo, workers=args.workers, initializer=warm_up))
+            with JobProgress("defences", len(todo)) as progress, jobs as results:
+                for result in results:
                     w.writerow(result)
                     f.flush()  # on disk at once: a stop keeps every finished run
                     key = (str(result["row"]), str(result["column"]), int(str(result["seed"])))

@@ -16,7 +16,7 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable
 from typing import Any, TypeVar
 
 from brnes.daemons.lifecycle import stop_signals
@@ -53,14 +53,15 @@ def run_jobs(
     *,
     workers: int | None = None,
     initializer: Callable[[], object] | None = None,
-) -> Iterator[R]:
+) -> Generator[R, None, None]:
     """Yield ``fn(*args)`` for every ``args`` of ``jobs``, in the order they finish, from ``workers`` processes.
 
     ``fn`` and ``initializer`` (run once in each worker, e.g. to compile kernels) must be
     importable module-level functions: workers are spawned, never forked (a parent may hold
     numba's or Zenoh's threads). Jobs start in the order given. SIGTERM and SIGINT raise
     ``KeyboardInterrupt`` in the caller while this runs; on it, or on a worker's error, or when
-    the caller stops iterating, every worker is terminated before this returns or raises.
+    the caller stops iterating, every worker is terminated before this returns or raises (a
+    caller that may stop between two results wraps it in ``contextlib.closing``).
     """
     todo = [(fn, tuple(args)) for args in jobs]
     if not todo:

@@ -14,6 +14,7 @@ import multiprocessing
 import shutil
 import time
 from collections.abc import Callable
+from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -217,8 +218,12 @@ def run_sweep(
     todo = sorted(pending(specs, root), key=lambda s: -s.cost)
     done: list[dict[str, Any]] = []
     jobs = [(s.name, s.group, s.config.to_dict(), str(root / "runs" / s.name), command or []) for s in todo]
-    for result in run_jobs(run_one, jobs, workers=workers or multiprocessing.cpu_count(), initializer=warm_up):
-        done.append(result)
-        if on_done is not None:
-            on_done(result)
+    # closing(): a stop raised in on_done terminates the workers at once, not when the generator is collected
+    with closing(
+        run_jobs(run_one, jobs, workers=workers or multiprocessing.cpu_count(), initializer=warm_up)
+    ) as results:
+        for result in results:
+            done.append(result)
+            if on_done is not None:
+                on_done(result)
     return done
