@@ -32,20 +32,25 @@ STOP_WAIT_S = 60.0
 """How long a stopped job may take to exit (a bound for the test, not the claim: it stops in about a second)."""
 
 
-def group_members(pgid: int) -> list[int]:
-    """Live processes of process group ``pgid`` (from ``/proc``; zombies are not counted)."""
-    pids = []
+def live_processes() -> list[tuple[int, int, str]]:
+    """``(pid, process group, command line)`` of every live process (from ``/proc``; zombies are not counted)."""
+    out = []
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
             continue
         try:
-            stat = (d / "stat").read_text()
+            fields = (d / "stat").read_text().rsplit(")", 1)[1].split()  # after "pid (comm)": state, ppid, pgrp, ...
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
         except OSError:
             continue
-        fields = stat.rsplit(")", 1)[1].split()  # after "pid (comm)": state, ppid, pgrp, ...
-        if int(fields[2]) == pgid and fields[0] != "Z":
-            pids.append(int(d.name))
-    return pids
+        if fields[0] != "Z":
+            out.append((int(d.name), int(fields[2]), cmd))
+    return out
+
+
+def group_members(pgid: int) -> list[int]:
+    """Live processes of process group ``pgid``."""
+    return [pid for pid, group, _ in live_processes() if group == pgid]
 
 
 def wait_group_gone(pgid: int, timeout: float = 15.0) -> list[int]:
@@ -269,18 +274,7 @@ def test_the_paper_benchmark_stops_keeps_its_time_and_resumes(tmp_path):
 
 def swarm_processes(name: str) -> list[int]:
     """Live processes whose command line names swarm ``name`` (a swarm's children have process groups of their own)."""
-    pids = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = (d / "stat").read_text().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            continue
-        if f" {name} " in f"{cmd} " and state != "Z":
-            pids.append(int(d.name))
-    return pids
+    return [pid for pid, _, cmd in live_processes() if f" {name} " in f"{cmd} "]
 
 
 @pytest.mark.slow
