@@ -55,8 +55,8 @@ def bench_paper(out: Path | None, quick: bool, episodes: int | None, seeds: int 
     todo = pending(specs, out) if (out / "runs").exists() else specs
     n_workers = workers or multiprocessing.cpu_count()
     expected, source = estimate_s(todo, out, n_workers)
-    seeds = tuple(range(1, preset["seeds"] + 1))
-    spies = [(e, k) for e in INFERENCE_EPSILONS for k in seeds if not spy_done(out / "inference" / label_of(e, k))]
+    spy_seeds = tuple(range(1, preset["seeds"] + 1))
+    spies = [(e, k) for e in INFERENCE_EPSILONS for k in spy_seeds if not spy_done(out / "inference" / label_of(e, k))]
     spy_episodes = 30 if quick else 200
     display.console.print(
         f"sweep: {len(specs)} runs, {len(specs) - len(todo)} already done, into {out}; "
@@ -82,7 +82,7 @@ def bench_paper(out: Path | None, quick: bool, episodes: int | None, seeds: int 
             display.console.print(
                 "inference stage (Fig. 6b): one swarm with a spy per privacy setting and seed", highlight=False
             )
-            inferred = run_inference(out, episodes=spy_episodes, seeds=seeds)
+            inferred = run_inference(out, episodes=spy_episodes, seeds=spy_seeds)
         except KeyboardInterrupt:
             finished = len(specs) - len(todo) + len(ran)
             display.console.print(
