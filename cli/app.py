@@ -246,8 +246,8 @@ def spy(
 @net.with_net_options(
     creds=False,
     connect_help="Also connect every process to this endpoint, e.g. a router.",
-    listen_help="Also let the environment listen here, so agents on other machines can join.",
-    listen_shown="tcp/127.0.0.1:7447 (or a free port) only",
+    listen_help="Where the environment listens instead, e.g. tcp/0.0.0.0:7447 so agents on other machines can join.",
+    listen_shown="tcp/127.0.0.1:7447, or a free port if that is taken",
 )
 def swarm_up(
     options: RunOptions,
@@ -369,7 +369,7 @@ def report_cmd(
 
 
 def _swarm_can_run(options: RunOptions) -> None:
-    if options.attack == "spoof" and options.attackers > 0:
+    if options.attack == "spoof":  # refused even with no attackers: the option says what is not there
         raise OptionError(
             "--attack spoof: is the simulator's model of a spoofer (it stands in every zone at once); "
             "in a swarm, add a real one: brnes rogue --strategy spoof --target K"

@@ -16,7 +16,7 @@ import typer
 
 from brnes.cli.options import Command, add_options
 from brnes.daemons.protocol import check_swarm_name
-from brnes.daemons.zconf import NetOptions
+from brnes.daemons.zconf import NetOptions, check_endpoint
 from brnes.errors import BrnesError, OptionError
 
 ZENOH_LISTEN = "Zenoh's default"
@@ -150,6 +150,10 @@ def net_options(
         raise OptionError(f"--config: {config} is not a file")
     if creds is not None and not creds.is_dir():
         raise OptionError(f"--creds: {creds} is not a folder (make one with brnes creds)")
+    # Every endpoint's syntax and port range now, before any command writes a file or opens a session.
+    for field, endpoints in (("connect", connect), ("listen", listen)):
+        for endpoint in endpoints or ():
+            check_endpoint(endpoint, field)
     if creds is None and not listen and connect and all(_loopback(e) for e in connect):
         listen = ["tcp/127.0.0.1:0"]  # a swarm on this machine: peers must reach us on loopback too
     return NetOptions(

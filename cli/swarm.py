@@ -2,22 +2,40 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import logging
+import os
+import shlex
 import socket
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, TypeVar
+
+from rich.markup import escape
 
 from brnes.cli import display, live
 from brnes.cli.options import RunOptions
 from brnes.cli.sim import default_out
+from brnes.config import RunConfig
 from brnes.daemons import security
-from brnes.daemons.zconf import NetOptions, free_tcp_port, open_session
+from brnes.daemons.zconf import NetError, NetOptions, check_can_listen, free_tcp_port, open_session, parse_endpoint
 from brnes.errors import OptionError, SettingsError
-from brnes.experiments.launcher import LocalSwarm, net_args
+from brnes.experiments.launcher import RECORD_COMMAND_ENV, LocalSwarm, error_of, net_args
+from brnes.records.checkpoint import CheckpointError, load_env_state
 from brnes.records.layout import RunLayout
-from brnes.records.runfolder import RunFolderError, check_writable, read_run
+from brnes.records.runfolder import (
+    RunFolderError,
+    RunRecord,
+    check_new_run,
+    check_resumable,
+    check_writable,
+    clear_failed_start,
+    read_run,
+)
+from brnes.records.runstats import ProgressLines, episode_figures
 from brnes.seeding import draw_seed
 
 if TYPE_CHECKING:  # the daemons load Zenoh and the kernels: imported by the command that runs one
@@ -29,6 +47,13 @@ if TYPE_CHECKING:  # the daemons load Zenoh and the kernels: imported by the com
 log = logging.getLogger("brnes.cli")
 DEFAULT_PORT = 7447
 """Where ``swarm up`` listens when it can (Zenoh's usual port), so other terminals find it."""
+DEFAULT_STEP_TIMEOUT = 2.0
+"""``--step-timeout``'s default (said in a resume command only when another was given)."""
+CREDS_HINT = (
+    "if the swarm is secured (brnes swarm up --secure, or brnes env --creds), this participant needs "
+    "credentials of its own: pass --creds <folder> (make one with brnes creds)"
+)
+R = TypeVar("R")
 
 
 def port_is_free(port: int, host: str = "127.0.0.1") -> bool:
@@ -60,7 +85,7 @@ def env_settings(
     if resume:
         if out is None:
             raise OptionError("--resume: needs --out, the run folder to go on with")
-        config = read_run(out).config  # the run's own config, seed included
+        config = check_resumable(out).config  # the run's own config, seed included
     else:
         config = RunOptions(**{**options.__dict__, "seed": draw_seed() if seed is None else seed}).to_config()
     if min_agents is not None and not 1 <= min_agents <= config.grid.agents:
@@ -72,7 +97,7 @@ def env_settings(
         config=config,
         net=net,
         out=out or default_out("swarm", config.seed),
-        command=sys.argv,
+        command=recorded_command(),
         resume=resume,
         min_agents=min_agents,
         step_timeout=step_timeout,
@@ -81,11 +106,26 @@ def env_settings(
     )
 
 
+def recorded_command() -> list[str]:
+    """The command a run's ``config.json`` records: the one the user typed (``swarm up`` passes its own down)."""
+    passed = os.environ.get(RECORD_COMMAND_ENV)
+    if passed:
+        try:
+            command = json.loads(passed)
+        except ValueError:
+            command = None
+        if isinstance(command, list) and all(isinstance(a, str) for a in command):
+            return command
+    return list(sys.argv)
+
+
 def run_env(settings: EnvSettings) -> int:
-    """``brnes env``: the environment daemon in this process, until its run ends."""
+    """``brnes env``: the environment daemon in this process, until its run ends; then its summary."""
     from brnes.daemons.environment import main
 
-    return main(settings)
+    code = main(settings)
+    print_summary(settings.out, "brnes env", settings.step_timeout)
+    return code
 
 
 def agent_settings(agent: int, net: NetOptions, checkpoint_dir: Path | None, join_timeout: float) -> AgentSettings:
@@ -140,7 +180,7 @@ def run_rogue(settings: RogueSettings) -> int:
     """``brnes rogue``: a Byzantine advisor process that joins a running swarm."""
     from brnes.daemons.rogue import main
 
-    return main(settings)
+    return _hint_creds(settings.net, lambda: main(settings))
 
 
 def spy_settings(
@@ -170,7 +210,7 @@ def run_spy(settings: SpySettings) -> int:
         line = f"spy: episode {episode}: {hits}/{preds} predicted right; success rate so far {rate:.1%}"
         display.console.print(line, highlight=False)
 
-    code = main(settings, show)
+    code = _hint_creds(settings.net, lambda: main(settings, show))
     summary = read_guest_summary(settings.out)
     rate, predictions = summary["success_rate"], summary["predictions"]
     display.console.print(f"spy: success rate {rate:.1%} over {predictions} predictions; see {settings.out}")
@@ -195,7 +235,21 @@ def run_watch(net: NetOptions, join_timeout: float) -> int:
     from brnes.daemons.monitor import WatchSettings, main
 
     settings = WatchSettings(security.secured(net, security.WATCH), join_timeout)
-    return main(settings, lambda monitor: live.watch(monitor, until=lambda: False))
+    return _hint_creds(net, lambda: main(settings, lambda monitor: live.watch(monitor, until=lambda: False)))
+
+
+def _hint_creds(net: NetOptions, run: Callable[[], R]) -> R:
+    """``run()``; a network failure of a participant without ``--creds`` also says that credentials may be missing.
+
+    A secured swarm shows an outsider nothing: its TLS port refuses the link, or a plain link
+    finds no environment. Either looks like a wrong endpoint, so both say what else it may be.
+    """
+    try:
+        return run()
+    except NetError as e:
+        if net.creds is not None:
+            raise
+        raise NetError(f"{e.message}; {CREDS_HINT}", field=e.field) from e
 
 
 def swarm_up(
@@ -212,64 +266,169 @@ def swarm_up(
     """``brnes swarm up``: the environment and N agent processes on this machine, with a live view.
 
     ``resume``: go on with the run in ``out`` (the environment from its last complete episode,
-    each agent from its checkpoint), with the run's own config.
+    each agent from its checkpoint), with the run's own config. Every check (the folder, the
+    endpoints, the ports) comes before anything is written; a start that fails before the
+    first episode leaves a folder the same command may take over.
     """
     if resume:
         if out is None:
             raise OptionError("--resume: needs --out, the run folder to go on with")
-        run = read_run(out)
-        if run.complete:
-            raise RunFolderError(f"the run in {out} is complete; nothing to resume", field="resume")
-        config, seed = run.config, run.config.seed
+        config = check_resumable(out).config
+        seed = config.seed
         secure = RunLayout(out).creds.joinpath(security.CA_CERT).exists()
-    else:
-        if out is not None and RunLayout(out).config.exists():
-            raise RunFolderError(
-                f"{out} already holds a run; choose another folder, or pass --resume to go on with it", field="out"
-            )
+    elif out is not None:
+        check_new_run(out, "choose another folder, or pass --resume to go on with it")
+    plan = _plan_endpoints(net, secure)
+    if not resume:
         if seed is None:
             seed = draw_seed()
             display.console.print(f"seed: [bold]{seed}[/] (pass --seed {seed} to repeat this run)", highlight=False)
         config = RunOptions(**{**options.__dict__, "seed": seed}).to_config()
         out = out or default_out("swarm", seed)
+        clear_failed_start(out)
+    assert out is not None and seed is not None
     layout = RunLayout(out)
-    try:
-        layout.logs.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise RunFolderError(f"cannot write to {out}: {e.strerror or e}", field="out") from e
-    port = DEFAULT_PORT if port_is_free(DEFAULT_PORT) else free_tcp_port()
-    endpoint = f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}"
+    check_writable(layout.logs, "out")
     if secure and not resume:
         security.issue_swarm(layout.creds, config.grid.agents)
     if secure:
-        tls = tuple(e.replace("tcp/", "tls/", 1) for e in net.listen)
-        net = NetOptions(**{**net.__dict__, "listen": tls, "creds": layout.creds})
+        net = dataclasses.replace(net, creds=layout.creds)
+    for note in plan.notes:
+        display.console.print(note, highlight=False)
+    agent_net = net_args(net, listen=False)
     swarm = LocalSwarm(
         out,
         ["--resume"] if resume else [*options.to_args(), "--seed", str(seed)],
         swarm=net.swarm,
-        endpoint=endpoint,
+        endpoint=plan.endpoint,
+        env_listen=plan.listen,
         step_timeout=step_timeout,
-        env_args=net_args(net, listen=True),
+        env_args=net_args(dataclasses.replace(net, listen=()), listen=True),
         creds=net.creds,
+        command=sys.argv,
         # Clients of a secured swarm listen nowhere; otherwise agents listen too, so peers reach each other directly.
-        agent_args=[] if secure else ["--listen", "tcp/127.0.0.1:0", *net_args(net, listen=False)],
+        agent_args=[] if secure else [*([] if LOOPBACK_ANY in agent_net else ["--listen", LOOPBACK_ANY]), *agent_net],
     )
-    code = 130
+    again = _resume_command(out, net, step_timeout, show)
+    code, interrupted = 130, False
     try:
         with swarm:
             try:
-                _print_how_to_join(swarm, config.grid.agents)
+                _print_how_to_join(swarm, config.grid.agents, plan)
                 swarm.start_agents()
                 if show:
                     _watch(swarm)
+                else:
+                    _print_progress(swarm, config)
                 code = swarm.wait()
             except KeyboardInterrupt:
-                display.error("interrupted: stopping the swarm")
+                interrupted = True
+                _say("interrupted", "stopping the swarm (a second Ctrl-C kills it at once)")
     except KeyboardInterrupt:  # while it started, or a second Ctrl-C while it stopped
-        display.error("interrupted")
-    _print_summary(out)
-    return code if code in (0, 130) else 1
+        interrupted = True
+    print_summary(out, "brnes swarm", step_timeout)
+    if interrupted or code == 130:
+        _say_how_to_go_on(out, again)
+        return 130
+    if code != 0:
+        cause = error_of(swarm.log("env"))
+        display.error(f"the environment failed: {cause or 'no reason in its log'}; see {swarm.log('env')}")
+        return 1
+    return 0
+
+
+LOOPBACK_ANY = "tcp/127.0.0.1:0"
+"""Where agents of an unsecured ``swarm up`` listen (any free port), so their peers on this machine reach them."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EndpointPlan:
+    """Where a ``swarm up`` environment listens, where its processes connect, and what to tell the user of it."""
+
+    listen: list[str]
+    endpoint: str
+    """Where every process of the swarm (and the pasted commands) connect: the first listen endpoint, on loopback."""
+    notes: list[str]
+    """Lines for the user before the swarm starts (the default port was busy, another was taken)."""
+
+
+def _plan_endpoints(net: NetOptions, secure: bool) -> EndpointPlan:
+    """The environment's endpoints, checked now (a taken port is an error before anything is written).
+
+    With ``--listen``, exactly those (a port 0 made a concrete free port, so the commands to paste
+    work); else ``tcp/127.0.0.1:7447``, or a free port if 7447 is taken, said so.
+    """
+    proto = "tls" if secure else "tcp"
+    notes: list[str] = []
+    if not net.listen:
+        port = DEFAULT_PORT
+        if not port_is_free(DEFAULT_PORT):
+            port = free_tcp_port()
+            notes.append(
+                f"port {DEFAULT_PORT} is busy (another swarm, or another program): this swarm listens on port {port} "
+                f"instead (choose one with --listen {proto}/127.0.0.1:PORT)"
+            )
+        endpoint = f"{proto}/127.0.0.1:{port}"
+        return EndpointPlan([endpoint], endpoint, notes)
+    listen = []
+    for typed in net.listen:
+        e = typed.replace("tcp/", "tls/", 1) if secure else typed
+        if parse_endpoint(e, "listen").port == 0:
+            e = _with_port(e, free_tcp_port())
+        listen.append(e)
+    check_can_listen(listen)
+    usable = [e for e in listen if parse_endpoint(e, "listen").protocol == proto]
+    if not usable:
+        raise OptionError(f"--listen: a swarm on this machine needs a {proto}/ endpoint among its listen endpoints")
+    return EndpointPlan(listen, _loopback_of(usable[0]), notes)
+
+
+def _with_port(endpoint: str, port: int) -> str:
+    """``endpoint`` with another port (its ``?metadata``/``#config`` suffix kept)."""
+    cut = min((i for i in (endpoint.find("?"), endpoint.find("#")) if i >= 0), default=len(endpoint))
+    return f"{endpoint[:cut].rsplit(':', 1)[0]}:{port}{endpoint[cut:]}"
+
+
+def _loopback_of(endpoint: str) -> str:
+    """Where a process on this machine connects to reach ``endpoint`` (a wildcard host is this machine's loopback)."""
+    e = parse_endpoint(endpoint, "listen")
+    host = {"0.0.0.0": "127.0.0.1", "::": "[::1]"}.get(e.host, f"[{e.host}]" if ":" in e.host else e.host)
+    return f"{e.protocol}/{host}:{e.port}"
+
+
+def _resume_command(out: Path, net: NetOptions, step_timeout: float, show: bool) -> str:
+    """The exact command that goes on with this run (the network options as given; the rest comes from the folder)."""
+    args = ["brnes", "swarm", "up", "--resume", "--out", str(out)]
+    if net.swarm != "default":
+        args += ["--swarm", net.swarm]
+    for flag, endpoints in (("--connect", net.connect), ("--listen", net.listen)):
+        args += [a for e in endpoints for a in (flag, e.replace("tls/", "tcp/", 1) if net.creds else e)]
+    if net.config_file is not None:
+        args += ["--config", str(net.config_file)]
+    if net.multicast:
+        args.append("--multicast")
+    if step_timeout != DEFAULT_STEP_TIMEOUT:
+        args += ["--step-timeout", f"{step_timeout:g}"]
+    if not show:
+        args.append("--no-live")
+    return shlex.join(args)
+
+
+def _say(label: str, message: str) -> None:
+    """One line on stderr, ``<label>: <message>``, in yellow: news for the user, not an error."""
+    display.console.print(f"[bold yellow]{label}:[/] {escape(message)}", highlight=False, soft_wrap=True)
+
+
+def _say_how_to_go_on(out: Path, again: str) -> None:
+    """After a stop: how many episodes are on disk and the exact command to go on (or that there is nothing to)."""
+    try:
+        done = len({r["episode"] for r in read_run(out).episodes})
+    except RunFolderError:
+        done = 0
+    if done:
+        _say("interrupted", f"after {done} episodes, saved in {out}; to go on: {again}")
+    else:
+        _say("interrupted", f"before the first episode: nothing to resume; the same command starts anew in {out}")
 
 
 def _watch(swarm: LocalSwarm) -> None:
@@ -281,13 +440,51 @@ def _watch(swarm: LocalSwarm) -> None:
         live.watch(monitor, until=lambda: not swarm.running())
 
 
-def _print_how_to_join(swarm: LocalSwarm, guest: int) -> None:
+def _print_progress(swarm: LocalSwarm, config: RunConfig, poll: float = 0.5) -> None:
+    """Without the live view: a line per tenth of the run (as ``brnes sim`` prints without a terminal), until it ends.
+
+    An episode counts once the environment's resume state says it is recorded whole (its rows may
+    still be arriving in ``episodes.csv`` before that).
+    """
+    g = config.grid
+    lines = ProgressLines(f"{config.sharing.framework} {g.height}x{g.width}", config.episodes)
+    shown = _episodes_recorded(swarm.out)  # a resumed run's earlier episodes were shown by the first attempt
+    while True:
+        running = swarm.running()
+        done = _episodes_recorded(swarm.out)
+        if done > shown:
+            figures = episode_figures(read_run(swarm.out).episodes)
+            for f in figures:
+                if shown <= f.episode < done:
+                    line = lines.add(f.episode + 1, f)
+                    if line is not None:
+                        display.console.print(line, highlight=False)
+            shown = done
+        if not running:
+            return
+        time.sleep(poll)
+
+
+def _episodes_recorded(out: Path) -> int:
+    """Episodes the environment has recorded whole (its resume state, written after each one's rows)."""
+    try:
+        state, _ = load_env_state(out)
+    except CheckpointError:
+        return 0
+    return int(state.get("episodes_done", 0))
+
+
+def _print_how_to_join(swarm: LocalSwarm, guest: int, plan: EndpointPlan) -> None:
     """What to paste into another terminal to join, attack or watch this swarm."""
     name, endpoint = swarm.name, swarm.endpoint
+    where = ", ".join(plan.listen)
+    if any(parse_endpoint(e, "listen").host in ("0.0.0.0", "::") for e in plan.listen):
+        where += " (from another machine, connect to this machine's address instead of 127.0.0.1)"
     if swarm.creds is not None:
         creds = swarm.creds
         display.console.print(
-            f"secured swarm [bold]{name}[/] on [bold]{endpoint}[/] (credentials in {creds}); from another terminal:\n"
+            f"secured swarm [bold]{name}[/] listening on [bold]{escape(where)}[/] (credentials in {creds}); "
+            "from another terminal:\n"
             f"  brnes creds {creds} --id {guest} --out creds-{guest}   # then, here or on another machine:\n"
             f"  brnes rogue --strategy liar --id {guest} --creds creds-{guest} --swarm {name} --connect {endpoint}\n"
             f"  brnes watch --creds {creds} --swarm {name} --connect {endpoint}",
@@ -295,7 +492,7 @@ def _print_how_to_join(swarm: LocalSwarm, guest: int) -> None:
         )
     else:
         display.console.print(
-            f"swarm [bold]{name}[/] on [bold]{endpoint}[/]; from another terminal:\n"
+            f"swarm [bold]{name}[/] listening on [bold]{escape(where)}[/]; from another terminal:\n"
             f"  brnes rogue --strategy liar --swarm {name} --connect {endpoint}\n"
             f"  brnes spy --target 0 --swarm {name} --connect {endpoint}\n"
             f"  brnes watch --swarm {name} --connect {endpoint}",
@@ -303,26 +500,89 @@ def _print_how_to_join(swarm: LocalSwarm, guest: int) -> None:
         )
 
 
-def _print_summary(out: Path) -> None:
-    """The run's summary table (or why there is none)."""
+def print_summary(out: Path, command: str, step_timeout: float) -> None:
+    """A swarm run's summary table from its folder (as ``brnes sim``'s), or why there is none.
+
+    With deadline misses, also what they change and what to raise.
+    """
     logs = RunLayout(out).logs
     try:
         run = read_run(out)
-        display.out.print(
-            display.summary_table(
-                f"brnes swarm: {run.summary.get('status')}",
-                [
-                    ("episodes", str(run.summary.get("episodes"))),
-                    ("TG (s)", f"{run.summary.get('tg_seconds', 0):.2f}"),
-                    ("environment steps", f"{run.summary.get('env_steps', 0):,}"),
-                    ("deadline misses", str(sum(int(r["deadline_misses"]) for r in run.episodes))),
-                    ("run folder", str(out)),
-                    ("logs", str(logs)),
-                ],
-            )
-        )
     except RunFolderError as e:
         display.error(f"{e} (see {logs})")
+        return
+    rows, misses = summary_rows(run, logs if logs.is_dir() else None)
+    display.out.print(display.summary_table(f"{command}: {run.summary.get('status')}", rows))
+    if misses:
+        _say(
+            "deadline misses",
+            f"{misses:,} times an agent's action came after the step's deadline ({step_timeout:g} s) "
+            f"and it stayed put; so this run is no longer the one brnes sim --seed {run.config.seed} computes "
+            "with the same options. For an exact run, raise --step-timeout (or load the machine less).",
+        )
+
+
+def summary_rows(run: RunRecord, logs: Path | None) -> tuple[list[tuple[str, str]], int]:
+    """Figures of a swarm run's summary table (the simulator's, and the swarm's own), and its deadline misses."""
+    summary, cfg = run.summary, run.config
+    roles = summary.get("roles") or []
+    byzantine = sum(1 for r in roles if r != "honest")
+    misses = sum(int(r["deadline_misses"]) for r in run.episodes)
+    rows = [
+        ("framework", cfg.sharing.framework),
+        ("Byzantine agents", f"{byzantine} of {cfg.grid.agents} ({cfg.attack.strategy})"),
+        ("episodes", str(summary.get("episodes"))),
+        ("TG (s)", f"{summary.get('tg_seconds', 0):.2f}"),
+        ("environment steps", f"{summary.get('env_steps', 0):,}"),
+        ("agent-steps", f"{summary.get('agent_steps', 0):,}"),
+    ]
+    figures = episode_figures(run.episodes)
+    if figures:
+        k = max(1, len(figures) // 10)
+        sg, reward = [f.sg for f in figures], [f.reward for f in figures]
+        total = {key: sum(int(r[key]) for r in run.episodes) for key in ADVICE}
+        rows += [
+            (f"honest SG, first {k}", f"{sum(sg[:k]) / k:.1f}"),
+            (f"honest SG, last {k}", f"{sum(sg[-k:]) / k:.1f}"),
+            (f"honest reward, last {k}", f"{sum(reward[-k:]) / k:.2f}"),
+            ("advice asked / given", f"{total['advice_asked']:,} / {total['advice_given']:,}"),
+            ("advice received / adopted", f"{total['advice_received']:,} / {total['advice_adopted']:,}"),
+        ]
+    rows += [
+        ("deadline misses", f"{misses:,}"),
+        ("guests joined", _guests(summary.get("guests") or {})),
+        ("messages rejected / late", _messages(summary)),
+        ("run folder", str(run.path)),
+    ]
+    if logs is not None:
+        rows.append(("logs", str(logs)))
+    return rows, misses
+
+
+ADVICE = ("advice_asked", "advice_given", "advice_received", "advice_adopted")
+
+
+def _guests(guests: dict[str, Any]) -> str:
+    """``"5 rogue liar, 6 spy of 0"``: who joined, as the environment recorded them."""
+    said = []
+    for k, g in sorted(guests.items(), key=lambda kv: int(kv[0])):
+        what = f"{k} {g.get('kind', '?')}"
+        if g.get("strategy"):
+            what += f" {g['strategy']}"
+        if int(g.get("target", -1)) >= 0:
+            what += f" of {g['target']}"
+        said.append(what)
+    return ", ".join(said) or "none"
+
+
+def _messages(summary: dict[str, Any]) -> str:
+    """Messages the agents and the environment rejected (something wrong with them) / that came too late to use."""
+    dropped, stale = summary.get("dropped_messages") or {}, summary.get("stale_messages") or {}
+    rejected = sum(int(v) for v in (dropped.get("by_agents") or {}).values()) + sum(
+        int(dropped.get(reason, 0)) for reason in ("malformed", "wrong_run", "spoofed", "replayed")
+    )
+    late = sum(int(v) for v in (stale.get("by_agents") or {}).values()) + int(stale.get("environment", 0))
+    return f"{rejected:,} / {late:,}"
 
 
 def issue_creds(authority: Path, agent: int | None, name: str | None, out: Path | None, new: bool) -> int:

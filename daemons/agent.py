@@ -524,7 +524,8 @@ class AgentDaemon:
                 q=learner.q.copy() if final else None,
                 visits=learner.visits.copy() if final else None,
                 budgets=(learner.ask_budget, learner.give_budget) if final else None,
-                dropped=self.counters.total,
+                dropped=self.counters.rejected,
+                stale=self.counters.stale,
                 peers={j: t.as_list() for j, t in sorted(self.peers.items())},
             )
             checkpoint = learner.checkpoint()

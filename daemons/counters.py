@@ -40,7 +40,24 @@ class Counters:
     @property
     def total(self) -> int:
         """Every message dropped, whatever the reason."""
-        return self.malformed + self.wrong_run + self.stale + self.spoofed + self.replayed
+        return self.rejected + self.stale
+
+    @property
+    def rejected(self) -> int:
+        """Messages dropped because something is wrong with them: malformed, of another run, spoofed, replayed.
+
+        Stale ones are apart: a valid message that came after its step was over is the normal cost
+        of a lock-step swarm (every peer's position reaches every agent, most of them late), and
+        counting them with the rest would hide the one forged message among thousands of late ones.
+        """
+        return self.malformed + self.wrong_run + self.spoofed + self.replayed
+
+    def rejected_dict(self) -> dict[str, Any]:
+        """For ``summary.json``: the count per reason of rejection (not stale), and the malformed ones per kind."""
+        return {
+            **{reason: getattr(self, reason) for reason in REASONS if reason != STALE},
+            "by_kind": dict(self.by_kind),
+        }
 
     def drop(self, reason: str, kind: str, why: str = "") -> None:
         """Count one dropped ``kind`` message for ``reason`` (one of :data:`REASONS`); log the first few of each.

@@ -12,11 +12,14 @@ episode start; one whose token disappears is dropped at once (its body leaves th
 and the run goes on. Every such event goes to ``events.jsonl`` in the run folder
 (:class:`brnes.records.events.EventLog`).
 
-:func:`main` is the process: open the run record (before any network, so a folder that
-cannot be written fails at once), then one session: start (declare every handle), run
-(every episode), stop (the stop tick, undeclare); the run record is finished whatever
-happened, with the status ``complete``, ``interrupted`` or ``failed``. SIGTERM stops it
-like Ctrl-C.
+:func:`main` is the process: check the folder and the listen ports (writing nothing), open
+one session, open the run record (so a start that fails, a port taken or a peer unreachable,
+leaves the folder as it was), then start (declare every handle), run (every episode), stop
+(the stop tick, undeclare); the run record is finished whatever happened, with the status
+``complete``, ``interrupted`` or ``failed``. A run that fails or stops before its first
+episode is not a run to keep (:func:`brnes.records.runfolder.failed_before_first_episode`): the
+next start may take its folder over. Progress is logged at every tenth of the run, and the
+end with what deadline misses changed. SIGTERM stops it like Ctrl-C.
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ from brnes.daemons import protocol as p
 from brnes.daemons.counters import SPOOFED, STALE, Counters
 from brnes.daemons.inbound import Inbound
 from brnes.daemons.lifecycle import stop_signals
-from brnes.daemons.zconf import NetError, NetOptions, open_session
+from brnes.daemons.zconf import NetError, NetOptions, check_can_listen, open_session
 from brnes.errors import SettingsError
 from brnes.grid import NO_ACTION, GridWorld
 from brnes.metrics import AGENT_FIELDS, PEER_TALLY_FIELDS, EpisodeMetrics, RunTotals
@@ -50,7 +53,16 @@ from brnes.records import events as ev
 from brnes.records.checkpoint import load_env_state, save_env_state
 from brnes.records.events import EventLog
 from brnes.records.layout import RunLayout
-from brnes.records.runfolder import STATUS_COMPLETE, STATUS_FAILED, STATUS_INTERRUPTED, RunFolder, RunFolderError
+from brnes.records.runfolder import (
+    STATUS_COMPLETE,
+    STATUS_FAILED,
+    STATUS_INTERRUPTED,
+    RunFolder,
+    RunFolderError,
+    check_new_run,
+    check_resumable,
+)
+from brnes.records.runstats import ProgressLines, episode_figures
 from brnes.seeding import env_generators, guest_generator
 
 log = logging.getLogger("brnes.env")
@@ -86,13 +98,20 @@ class EnvSettings:
 
 
 def main(settings: EnvSettings, on_event: Callable[[dict[str, Any]], None] | None = None) -> int:
-    """``brnes env``: run every episode; the exit code (0 complete, 130 interrupted; an error is raised)."""
+    """``brnes env``: run every episode; the exit code (0 complete, 130 interrupted; an error is raised).
+
+    Nothing is written until the session is open: the folder and the listen ports are checked
+    first, and a session that Zenoh cannot open (a port taken since, an unreachable peer) fails
+    with the folder as it was, so the same command can simply be run again.
+    """
     env = EnvironmentDaemon(settings, on_event)
     with stop_signals():
-        folder = env.open_record()
-        status, final = STATUS_FAILED, dict[int, p.Report]()
-        try:
-            with open_session(settings.net) as session:
+        env.check_record()
+        check_can_listen(settings.net.listen)
+        with open_session(settings.net) as session:
+            folder = env.open_record()
+            status, final = STATUS_FAILED, dict[int, p.Report]()
+            try:
                 env.start(session)
                 try:
                     status, final = env.run(folder)
@@ -101,8 +120,8 @@ def main(settings: EnvSettings, on_event: Callable[[dict[str, Any]], None] | Non
                     log.warning("interrupted: telling the agents to stop")
                 finally:
                     env.stop()
-        finally:
-            env.finish(folder, status, final)
+            finally:
+                env.finish(folder, status, final)
     return {STATUS_COMPLETE: 0, STATUS_INTERRUPTED: 130}.get(status, 1)
 
 
@@ -122,7 +141,8 @@ class EnvironmentDaemon:
         self.world = GridWorld(cfg.grid, *env_generators(cfg.seed), guests=settings.guests, guest_rng=self._guest_rng)
         self._hellos: dict[int, p.Hello] = {}
         self._reserved: dict[int, float] = {}  # guest id -> when its reservation lapses
-        self._agent_dropped: dict[int, int] = {}  # what each agent says it dropped, as of its last report
+        self._agent_dropped: dict[int, int] = {}  # what each agent says it rejected, as of its last report
+        self._agent_stale: dict[int, int] = {}  # and what came too late for it to use
         self._peer_tallies: dict[
             int, dict[int, list[int]]
         ] = {}  # what each agent saw of its peers, as of its last report
@@ -139,6 +159,7 @@ class EnvironmentDaemon:
         self.totals = RunTotals()
         self.epoch = 0
         self.first_episode = 0
+        self._state: tuple[dict[str, Any], np.ndarray] | None = None  # the resume state, read by check_record
 
     # -- inbound ---------------------------------------------------------------------------
 
@@ -215,8 +236,16 @@ class EnvironmentDaemon:
 
     # -- the run ---------------------------------------------------------------------------
 
+    def check_record(self) -> None:
+        """Before any network, writing nothing: the folder can take a new run (``resume``: holds one to go on with)."""
+        if self.s.resume:
+            check_resumable(self.s.out)
+            self._state = load_env_state(self.s.out)
+        else:
+            check_new_run(self.s.out)
+
     def open_record(self) -> RunFolder:
-        """The run folder, new or (``resume``) taken up again, and its event log; before any network."""
+        """The run folder, new or (``resume``) taken up again, and its event log (after :meth:`check_record`)."""
         if self.s.resume:
             folder = self._reopen()
         else:
@@ -261,6 +290,8 @@ class EnvironmentDaemon:
         need = self.s.min_agents or self.cfg.grid.agents
         self._wait_for_agents(need, self.s.join_timeout)
         final: dict[int, p.Report] = {}
+        g = self.cfg.grid
+        progress = ProgressLines(f"{self.cfg.sharing.framework} {g.height}x{g.width}", self.cfg.episodes)
         for episode in range(self.first_episode, self.cfg.episodes):
             members = self._members()
             if not members:
@@ -270,6 +301,10 @@ class EnvironmentDaemon:
             folder.append([m])
             self.totals.add(m)
             self._save_state(folder, episode + 1)
+            for figures in episode_figures(m.rows()):  # one (none if nobody played it)
+                line = progress.add(episode + 1, figures)
+                if line is not None:
+                    log.info("%s", line)
         return STATUS_COMPLETE, final
 
     # -- surviving a crash -------------------------------------------------------------------
@@ -297,7 +332,7 @@ class EnvironmentDaemon:
 
     def _reopen(self) -> RunFolder:
         """Take the run in ``out`` up again: same run id, the next epoch, from its last complete episode."""
-        state, pending = load_env_state(self.s.out)
+        state, pending = self._state if self._state is not None else load_env_state(self.s.out)
         if state["config"] != self.cfg.to_dict():
             what = f"{self.s.out} holds a run of another config (resume with its own config)"
             raise RunFolderError(what, field="resume")
@@ -418,6 +453,7 @@ class EnvironmentDaemon:
         reports = self._collect(self._reports, "report", lambda r: r.episode == episode, expected, deadline)
         for agent, r in reports.items():
             self._agent_dropped[agent] = r.dropped
+            self._agent_stale[agent] = r.stale
             if r.peers is not None:
                 self._peer_tallies[agent] = r.peers
         return reports
@@ -491,13 +527,14 @@ class EnvironmentDaemon:
             roles=self.roles[: g.agents],
             grid_shape=(g.height, g.width),
             extra={
+                # Rejected (something wrong with them) apart from stale (valid, but late: normal in lock-step).
                 "dropped_messages": {
-                    "malformed": self.counters.malformed,
-                    "wrong_run": self.counters.wrong_run,
-                    "stale": self.counters.stale,
-                    "spoofed": self.counters.spoofed,
-                    "by_kind": self.counters.by_kind,
+                    **self.counters.rejected_dict(),
                     "by_agents": {str(k): v for k, v in sorted(self._agent_dropped.items())},
+                },
+                "stale_messages": {
+                    "environment": self.counters.stale,
+                    "by_agents": {str(k): v for k, v in sorted(self._agent_stale.items())},
                 },
                 "tables_from": sorted(final),
                 "peers": {

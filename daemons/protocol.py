@@ -441,9 +441,11 @@ class Report:
     visits: np.ndarray | None = None
     budgets: tuple[int, int] | None = None
     dropped: int = 0
-    """Inbound messages the agent has dropped so far (malformed, replayed, stale, spoofed)."""
+    """Inbound messages the agent has rejected so far (malformed, of another run, spoofed, replayed)."""
     peers: dict[int, list[int]] | None = None
     """Per peer, over the run: ``[asking steps, seen in zone, truly in zone, position lies]``."""
+    stale: int = 0
+    """Valid messages that came too late to use so far (positions and requests of a step that was over): normal."""
 
     def encode(self) -> bytes:
         """Wire form (tables as raw little-endian bytes)."""
@@ -465,6 +467,7 @@ class Report:
             final=final,
             dropped=self.dropped,
             peers=None if self.peers is None else {str(k): v for k, v in self.peers.items()},
+            stale=self.stale,
         )
 
     @classmethod
@@ -508,6 +511,7 @@ class Report:
             budgets,
             _int(m, "dropped", 0, 2**62),
             _peer_tallies(m.get("peers"), lim),
+            _int(m, "stale", 0, 2**62) if "stale" in m else 0,  # absent from an agent of an older version
         )
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import logging
 import socket
@@ -37,15 +38,77 @@ class NetOptions:
 
 
 ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
+_STREAM = ("tcp", "tls", "ws")
+"""Protocols over a TCP socket (``udp`` and ``quic`` take a UDP one; ``unixsock-stream`` a path)."""
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """An endpoint's parts: ``<protocol>/<host>:<port>`` (``port`` is ``None`` for a ``unixsock-stream`` path)."""
+
+    protocol: str
+    host: str
+    port: int | None
+
+
+def parse_endpoint(endpoint: str, field: str) -> Endpoint:
+    """The parts of ``endpoint``; a :class:`NetError` naming ``field`` (connect or listen) when it is not one.
+
+    Checked here, before anything is written or a session opened: the protocol, a host, and a
+    port in 0..65535 (Zenoh would say only "invalid port value", after the run folder was made).
+    Zenoh's ``?metadata`` and ``#config`` suffixes are allowed and left to Zenoh.
+    """
+    proto, slash, rest = endpoint.partition("/")
+    address = rest.split("?", 1)[0].split("#", 1)[0]
+    protocols = ", ".join(ENDPOINT_PROTOCOLS)
+    like = f"an endpoint like tcp/192.168.1.5:7447 ({protocols})"
+    if not slash and ":" in endpoint:  # host:port without a protocol, the commonest slip
+        raise NetError(f"{endpoint!r} is not {like}: did you mean tcp/{endpoint}?", field=field)
+    if proto not in ENDPOINT_PROTOCOLS or not address:
+        raise NetError(f"{endpoint!r} is not {like}", field=field)
+    if proto == "unixsock-stream":
+        return Endpoint(proto, address, None)
+    host, colon, port = address.rpartition(":")
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    if not colon or not host:
+        raise NetError(f"{endpoint!r} is not {like}: it needs a host and a port", field=field)
+    if not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise NetError(f"{endpoint!r}: the port must be a number in 0..65535, got {port!r}", field=field)
+    return Endpoint(proto, host, int(port))
 
 
 def check_endpoint(endpoint: str, field: str) -> str:
-    """Reject an endpoint that is not ``<protocol>/<address>`` before Zenoh sees it (``field``: connect or listen)."""
-    proto, _, addr = endpoint.partition("/")
-    if proto not in ENDPOINT_PROTOCOLS or not addr:
-        protocols = ", ".join(ENDPOINT_PROTOCOLS)
-        raise NetError(f"{endpoint!r} is not an endpoint like tcp/192.168.1.5:7447 ({protocols})", field=field)
+    """``endpoint`` if it is ``<protocol>/<host>:<port>`` (:func:`parse_endpoint`), else a :class:`NetError`."""
+    parse_endpoint(endpoint, field)
     return endpoint
+
+
+def check_can_listen(endpoints: tuple[str, ...] | list[str], field: str = "listen") -> None:
+    """Fail now, before a run folder is written, if a listen endpoint's port is taken (or its address is not ours).
+
+    Binds each with a plain socket and lets it go (``SO_REUSEADDR`` as Zenoh's listener does, so a
+    port in TIME_WAIT is not called busy). Port 0 (any free port), hosts that do not resolve and
+    ``unixsock-stream`` paths are left to Zenoh, whose own failure is still handled where the
+    session opens: this check narrows the window, it cannot close it.
+    """
+    for endpoint in endpoints:
+        e = parse_endpoint(endpoint, field)
+        if e.port is None or e.port == 0:
+            continue
+        kind = socket.SOCK_STREAM if e.protocol in _STREAM else socket.SOCK_DGRAM
+        try:
+            family, _, _, _, address = socket.getaddrinfo(e.host, e.port, type=kind)[0]
+        except (OSError, UnicodeError):
+            continue  # a name that does not resolve here: Zenoh will say so
+        with socket.socket(family, kind) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind(address)
+            except OSError as err:
+                why = err.strerror or str(err)
+                busy = err.errno == errno.EADDRINUSE
+                hint = " (another swarm or program holds it: pick another port)" if busy else ""
+                raise NetError(f"cannot listen on {endpoint}: {why}{hint}", field=field) from err
 
 
 def zenoh_config(opts: NetOptions) -> zenoh.Config:

@@ -17,6 +17,8 @@ not on an exception inside the ``with`` block, not on Ctrl-C or SIGTERM while it
 from __future__ import annotations
 
 import contextlib
+import json
+import re
 import signal
 import subprocess
 import sys
@@ -35,7 +37,7 @@ from brnes.daemons.zconf import NetOptions, free_tcp_port
 from brnes.errors import BrnesError
 from brnes.records.events import ALIVE, ENV_UP, read_events
 from brnes.records.layout import RunLayout
-from brnes.records.runfolder import RunFolderError, read_run
+from brnes.records.runfolder import RunFolderError, clear_failed_start, read_run
 
 BRNES_COMMAND: tuple[str, ...] = (sys.executable, "-m", "brnes.cli.app")
 """How to run ``brnes`` as a child: this interpreter, so a child runs the same install as its parent."""
@@ -45,6 +47,8 @@ GRACE_S = 5.0
 The environment writes its folder and agents their checkpoints within a fraction of a second of
 the SIGINT; what may take longer on a busy machine is the process's exit. Nothing is lost to a
 SIGKILL then: every file of a run is written atomically, and agents checkpoint before they report."""
+RECORD_COMMAND_ENV = "BRNES_RECORD_COMMAND"
+"""Set for the environment child to the command the user typed (a JSON list), for its ``config.json``."""
 READY_TIMEOUT_S = 120.0
 """How long a process may take to be up (a child imports and compiles the kernels first, on a busy machine too)."""
 POLL_S = 0.05
@@ -63,13 +67,28 @@ class NotDoneError(LaunchError):
     """A wait for the swarm's progress or end ran out."""
 
 
-def log_tail(path: Path, lines: int = 4) -> list[str]:
-    """The last non-empty lines of a log (none if it cannot be read)."""
+def log_tail(path: Path, lines: int = 4, start: int = 0) -> list[str]:
+    """The last non-empty lines of a log from byte ``start`` on (none if it cannot be read)."""
+    return [line for line in _log_lines(path, start) if line.strip()][-lines:]
+
+
+def _log_lines(path: Path, start: int) -> list[str]:
     try:
-        text = path.read_text(errors="replace")
+        with path.open("rb") as f:
+            f.seek(start)
+            return f.read().decode(errors="replace").splitlines()
     except OSError:
         return []
-    return [line for line in text.splitlines() if line.strip()][-lines:]
+
+
+_ERROR_LINE = re.compile(r"^(?:internal error|error): (.+)$")
+"""How a ``brnes`` command says why it failed: its one last line on stderr (``brnes.cli.app.main``)."""
+
+
+def error_of(path: Path, start: int = 0) -> str | None:
+    """The error a ``brnes`` child gave as its reason to exit (its last ``error: ...`` line in its log), if any."""
+    causes = [m.group(1).strip() for m in map(_ERROR_LINE.match, _log_lines(path, start)) if m]
+    return causes[-1] if causes else None
 
 
 def swarm_name() -> str:
@@ -102,6 +121,8 @@ class Child:
     log: Path
     events_before: int
     """Events in ``events.jsonl`` when it started: only later ones speak of it."""
+    log_start: int = 0
+    """Bytes in its log when it started (logs are appended to): only what follows is its own."""
 
 
 @contextlib.contextmanager
@@ -134,7 +155,10 @@ class LocalSwarm:
 
     ``run_args`` are the run options of ``brnes env`` (``["--resume"]`` to go on with the run in
     ``out``); ``env_args`` more options for the environment only, ``agent_args`` for every agent.
-    ``creds`` secures the swarm (the folder every process takes its credentials from). Logs go to
+    ``creds`` secures the swarm (the folder every process takes its credentials from). The
+    environment listens on ``env_listen`` (default: ``endpoint``, where every child connects);
+    ``command``, if given, is what its ``config.json`` records as the run's command (the one the
+    user typed, e.g. ``brnes swarm up ...``) instead of the environment's own. Logs go to
     ``RunLayout(out).log(label)``, or to ``logs/<label>.log`` when ``logs`` is given; agents'
     checkpoints to ``RunLayout(out).agents`` unless ``checkpoints`` says where. ``env_ns`` (and
     ``ns`` per process) runs it in a network namespace (``ip netns exec NS``).
@@ -151,6 +175,8 @@ class LocalSwarm:
         env_args: Sequence[str] = (),
         agent_args: Sequence[str] = (),
         creds: Path | None = None,
+        env_listen: Sequence[str] | None = None,
+        command: Sequence[str] | None = None,
         logs: Path | None = None,
         checkpoints: Path | None = None,
         env_ns: str | None = None,
@@ -166,6 +192,8 @@ class LocalSwarm:
         self.env_args = list(env_args)
         self.agent_args = list(agent_args)
         self.creds = creds
+        self.env_listen = list(env_listen) if env_listen is not None else [self.endpoint]
+        self.command = list(command) if command is not None else None
         self.logs = logs or self.layout.logs
         self.checkpoints = checkpoints or self.layout.agents
         self.env_ns = env_ns
@@ -195,10 +223,15 @@ class LocalSwarm:
         if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
             # A plain SIGTERM would end this process and leave the children running: stop them as on Ctrl-C.
             self._saved_sigterm = signal.signal(signal.SIGTERM, _stop_like_ctrl_c)
-        args = ["env", *self.run_args, "--out", str(self.out), "--swarm", self.name, "--listen", self.endpoint]
+        args = ["env", *self.run_args, "--out", str(self.out), "--swarm", self.name]
+        args += [arg for e in self.env_listen for arg in ("--listen", e)]
         if self.step_timeout is not None:
             args += ["--step-timeout", repr(self.step_timeout)]
         args += [*self._creds_args(), *self.env_args]
+        if "--resume" not in self.run_args:
+            # What a start that failed before its first episode left is no run: cleared before any child
+            # starts, so the environment writes a fresh folder and the readiness waits read only its events.
+            clear_failed_start(self.out)
         try:
             try:
                 self.logs.mkdir(parents=True, exist_ok=True)
@@ -217,14 +250,16 @@ class LocalSwarm:
         if ns is not None:
             cmd = ["ip", "netns", "exec", ns, *cmd]
         before = len(read_events(self.layout.events))
+        child_env = {**environ, "PYTHONUNBUFFERED": "1"}
+        if self.command is not None and args[:1] == ["env"]:
+            child_env[RECORD_COMMAND_ENV] = json.dumps(list(self.command))
         with log.open("ab") as f, _signals_deferred():
+            start = f.tell()
             # A process group of its own: a terminal's Ctrl-C goes to the foreground group alone, the parent's,
             # which then stops the children in order. (Not a session of its own: the kernel's autogroup scheduler
             # would give each child the CPU share of a whole session, and a swarm would crowd out everything else.)
-            proc = subprocess.Popen(
-                cmd, stdout=f, stderr=subprocess.STDOUT, process_group=0, env={**environ, "PYTHONUNBUFFERED": "1"}
-            )
-            self._children.append(Child(label, proc, log, before))
+            proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, process_group=0, env=child_env)
+            self._children.append(Child(label, proc, log, before, start))
         return proc
 
     def agent(
@@ -314,7 +349,11 @@ class LocalSwarm:
 
     @staticmethod
     def _not_up(child: Child, what: str, why: str) -> NotUpError:
-        tail = " | ".join(log_tail(child.log))
+        """Why ``child`` is not up: the error it exited with (from its log) and the log's path, else the log's end."""
+        cause = error_of(child.log, child.log_start) if child.proc.poll() is not None else None
+        if cause is not None:
+            return NotUpError(f"{what} did not come up ({why}): {cause}; see {child.log}")
+        tail = " | ".join(log_tail(child.log, start=child.log_start))
         return NotUpError(
             f"{what} did not come up ({why}); see {child.log}" + (f", which ends: {tail}" if tail else "")
         )
@@ -408,7 +447,7 @@ class LocalSwarm:
 
     @staticmethod
     def _not_done(child: Child, why: str) -> NotDoneError:
-        tail = " | ".join(log_tail(child.log))
+        tail = " | ".join(log_tail(child.log, start=child.log_start))
         return NotDoneError(f"{why}; see {child.log}" + (f", which ends: {tail}" if tail else ""))
 
     # -- stop -----------------------------------------------------------------------------------

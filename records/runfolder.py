@@ -122,6 +122,65 @@ def check_writable(path: Path, field: str, *, need: int = 1 << 20) -> None:
         raise RunFolderError(why, field=field)
 
 
+def failed_before_first_episode(path: Path) -> bool:
+    """Whether ``path`` holds a run that failed or was interrupted before its first episode: not a run to keep.
+
+    Such a folder (a start that failed: agents that never came, a stop while they joined) holds
+    nothing to resume or report, so the next attempt may take the folder over.
+    """
+    layout = RunLayout(Path(path))
+    try:
+        summary = json.loads(layout.summary.read_text())
+        with layout.episodes.open(newline="") as f:
+            has_rows = next(csv.DictReader(f), None) is not None
+    except FileNotFoundError:
+        return False
+    except (OSError, ValueError):
+        return False  # damaged: nothing to judge by, so it is kept as it is
+    return (
+        isinstance(summary, dict)
+        and summary.get("status") in (STATUS_FAILED, STATUS_INTERRUPTED)
+        and summary.get("episodes") == 0
+        and not has_rows
+    )
+
+
+def check_new_run(path: Path, hint: str = "choose another folder") -> None:
+    """Fail if ``path`` already holds a run (one that failed before its first episode does not count)."""
+    if RunLayout(Path(path)).config.exists() and not failed_before_first_episode(path):
+        raise RunFolderError(f"{path} already holds a run; {hint}", field="out")
+
+
+def clear_failed_start(path: Path) -> None:
+    """Remove what a run that failed before its first episode left in ``path``, so a new run starts clean there.
+
+    Nothing else is touched: a folder that holds a real run (or no run) is left as it is.
+    """
+    if not failed_before_first_episode(path):
+        return
+    layout = RunLayout(Path(path))
+    for file in (layout.summary, layout.episodes, layout.qtables, layout.heatmaps, layout.events, layout.env_state):
+        file.unlink(missing_ok=True)
+    for folder in (layout.logs, layout.agents, layout.creds, layout.guests):
+        shutil.rmtree(folder, ignore_errors=True)
+    layout.config.unlink(missing_ok=True)  # last: until it goes, the folder still reads as the failed run
+
+
+def check_resumable(path: Path) -> RunRecord:
+    """The run in ``path`` read back, if there is something to resume; else a plain :class:`RunFolderError`."""
+    path = Path(path)
+    if not RunLayout(path).config.exists():
+        raise RunFolderError(f"{path} holds no run: nothing to resume (start a new run there instead)", field="resume")
+    if failed_before_first_episode(path):
+        status = json.loads(RunLayout(path).summary.read_text()).get("status")
+        why = f"nothing to resume in {path}: its run {status} before its first episode"
+        raise RunFolderError(f"{why}; start it anew instead, in the same folder", field="resume")
+    run = read_run(path)
+    if run.complete:
+        raise RunFolderError(f"the run in {path} is complete; nothing to resume", field="resume")
+    return run
+
+
 class RunFolder:
     """Writes one run's folder; open it with :meth:`create`, close it with :meth:`finish`."""
 
@@ -139,9 +198,9 @@ class RunFolder:
         Fails at once, before any learning, when the folder cannot be written.
         """
         path = Path(path)
-        if RunLayout(path).config.exists():
-            raise RunFolderError(f"{path} already holds a run; choose another folder", field="out")
+        check_new_run(path)
         check_writable(path, "out", need=expected_bytes(config))
+        clear_failed_start(path)
         meta: dict[str, Any] = {
             "config": config.to_dict(),
             "seed": config.seed,

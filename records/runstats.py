@@ -7,9 +7,11 @@ imports figures, and both import this.
 
 from __future__ import annotations
 
-from collections import defaultdict
+from collections import defaultdict, deque
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from brnes.config import SCALE_GRIDS, RunConfig
 from brnes.records.runfolder import RunRecord
@@ -112,3 +114,59 @@ class Table3Row:
     def canonical(self) -> bool:
         """Whether the row is its framework as the paper ran it (not a privacy-sweep variant)."""
         return is_canonical(self.framework, self.privacy)
+
+
+@dataclass(frozen=True)
+class EpisodeFigures:
+    """One episode's honest mean SG and reward, and its deadline misses, from the rows of those who played it."""
+
+    episode: int
+    sg: float
+    reward: float
+    misses: int
+
+
+def episode_figures(rows: Iterable[Mapping[str, Any]]) -> list[EpisodeFigures]:
+    """Per episode of ``episodes.csv`` rows, in episode order: honest means (over all rows when none is honest)."""
+    by_episode: dict[int, list[Mapping[str, Any]]] = defaultdict(list)
+    for r in rows:
+        by_episode[int(r["episode"])].append(r)
+    out = []
+    for e in sorted(by_episode):
+        played = by_episode[e]
+        honest = [r for r in played if r["role"] == "honest"] or played
+        out.append(
+            EpisodeFigures(
+                episode=e,
+                sg=_mean([float(r["steps"]) for r in honest]),
+                reward=_mean([float(r["reward"]) for r in honest]),
+                misses=sum(int(r["deadline_misses"]) for r in played),
+            )
+        )
+    return out
+
+
+class ProgressLines:
+    """One line per tenth of a run (as ``brnes sim`` prints without a terminal): recent honest SG and reward.
+
+    Feed it every finished episode with :meth:`add`; it returns the line when one is due, else ``None``.
+    """
+
+    def __init__(self, title: str, total: int, window: int = 20) -> None:
+        self.title = title
+        self.total = total
+        self.every = max(1, total // 10)
+        self._sg: deque[float] = deque(maxlen=window)
+        self._reward: deque[float] = deque(maxlen=window)
+        self.misses = 0
+
+    def add(self, done: int, figures: EpisodeFigures) -> str | None:
+        """Fold in the episode that made ``done`` episodes finished; the line to print, if this is a tenth."""
+        self._sg.append(figures.sg)
+        self._reward.append(figures.reward)
+        self.misses += figures.misses
+        if done % self.every and done != self.total:
+            return None
+        sg, reward = _mean(list(self._sg)), _mean(list(self._reward))
+        line = f"{self.title}: episode {done}/{self.total}  SG {sg:.1f}  reward {reward:.2f}"
+        return line + (f"  deadline misses {self.misses}" if self.misses else "")

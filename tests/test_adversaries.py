@@ -288,7 +288,7 @@ def test_hostile_traffic_does_not_break_honest_peers(tmp_path, capsys):
     assert sum(sent.values()) >= 10_000 and sent["replayed"] > 0
     assert run.complete and alive == [0] * 5  # every honest daemon finished its run normally
     assert episode_rows(sw.out) == simulated(cfg).rows  # the metrics are intact: exactly the simulator's
-    assert dropped["malformed"] > 1000 and dropped["stale"] + dropped["spoofed"] > 0
+    assert dropped["malformed"] > 1000 and run.summary["stale_messages"]["environment"] + dropped["spoofed"] > 0
     assert all(int(v) > 1000 for v in dropped["by_agents"].values()) and len(dropped["by_agents"]) == 5
 
 
