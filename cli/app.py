@@ -248,6 +248,7 @@ def spy(
     connect_help="Also connect every process to this endpoint, e.g. a router.",
     listen_help="Where the environment listens instead, e.g. tcp/0.0.0.0:7447 so agents on other machines can join.",
     listen_shown="tcp/127.0.0.1:7447, or a free port if that is taken",
+    loopback_listen=False,
 )
 def swarm_up(
     options: RunOptions,

@@ -78,6 +78,7 @@ def with_net_options(
     connect_help: str | None = None,
     listen_help: str | None = None,
     listen_shown: str | None = None,
+    loopback_listen: bool = True,
 ) -> Callable[[Command], Command]:
     """Give a Typer command the network options; it receives them checked, as ``network: NetOptions``.
 
@@ -85,7 +86,8 @@ def with_net_options(
     ``swarm up`` secures itself with ``--secure``); ``listen_at``: the ``host:port`` it listens
     on when no ``--listen`` is given (tls with ``--creds``, else tcp); ``connect_help``,
     ``listen_help``, ``listen_shown``: the command's own wording of those options and of
-    ``--listen``'s default.
+    ``--listen``'s default; ``loopback_listen``: a process that only connects to loopback listens
+    there too (see :func:`net_options`; not ``swarm up``, which picks its endpoints itself).
     """
     if listen_shown is None:
         listen_shown = (
@@ -112,7 +114,13 @@ def with_net_options(
         folder = values.get("creds")
         listen = values["listen"] or ([f"{'tls' if folder else 'tcp'}/{listen_at}"] if listen_at else None)
         return net_options(
-            values.get("swarm", "default"), values["connect"], listen, values["config"], values["multicast"], folder
+            values.get("swarm", "default"),
+            values["connect"],
+            listen,
+            values["config"],
+            values["multicast"],
+            folder,
+            loopback_listen=loopback_listen,
         )
 
     return add_options("network", params, build)
@@ -138,8 +146,10 @@ def net_options(
     config: Path | None,
     multicast: bool,
     creds: Path | None = None,
+    *,
+    loopback_listen: bool = True,
 ) -> NetOptions:
-    """Checked :class:`NetOptions` from the command line."""
+    """Checked :class:`NetOptions` from the command line (``loopback_listen``: see :func:`with_net_options`)."""
     try:
         check_swarm_name(swarm)
     except ValueError as e:  # a bare ValueError naming --swarm until the daemons raise a SettingsError(field="swarm")
@@ -154,7 +164,7 @@ def net_options(
     for field, endpoints in (("connect", connect), ("listen", listen)):
         for endpoint in endpoints or ():
             check_endpoint(endpoint, field)
-    if creds is None and not listen and connect and all(_loopback(e) for e in connect):
+    if loopback_listen and creds is None and not listen and connect and all(_loopback(e) for e in connect):
         listen = ["tcp/127.0.0.1:0"]  # a swarm on this machine: peers must reach us on loopback too
     return NetOptions(
         swarm=swarm,

@@ -49,10 +49,7 @@ DEFAULT_PORT = 7447
 """Where ``swarm up`` listens when it can (Zenoh's usual port), so other terminals find it."""
 DEFAULT_STEP_TIMEOUT = 2.0
 """``--step-timeout``'s default (said in a resume command only when another was given)."""
-CREDS_HINT = (
-    "if the swarm is secured (brnes swarm up --secure, or brnes env --creds), this participant needs "
-    "credentials of its own: pass --creds <folder> (make one with brnes creds)"
-)
+CREDS_HINT = "if the swarm is secured, this participant needs its credentials: --creds <folder> (see brnes creds)"
 R = TypeVar("R")
 
 
@@ -125,7 +122,37 @@ def run_env(settings: EnvSettings) -> int:
 
     code = main(settings)
     print_summary(settings.out, "brnes env", settings.step_timeout)
+    if code == 130:
+        _say_how_to_go_on(settings.out, _env_resume_command(settings))
     return code
+
+
+def _env_resume_command(s: EnvSettings) -> str:
+    """The exact ``brnes env`` command that goes on with this run (its config comes from the folder)."""
+    args = ["brnes", "env", "--resume", "--out", str(s.out), *_net_flags(s.net)]
+    if s.net.creds is not None:
+        args += ["--creds", str(s.net.creds)]
+    if s.min_agents is not None:
+        args += ["--min-agents", str(s.min_agents)]
+    if s.guests != 4:
+        args += ["--guests", str(s.guests)]
+    if s.step_timeout != DEFAULT_STEP_TIMEOUT:
+        args += ["--step-timeout", f"{s.step_timeout:g}"]
+    if s.join_timeout != 120.0:
+        args += ["--join-timeout", f"{s.join_timeout:g}"]
+    return shlex.join(args)
+
+
+def _net_flags(net: NetOptions) -> list[str]:
+    """The network options as typed again: ``--swarm`` (if not the default), endpoints, config file, multicast."""
+    args = ["--swarm", net.swarm] if net.swarm != "default" else []
+    for flag, endpoints in (("--connect", net.connect), ("--listen", net.listen)):
+        args += [a for e in endpoints for a in (flag, e)]
+    if net.config_file is not None:
+        args += ["--config", str(net.config_file)]
+    if net.multicast:
+        args.append("--multicast")
+    return args
 
 
 def agent_settings(agent: int, net: NetOptions, checkpoint_dir: Path | None, join_timeout: float) -> AgentSettings:
@@ -247,7 +274,8 @@ def _hint_creds(net: NetOptions, run: Callable[[], R]) -> R:
     try:
         return run()
     except NetError as e:
-        if net.creds is not None:
+        # Only the two faces of a secured swarm to an outsider: no link, or a link and no environment.
+        if net.creds is not None or not (e.field == "connect" or e.message.startswith("no environment answered")):
             raise
         raise NetError(f"{e.message}; {CREDS_HINT}", field=e.field) from e
 
@@ -291,10 +319,11 @@ def swarm_up(
     check_writable(layout.logs, "out")
     if secure and not resume:
         security.issue_swarm(layout.creds, config.grid.agents)
+    again = _resume_command(out, net, step_timeout, show)  # the network options as the user gave them
     if secure:
         net = dataclasses.replace(net, creds=layout.creds)
     for note in plan.notes:
-        display.console.print(note, highlight=False)
+        display.console.print(note, highlight=False, soft_wrap=True)
     agent_net = net_args(net, listen=False)
     swarm = LocalSwarm(
         out,
@@ -309,7 +338,6 @@ def swarm_up(
         # Clients of a secured swarm listen nowhere; otherwise agents listen too, so peers reach each other directly.
         agent_args=[] if secure else [*([] if LOOPBACK_ANY in agent_net else ["--listen", LOOPBACK_ANY]), *agent_net],
     )
-    again = _resume_command(out, net, step_timeout, show)
     code, interrupted = 130, False
     try:
         with swarm:
@@ -398,15 +426,7 @@ def _loopback_of(endpoint: str) -> str:
 
 def _resume_command(out: Path, net: NetOptions, step_timeout: float, show: bool) -> str:
     """The exact command that goes on with this run (the network options as given; the rest comes from the folder)."""
-    args = ["brnes", "swarm", "up", "--resume", "--out", str(out)]
-    if net.swarm != "default":
-        args += ["--swarm", net.swarm]
-    for flag, endpoints in (("--connect", net.connect), ("--listen", net.listen)):
-        args += [a for e in endpoints for a in (flag, e.replace("tls/", "tcp/", 1) if net.creds else e)]
-    if net.config_file is not None:
-        args += ["--config", str(net.config_file)]
-    if net.multicast:
-        args.append("--multicast")
+    args = ["brnes", "swarm", "up", "--resume", "--out", str(out), *_net_flags(net)]
     if step_timeout != DEFAULT_STEP_TIMEOUT:
         args += ["--step-timeout", f"{step_timeout:g}"]
     if not show:
@@ -458,7 +478,7 @@ def _print_progress(swarm: LocalSwarm, config: RunConfig, poll: float = 0.5) -> 
                 if shown <= f.episode < done:
                     line = lines.add(f.episode + 1, f)
                     if line is not None:
-                        display.console.print(line, highlight=False)
+                        display.console.print(line, highlight=False, soft_wrap=True)
             shown = done
         if not running:
             return
@@ -489,6 +509,7 @@ def _print_how_to_join(swarm: LocalSwarm, guest: int, plan: EndpointPlan) -> Non
             f"  brnes rogue --strategy liar --id {guest} --creds creds-{guest} --swarm {name} --connect {endpoint}\n"
             f"  brnes watch --creds {creds} --swarm {name} --connect {endpoint}",
             highlight=False,
+            soft_wrap=True,  # ready to paste: never broken across lines
         )
     else:
         display.console.print(
@@ -497,6 +518,7 @@ def _print_how_to_join(swarm: LocalSwarm, guest: int, plan: EndpointPlan) -> Non
             f"  brnes spy --target 0 --swarm {name} --connect {endpoint}\n"
             f"  brnes watch --swarm {name} --connect {endpoint}",
             highlight=False,
+            soft_wrap=True,  # ready to paste: never broken across lines
         )
 
 

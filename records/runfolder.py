@@ -173,7 +173,8 @@ def check_resumable(path: Path) -> RunRecord:
         raise RunFolderError(f"{path} holds no run: nothing to resume (start a new run there instead)", field="resume")
     if failed_before_first_episode(path):
         status = json.loads(RunLayout(path).summary.read_text()).get("status")
-        why = f"nothing to resume in {path}: its run {status} before its first episode"
+        ended = "was interrupted" if status == STATUS_INTERRUPTED else "failed"
+        why = f"nothing to resume in {path}: its run {ended} before its first episode"
         raise RunFolderError(f"{why}; start it anew instead, in the same folder", field="resume")
     run = read_run(path)
     if run.complete:

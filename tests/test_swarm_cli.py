@@ -1,0 +1,229 @@
+"""A swarm's start through the real commands (issue 12): a failed start leaves nothing in the way and says why.
+
+Each test runs the worktree's ``brnes`` console script as a subprocess, on loopback with real
+Zenoh sessions, and asserts what the process did: its exit code, the line naming the cause,
+what is (or is not) on disk, and that the next attempt is not blocked. The failing starts are
+fast (no agent ever runs); the one test that runs a swarm is marked slow.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import re
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from brnes.daemons import security
+from brnes.daemons.zconf import free_tcp_port
+from brnes.records.events import ENV_UP, read_events
+from brnes.records.runfolder import read_run
+
+BRNES_BIN = str(Path(sys.executable).with_name("brnes"))
+"""The worktree's console script, as a user runs it."""
+
+
+def brnes(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([BRNES_BIN, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout)
+
+
+def error_lines(r: subprocess.CompletedProcess[str]) -> list[str]:
+    return [line for line in r.stderr.splitlines() if line.startswith("error:")]
+
+
+@contextlib.contextmanager
+def busy_port() -> Iterator[int]:
+    """A port on 127.0.0.1 that a plain socket listens on, as another program would."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        yield int(s.getsockname()[1])
+
+
+@contextlib.contextmanager
+def default_port_taken() -> Iterator[None]:
+    """7447 taken for the duration: by this test if it can, else it already is (another swarm holds it)."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        with contextlib.suppress(OSError):
+            s.bind(("127.0.0.1", 7447))
+            s.listen()
+        yield
+    finally:
+        s.close()
+
+
+QUICK = ["--episodes", "2", "--seed", "1"]
+
+
+@pytest.mark.parametrize(
+    ("args", "flag", "cause"),
+    [
+        ("env --listen tcp/127.0.0.1:{busy}", "--listen", "Address already in use"),
+        ("env --listen foo", "--listen", "'foo' is not an endpoint like tcp/"),
+        ("env --listen tcp/127.0.0.1:99999", "--listen", "the port must be a number in 0..65535, got '99999'"),
+        ("swarm up --connect 127.0.0.1:7447", "--connect", "did you mean tcp/127.0.0.1:7447?"),
+        ("swarm up --listen tcp/127.0.0.1:{busy}", "--listen", "Address already in use"),
+        ("swarm up --attack spoof", "--attack spoof", "brnes rogue --strategy spoof"),
+    ],
+    ids=["env-busy-port", "env-foo", "env-port-99999", "up-connect-no-protocol", "up-busy-port", "up-attack-spoof"],
+)
+def test_a_start_refused_on_its_options_writes_nothing(tmp_path, args, flag, cause):
+    with busy_port() as port:
+        r = brnes(*args.format(busy=port).split(), *QUICK, "--out", "run", cwd=tmp_path)
+    assert r.returncode == 1, r.stderr
+    (line,) = [line for line in r.stderr.splitlines() if line.strip()]  # one line, and no traceback
+    assert line.startswith(f"error: {flag}") and cause in line, line
+    assert not (tmp_path / "run").exists()  # nothing written: the next attempt finds nothing in its way
+    command = args.split(" --")[0].split()
+    r = brnes(*command, "--resume", "--out", "run", cwd=tmp_path)
+    assert r.returncode == 1 and error_lines(r) == [
+        "error: --resume: run holds no run: nothing to resume (start a new run there instead)"
+    ]
+
+
+def test_a_session_zenoh_cannot_open_writes_nothing(tmp_path):
+    dead = f"tcp/127.0.0.1:{free_tcp_port()}"  # nobody listens: Zenoh's own failure, after every check passed
+    r = brnes(
+        "env", "--connect", dead, "--listen", f"tcp/127.0.0.1:{free_tcp_port()}", *QUICK, "--out", "run", cwd=tmp_path
+    )
+    assert r.returncode == 1 and error_lines(r)[-1].startswith(f"error: --connect: cannot reach {dead}"), r.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_run_that_failed_before_its_first_episode_does_not_block_the_next(tmp_path):
+    listen = ["--listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--join-timeout", "1"]
+    r = brnes("env", *listen, "--episodes", "2", "--seed", "1", "--out", "run", cwd=tmp_path)
+    assert r.returncode == 1 and "only 0 of 5 agents joined" in error_lines(r)[-1], r.stderr
+    run = read_run(tmp_path / "run")  # the environment was up: its folder says how the run ended
+    assert run.summary["status"] == "failed" and run.summary["episodes"] == 0 and run.episodes == []
+
+    r = brnes("env", "--resume", "--out", "run", cwd=tmp_path)
+    assert r.returncode == 1 and error_lines(r) == [
+        "error: --resume: nothing to resume in run: its run failed before its first episode; "
+        "start it anew instead, in the same folder"
+    ]
+    # The same folder takes a new run (here another seed): not "already holds a run".
+    r = brnes("env", *listen, "--episodes", "2", "--seed", "2", "--out", "run", cwd=tmp_path)
+    assert r.returncode == 1 and "already holds a run" not in r.stderr and "only 0 of 5" in r.stderr, r.stderr
+    run = read_run(tmp_path / "run")
+    assert run.meta["seed"] == 2 and run.meta["command"][-6:] == ["--episodes", "2", "--seed", "2", "--out", "run"]
+    assert [e["event"] for e in read_events(tmp_path / "run" / "events.jsonl")] == [ENV_UP]  # the first try's: gone
+
+    # A run with an episode on record is a run: never taken over.
+    rows = (tmp_path / "run" / "episodes.csv").read_text()
+    (tmp_path / "run" / "episodes.csv").write_text(rows + "0,0,honest,1,10.0,0.0,0,0,0,0,0,0,1,0.1\n")
+    r = brnes("env", *listen, "--episodes", "2", "--seed", "3", "--out", "run", cwd=tmp_path)
+    assert r.returncode == 1 and error_lines(r) == ["error: --out: run already holds a run; choose another folder"]
+
+
+def test_swarm_up_says_why_its_environment_failed_and_where_its_log_is(tmp_path):
+    dead = f"tcp/127.0.0.1:{free_tcp_port()}"
+    with default_port_taken():
+        r = brnes("swarm", "up", "--connect", dead, *QUICK, "--out", "run", "--no-live", cwd=tmp_path, timeout=180)
+    assert r.returncode == 1, r.stderr
+    # 7447 was taken: said so, with the port taken instead.
+    busy = re.search(r"port 7447 is busy \(.*\): this swarm listens on port (\d+) instead", r.stderr)
+    assert busy is not None and busy.group(1) != "7447", r.stderr
+    log = tmp_path / "run" / "logs" / "env.log"
+    (line,) = error_lines(r)
+    assert line.startswith("error: the environment did not come up (it exited with code 1): ")
+    assert f"--connect: cannot reach {dead} within 5000 ms" in line and line.endswith(
+        f"; see {log.relative_to(tmp_path)}"
+    )
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["logs"]  # its log, and no run
+    r = brnes("swarm", "up", "--resume", "--out", "run", cwd=tmp_path)
+    assert r.returncode == 1 and "nothing to resume" in error_lines(r)[0]
+
+
+@pytest.fixture
+def secured_env(tmp_path: Path) -> Iterator[str]:
+    """A secured environment (mutual TLS) waiting for its agents: the endpoint it listens on."""
+    security.issue_swarm(tmp_path / "creds", 5)
+    endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
+    args = ["env", "--creds", "creds", "--listen", endpoint, "--swarm", "sec", "--out", "run", "--join-timeout", "300"]
+    with (tmp_path / "env.log").open("w") as log:
+        env = subprocess.Popen([BRNES_BIN, *args, *QUICK], cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        events = tmp_path / "run" / "events.jsonl"
+        for _ in range(600):
+            if any(e["event"] == ENV_UP for e in read_events(events)) or env.poll() is not None:
+                break
+            time.sleep(0.1)
+        assert env.poll() is None, (tmp_path / "env.log").read_text()
+        yield endpoint
+    finally:
+        env.terminate()
+        env.wait(timeout=30)
+
+
+def test_guests_without_creds_say_credentials_may_be_what_is_missing(tmp_path, secured_env):
+    tls, tcp = secured_env, secured_env.replace("tls/", "tcp/", 1)
+    attempts = {
+        "watch over tls": ["watch", "--connect", tls],
+        "rogue over tls": ["rogue", "--connect", tls],
+        "spy over tcp": ["spy", "--target", "0", "--connect", tcp, "--out", "spy"],
+        "watch over tcp": ["watch", "--connect", tcp],
+    }
+    procs = {
+        what: subprocess.Popen(
+            [BRNES_BIN, *args, "--swarm", "sec", "--join-timeout", "3"],
+            cwd=tmp_path,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for what, args in attempts.items()
+    }
+    for what, proc in procs.items():
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode == 1, (what, err)
+        line = [ln for ln in err.splitlines() if ln.startswith("error:")][-1]
+        assert "cannot reach" in line and "if the swarm is secured" in line and "--creds" in line, (what, line)
+
+
+@pytest.mark.slow
+def test_an_agent_that_dies_at_start_is_named_with_its_cause_and_the_same_command_then_runs(tmp_path):
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "agents").write_text("a file where the agents' checkpoints go")  # every agent fails on it
+    port = free_tcp_port()
+    # A tiny step deadline: every action misses it, so the run that follows is short and its summary must say so.
+    up = ["swarm", "up", "--listen", f"tcp/127.0.0.1:{port}", "--step-timeout", "0.001", *QUICK, "--out", "run"]
+    r = brnes(*up, "--no-live", cwd=tmp_path, timeout=300)
+    assert r.returncode == 1, r.stderr
+    (line,) = error_lines(r)
+    agent = re.match(r"error: agent (\d) did not come up \(it exited with code 1\): ", line)
+    assert agent is not None, line
+    assert "--checkpoint-dir: " in line and "agents is a file, not a folder" in line
+    assert line.endswith(f"; see run/logs/agent-{agent.group(1)}.log"), line
+    run = read_run(tmp_path / "run")  # the environment was up, and stopped
+    assert run.summary["status"] == "interrupted" and run.summary["episodes"] == 0
+    r = brnes("swarm", "up", "--resume", "--out", "run", cwd=tmp_path)
+    assert r.returncode == 1 and error_lines(r) == [
+        "error: --resume: nothing to resume in run: its run was interrupted before its first episode; "
+        "start it anew instead, in the same folder"
+    ]
+
+    (tmp_path / "run" / "agents").unlink()
+    r = brnes(*up, "--no-live", cwd=tmp_path, timeout=300)  # the very same command: the folder is taken over
+    assert r.returncode == 0, r.stderr
+    run = read_run(tmp_path / "run")
+    assert run.complete and run.summary["episodes"] == 2
+    assert run.meta["command"] == [BRNES_BIN, *up, "--no-live"]  # what the user typed, not the internal env command
+    misses = sum(int(row["deadline_misses"]) for row in run.episodes)
+    assert misses > 0
+    note = [ln for ln in r.stderr.splitlines() if ln.startswith("deadline misses:")]
+    assert note == [
+        f"deadline misses: {misses:,} times an agent's action came after the step's deadline (0.001 s) and it stayed "
+        "put; so this run is no longer the one brnes sim --seed 1 computes with the same options. For an exact run, "
+        "raise --step-timeout (or load the machine less)."
+    ], r.stderr
+    assert f"swarm default listening on tcp/127.0.0.1:{port};" in r.stderr  # --listen is what it shows
+    assert f"--connect tcp/127.0.0.1:{port}" in r.stderr and "port 7447 is busy" not in r.stderr
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["status"] == "complete"
