@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shlex
 import shutil
 import signal
 import subprocess
@@ -179,13 +180,22 @@ def test_swarm_up_stops_every_child_on_a_signal_and_can_resume(tmp_path, sig, ca
     assert run.summary["status"] == "interrupted" and run.summary["episodes"] >= 2  # the folder is marked
     done = sorted({int(r["episode"]) for r in run.episodes})
     assert done == list(range(len(done))) and len(done) >= 10  # what ran is on disk, whole
+    # Said as news, not as an error: how far it got, and the exact command that goes on.
+    assert "error:" not in err, err[-2000:]
+    said = [ln for ln in err.splitlines() if ln.startswith("interrupted: after ")]
+    assert len(said) == 1, err[-2000:]
+    head, _, command = said[0].partition("; to go on: ")
+    assert head == f"interrupted: after {len(done)} episodes, saved in {out}", said[0]
+    assert command == f"brnes swarm up --resume --out {out} --swarm up{out.parent.name[-8:]} --no-live", said[0]
 
     again = subprocess.run(
         [*BRNES, "swarm", "up", "--out", str(out), "--no-live"], capture_output=True, text=True, timeout=60
     )
     assert again.returncode == 1 and "--resume" in again.stderr  # refuses, and says how to go on
 
-    resumed = swarm_up(out, "--resume")
+    resumed = subprocess.Popen(  # the command it printed, as printed
+        [*BRNES, *shlex.split(command)[1:]], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     _, err = resumed.communicate(timeout=600)
     assert resumed.returncode == 0, err[-2000:]
     run = read_run(out)

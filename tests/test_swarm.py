@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import time
@@ -28,6 +29,10 @@ class SwarmUpRun:
     folder: Path
     name: str
     console: str
+    stdout: str
+    stderr: str
+    args: list[str]
+    endpoint: str
 
 
 @pytest.fixture(scope="module")
@@ -35,31 +40,28 @@ def swarm_up_run(tmp_path_factory: pytest.TempPathFactory) -> SwarmUpRun:
     # brnes, 40 % attackers, 30 episodes; seed 4 makes advice flow (Byzantine answers included).
     tmp = tmp_path_factory.mktemp("swarm-up")
     name = swarm_name()
-    r = subprocess.run(
-        [
-            *BRNES,
-            "swarm",
-            "up",
-            *SMALL_40,
-            "--episodes",
-            "30",
-            "--seed",
-            "4",
-            "--out",
-            "run",
-            "--swarm",
-            name,
-            "--no-live",
-            "--step-timeout",
-            "10",
-        ],
-        cwd=tmp,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    args = [
+        "swarm",
+        "up",
+        *SMALL_40,
+        "--episodes",
+        "30",
+        "--seed",
+        "4",
+        "--out",
+        "run",
+        "--swarm",
+        name,
+        "--listen",
+        endpoint,
+        "--no-live",
+        "--step-timeout",
+        "10",
+    ]
+    r = subprocess.run([*BRNES, *args], cwd=tmp, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
-    return SwarmUpRun(tmp / "run", name, r.stdout + r.stderr)
+    return SwarmUpRun(tmp / "run", name, r.stdout + r.stderr, r.stdout, r.stderr, args, endpoint)
 
 
 SWARM_UP_CFG = run_config("small", "brnes", 0.4, episodes=30, seed=4)
@@ -105,6 +107,51 @@ def test_the_event_log_records_every_agent_and_every_episode(swarm_up_run):
     )
     # nobody missed a deadline, a report or an episode start, nobody left mid-episode
     assert not [e for e in events if e["event"] in (ev.LEFT, ev.MISSED, ev.NOT_READY, ev.NO_REPORT)]
+
+
+def summary_of(stdout: str) -> dict[str, str]:
+    """The figures of a summary table as printed (``│ figure │ value │`` rows)."""
+    return {m.group(1): m.group(2) for m in re.finditer(r"^│ (.+?) +│ +(.+?) │$", stdout, re.MULTILINE)}
+
+
+@pytest.mark.slow
+def test_swarm_up_tells_all_that_sim_tells_of_the_same_run_and_what_only_a_swarm_has(swarm_up_run, tmp_path, capsys):
+    sim = subprocess.run(
+        [*BRNES, "sim", *SMALL_40, "--episodes", "30", "--seed", "4", "--out", str(tmp_path / "sim")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert sim.returncode == 0, sim.stderr
+    swarm, simulator = summary_of(swarm_up_run.stdout), summary_of(sim.stdout)
+    shared = [k for k in simulator if k not in ("TG (s)", "run folder")]
+    assert "honest SG, first 3" in shared and "advice received / adopted" in shared
+    assert {k: swarm.get(k) for k in shared} == {k: simulator[k] for k in shared}  # the same run, the same figures
+    assert swarm["deadline misses"] == "0" and swarm["guests joined"] == "none"
+    # Without the live view, a line per tenth of the run: the very lines brnes sim prints of it.
+    progress = [ln for ln in swarm_up_run.stderr.splitlines() if ln.startswith("brnes 5x5: episode")]
+    assert progress == [ln for ln in sim.stderr.splitlines() if ln.startswith("brnes 5x5: episode")]
+    assert len(progress) == 10 and progress[-1].startswith("brnes 5x5: episode 30/30  SG ")
+    # brnes env (the swarm's environment, its stderr in its log) prints them as it goes, too.
+    env_log = (swarm_up_run.folder / "logs" / "env.log").read_text()
+    assert [ln.split(" env INFO ", 1)[1] for ln in env_log.splitlines() if " env INFO brnes 5x5: episode" in ln] == (
+        progress
+    )
+    # Nothing was wrong with any message of a clean run; late positions are counted apart, not as drops.
+    summary = read_run(swarm_up_run.folder).summary
+    rejected, late = summary["dropped_messages"]["by_agents"], summary["stale_messages"]["by_agents"]
+    assert rejected == {str(k): 0 for k in range(5)} and all(n > 0 for n in late.values()) and len(late) == 5
+    assert swarm["messages rejected / late"] == f"0 / {sum(late.values()) + summary['stale_messages']['environment']:,}"
+    with capsys.disabled():
+        print(f"\nclean swarm run: rejected by agent {rejected}, late (stale) by agent {late}")
+
+
+@pytest.mark.slow
+def test_swarm_up_records_the_command_typed_and_shows_the_endpoint_given(swarm_up_run):
+    meta = read_run(swarm_up_run.folder).meta
+    assert meta["command"][1:] == swarm_up_run.args  # not the internal "env ..." command of its child
+    assert f"swarm {swarm_up_run.name} listening on {swarm_up_run.endpoint};" in swarm_up_run.stderr
+    assert f"brnes watch --swarm {swarm_up_run.name} --connect {swarm_up_run.endpoint}" in swarm_up_run.stderr
 
 
 @pytest.mark.slow
