@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import re
+import signal
 import socket
 import subprocess
 import sys
@@ -227,3 +228,24 @@ def test_an_agent_that_dies_at_start_is_named_with_its_cause_and_the_same_comman
     assert f"swarm default listening on tcp/127.0.0.1:{port};" in r.stderr  # --listen is what it shows
     assert f"--connect tcp/127.0.0.1:{port}" in r.stderr and "port 7447 is busy" not in r.stderr
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["status"] == "complete"
+
+
+def test_brnes_env_stopped_before_its_first_episode_says_so_as_news_and_the_same_command_starts_anew(tmp_path):
+    args = ["env", "--listen", f"tcp/127.0.0.1:{free_tcp_port()}", *QUICK, "--out", "run"]
+    env = subprocess.Popen([BRNES_BIN, *args], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not any(e["event"] == ENV_UP for e in read_events(tmp_path / "run" / "events.jsonl")):
+            assert env.poll() is None and time.monotonic() < deadline
+            time.sleep(0.1)
+        env.send_signal(signal.SIGINT)  # Ctrl-C while it waits for its agents
+        out, err = env.communicate(timeout=60)
+    finally:
+        if env.poll() is None:
+            env.kill()
+    assert env.returncode == 130 and "error:" not in err, err
+    assert "interrupted: before the first episode: nothing to resume; the same command starts anew in run" in err
+    assert "brnes env: interrupted" in out  # its summary table
+    assert read_run(tmp_path / "run").summary["status"] == "interrupted"
+    r = brnes(*args[:-2], "--join-timeout", "1", "--out", "run", cwd=tmp_path)
+    assert r.returncode == 1 and "already holds a run" not in r.stderr and "only 0 of 5" in r.stderr, r.stderr
