@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import os
+import re
 import subprocess
 import time
 import uuid
@@ -181,3 +182,8 @@ def wait_port(port: int, host: str = "127.0.0.1", timeout: float = 30) -> None:
             if time.monotonic() > deadline:
                 raise AssertionError(f"nothing listens on {host}:{port} after {timeout} s") from None
             time.sleep(0.05)
+
+
+def summary_of(stdout: str) -> dict[str, str]:
+    """The figures of a command's summary table as printed (its ``│ figure │ value │`` rows)."""
+    return {m.group(1): m.group(2) for m in re.finditer(r"^│ (.+?) +│ +(.+?) │$", stdout, re.MULTILINE)}

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import re
 import signal
 import subprocess
 import time
@@ -13,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import run_config, simulated
-from swarmkit import BRNES, Swarm, episode_rows, processes_with, swarm_name, wait_port
+from swarmkit import BRNES, Swarm, episode_rows, processes_with, summary_of, swarm_name, wait_port
 
 from brnes.daemons.zconf import free_tcp_port
 from brnes.records import events as ev
@@ -107,11 +106,6 @@ def test_the_event_log_records_every_agent_and_every_episode(swarm_up_run):
     )
     # nobody missed a deadline, a report or an episode start, nobody left mid-episode
     assert not [e for e in events if e["event"] in (ev.LEFT, ev.MISSED, ev.NOT_READY, ev.NO_REPORT)]
-
-
-def summary_of(stdout: str) -> dict[str, str]:
-    """The figures of a summary table as printed (``│ figure │ value │`` rows)."""
-    return {m.group(1): m.group(2) for m in re.finditer(r"^│ (.+?) +│ +(.+?) │$", stdout, re.MULTILINE)}
 
 
 @pytest.mark.slow

@@ -9,8 +9,8 @@ fast (no agent ever runs); the one test that runs a swarm is marked slow.
 from __future__ import annotations
 
 import contextlib
-import json
 import re
+import shlex
 import signal
 import socket
 import subprocess
@@ -20,6 +20,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from swarmkit import summary_of
 
 from brnes.daemons import security
 from brnes.daemons.zconf import free_tcp_port
@@ -195,7 +196,8 @@ def test_an_agent_that_dies_at_start_is_named_with_its_cause_and_the_same_comman
     (tmp_path / "run" / "agents").write_text("a file where the agents' checkpoints go")  # every agent fails on it
     port = free_tcp_port()
     # A tiny step deadline: every action misses it, so the run that follows is short and its summary must say so.
-    up = ["swarm", "up", "--listen", f"tcp/127.0.0.1:{port}", "--step-timeout", "0.001", *QUICK, "--out", "run"]
+    up = ["swarm", "up", "--listen", f"tcp/127.0.0.1:{port}", "--step-timeout", "0.001", "--episodes", "8"]
+    up += ["--seed", "1", "--out", "run"]
     r = brnes(*up, "--no-live", cwd=tmp_path, timeout=300)
     assert r.returncode == 1, r.stderr
     (line,) = error_lines(r)
@@ -212,22 +214,41 @@ def test_an_agent_that_dies_at_start_is_named_with_its_cause_and_the_same_comman
     ]
 
     (tmp_path / "run" / "agents").unlink()
-    r = brnes(*up, "--no-live", cwd=tmp_path, timeout=300)  # the very same command: the folder is taken over
-    assert r.returncode == 0, r.stderr
+    # The very same command: the folder is taken over. A guest joins by the command it prints, pasted as printed.
+    retry = subprocess.Popen(
+        [BRNES_BIN, *up, "--no-live"], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        assert retry.stderr is not None
+        said = []
+        for line in retry.stderr:
+            said.append(line.rstrip("\n"))
+            if line.strip().startswith("brnes rogue "):
+                break
+        paste = shlex.split(said[-1])
+        assert paste[:2] == ["brnes", "rogue"], said
+        rogue = subprocess.run([BRNES_BIN, *paste[1:]], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+        out, err = retry.communicate(timeout=600)
+    finally:
+        if retry.poll() is None:
+            retry.kill()
+    err = "\n".join(said) + "\n" + err
+    assert retry.returncode == 0 and rogue.returncode == 0, err + rogue.stderr
     run = read_run(tmp_path / "run")
-    assert run.complete and run.summary["episodes"] == 2
+    assert run.complete and run.summary["episodes"] == 8
     assert run.meta["command"] == [BRNES_BIN, *up, "--no-live"]  # what the user typed, not the internal env command
+    assert f"swarm default listening on tcp/127.0.0.1:{port};" in err  # --listen is what it shows
+    assert paste[-2:] == ["--connect", f"tcp/127.0.0.1:{port}"] and "port 7447 is busy" not in err
+    table = summary_of(out)
+    assert table["guests joined"] == "5 rogue liar" and run.summary["guests"]["5"]["strategy"] == "liar"
     misses = sum(int(row["deadline_misses"]) for row in run.episodes)
-    assert misses > 0
-    note = [ln for ln in r.stderr.splitlines() if ln.startswith("deadline misses:")]
+    assert table["deadline misses"] == f"{misses:,}" and misses > 0
+    note = [ln for ln in err.splitlines() if ln.startswith("deadline misses:")]
     assert note == [
         f"deadline misses: {misses:,} times an agent's action came after the step's deadline (0.001 s) and it stayed "
         "put; so this run is no longer the one brnes sim --seed 1 computes with the same options. For an exact run, "
         "raise --step-timeout (or load the machine less)."
-    ], r.stderr
-    assert f"swarm default listening on tcp/127.0.0.1:{port};" in r.stderr  # --listen is what it shows
-    assert f"--connect tcp/127.0.0.1:{port}" in r.stderr and "port 7447 is busy" not in r.stderr
-    assert json.loads((tmp_path / "run" / "summary.json").read_text())["status"] == "complete"
+    ], err
 
 
 def test_brnes_env_stopped_before_its_first_episode_says_so_as_news_and_the_same_command_starts_anew(tmp_path):
