@@ -23,7 +23,7 @@ from brnes.config import RunConfig
 from brnes.daemons import security
 from brnes.daemons.zconf import NetError, NetOptions, check_can_listen, free_tcp_port, open_session, parse_endpoint
 from brnes.errors import OptionError, SettingsError
-from brnes.experiments.launcher import RECORD_COMMAND_ENV, LocalSwarm, error_of, net_args
+from brnes.experiments.launcher import RECORD_COMMAND_ENV, LocalSwarm, net_args
 from brnes.records.checkpoint import CheckpointError, load_env_state
 from brnes.records.layout import RunLayout
 from brnes.records.runfolder import (
@@ -354,12 +354,13 @@ def swarm_up(
                 _say("interrupted", "stopping the swarm (a second Ctrl-C kills it at once)")
     except KeyboardInterrupt:  # while it started, or a second Ctrl-C while it stopped
         interrupted = True
-    print_summary(out, "brnes swarm", step_timeout)
+    if layout.config.exists():  # (a stop before the environment wrote its folder: no summary, and no error)
+        print_summary(out, "brnes swarm", step_timeout)
     if interrupted or code == 130:
         _say_how_to_go_on(out, again)
         return 130
     if code != 0:
-        cause = error_of(swarm.log("env"))
+        cause = swarm.error_of("env")
         display.error(f"the environment failed: {cause or 'no reason in its log'}; see {swarm.log('env')}")
         return 1
     return 0

@@ -5,7 +5,9 @@ up; :meth:`~LocalSwarm.start_agents`, :meth:`~LocalSwarm.agent` and :meth:`~Loca
 add processes, each waited for until it is in the swarm; leaving stops every process with one
 grace policy. Readiness is read from the run's ``events.jsonl`` (``env-up``; ``alive`` with the
 process's id), written by the environment from what it sees on the network, never from log
-wording or a sleep: a process that exits or stays silent is reported by name with its log.
+wording or a sleep: a process that exits or stays silent is reported by name, with the error
+it exited with (the last ``error: ...`` line a ``brnes`` command writes, read from its log) and
+the log's path.
 
 Every child is a ``brnes ...`` process (:data:`BRNES_COMMAND`) in a process group of its own, so
 a terminal's Ctrl-C reaches only the parent, which then stops them all: SIGINT to every child at
@@ -363,6 +365,11 @@ class LocalSwarm:
     def log(self, label: str) -> Path:
         """The log of process ``label``."""
         return self.logs / self.layout.log(label).name
+
+    def error_of(self, label: str) -> str | None:
+        """The error process ``label`` (its latest start) gave as its reason to exit, from its log; ``None`` if none."""
+        child = next((c for c in reversed(self._children) if c.label == label), None)
+        return None if child is None else error_of(child.log, child.log_start)
 
     @property
     def config(self) -> RunConfig:
