@@ -249,6 +249,9 @@ def test_an_agent_that_dies_at_start_is_named_with_its_cause_and_the_same_comman
         "put; so this run is no longer the one brnes sim --seed 1 computes with the same options. For an exact run, "
         "raise --step-timeout (or load the machine less)."
     ], err
+    # brnes env (here the swarm's child, its output in its log) ends with the same summary and the same note.
+    env_log = (tmp_path / "run" / "logs" / "env.log").read_text()
+    assert "brnes env: complete" in env_log and note[0] in env_log.replace("\n", " ")
 
 
 def test_brnes_env_stopped_before_its_first_episode_says_so_as_news_and_the_same_command_starts_anew(tmp_path):
