@@ -169,4 +169,4 @@ class ProgressLines:
             return None
         sg, reward = _mean(list(self._sg)), _mean(list(self._reward))
         line = f"{self.title}: episode {done}/{self.total}  SG {sg:.1f}  reward {reward:.2f}"
-        return line + (f"  deadline misses {self.misses}" if self.misses else "")
+        return line + (f"  deadline misses so far {self.misses:,}" if self.misses else "")
