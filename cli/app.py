@@ -509,8 +509,8 @@ def main(argv: list[str] | None = None) -> None:
         command = command_of(args)
         display.error(f"{_one_line(e.format_message())} (see brnes {command + ' ' if command else ''}--help)")
         sys.exit(1)
-    except KeyboardInterrupt:
-        display.error("interrupted")
+    except KeyboardInterrupt:  # a Ctrl-C that no command caught: still news, not an error
+        display.error("stopped by Ctrl-C before it finished", label="interrupted")
         sys.exit(130)
     except Exception as e:
         _internal_error(e, args)

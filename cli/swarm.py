@@ -18,7 +18,7 @@ from rich.markup import escape
 
 from brnes.cli import display, live
 from brnes.cli.options import RunOptions
-from brnes.cli.sim import default_out
+from brnes.cli.sim import default_out, warm_up_kernels
 from brnes.config import RunConfig
 from brnes.daemons import security
 from brnes.daemons.zconf import NetError, NetOptions, check_can_listen, free_tcp_port, open_session, parse_endpoint
@@ -329,6 +329,8 @@ def swarm_up(
     for note in plan.notes:
         display.console.print(note, highlight=False, soft_wrap=True)
     agent_net = net_args(net, listen=False)
+    # Compiled here, with a word while it compiles, so every child loads the kernels from numba's cache.
+    warm_up_kernels()
     swarm = LocalSwarm(
         out,
         ["--resume"] if resume else [*options.to_args(), "--seed", str(seed)],
