@@ -60,7 +60,8 @@ def main() -> None:
         row = f"{scale:<8}{episodes:>9}{wall:>9.2f}{agent_steps:>13,}{rate:>15,.0f}{slot_steps / wall:>14,.0f}"
         print(f"{row}  {verdict:<22}{agent_steps / cpu:>17,.0f}")
     print(
-        "reference: the authors' research code, run alone here, ~1,500 agent-steps/s on the medium scale (DESIGN.md 4)"
+        "reference: the authors' research code, run alone here, ~1,500 agent-steps/s on the medium scale"
+        " (docs/design.md section 4)"
     )
 
 

@@ -1,7 +1,7 @@
 """Run configuration: frozen, keyword-only dataclasses validated on construction.
 
 Every parameter of the paper's Table II is a field here with the paper's value as its
-default; the choices the paper leaves open follow ``DESIGN.md`` (sections 2-3). The CLI
+default; the choices the paper leaves open follow ``docs/design.md`` (sections 2-3). The CLI
 builds these objects; the library never reads argv or the environment.
 """
 
@@ -52,7 +52,7 @@ def _check_real(value: object, name: str, low: float, high: float, *, low_open: 
 
 @dataclass(frozen=True, kw_only=True)
 class GridConfig:
-    """The grid world (paper section V, DESIGN.md section 2)."""
+    """The grid world (paper section V, docs/design.md section 2)."""
 
     height: int = 10
     """Rows H of the grid."""
@@ -155,7 +155,7 @@ class SharingConfig:
     """Experience sharing: framework, EHC/EGC thresholds, budgets, LDP, aggregation."""
 
     framework: Framework = "brnes"
-    """One of ``brnes``, ``adhoctd``, ``darl``, ``independent`` (DESIGN.md section 3)."""
+    """One of ``brnes``, ``adhoctd``, ``darl``, ``independent`` (docs/design.md section 3)."""
     tau: int = 100
     """tau: an advisee asks only about states it has visited at least this often."""
     tau_max: int = 100_000
@@ -220,7 +220,7 @@ class SharingConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class AttackConfig:
-    """Byzantine advisors inside the simulator (DESIGN.md section 3)."""
+    """Byzantine advisors inside the simulator (docs/design.md section 3)."""
 
     fraction: float = 0.0
     """Fraction of agents that give false advice; ``ceil(fraction * N)`` of them, seeded."""

@@ -10,7 +10,7 @@ so its stream stays aligned between the simulator and a swarm agent process:
   ``mimic`` draws its false values from the first ``n``).
 
 Keying the noise by advisee makes an answer independent of the order in which requests
-arrive (DESIGN.md section 5).
+arrive (docs/design.md section 5).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The shared grid world (paper section III; DESIGN.md section 2).
+"""The shared grid world (paper section III; docs/design.md section 2).
 
 Grid of H x W cells; cell ``(x, y)`` is state ``y * W + x``. Actions (:class:`Action`):
 Left, Right, Up (y - 1), Down (y + 1).

@@ -294,7 +294,7 @@ class PaperGRR(ValueMechanism):
 
     Labelled "paper" on purpose: for real-valued inputs this is *not* a sound
     epsilon-LDP mechanism, since the output equals the true value with probability p > 0
-    while a neighbouring input never produces that value (DESIGN.md section 3).
+    while a neighbouring input never produces that value (docs/design.md section 3).
     """
 
     name = "paper-grr"

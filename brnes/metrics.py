@@ -1,4 +1,4 @@
-"""Per-episode and per-run metrics (paper section V, DESIGN.md section 4): the one metric schema.
+"""Per-episode and per-run metrics (paper section V, docs/design.md section 4): the one metric schema.
 
 Every per-agent figure of an episode is declared once, in :data:`PER_AGENT_FIELDS`; the
 rest derives from it: the columns of ``episodes.csv`` (:data:`EPISODE_COLUMNS`), what an

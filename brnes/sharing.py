@@ -1,4 +1,4 @@
-"""The sharing rules of BRNES and its baselines (paper Algorithms 1-3, DESIGN.md section 3).
+"""The sharing rules of BRNES and its baselines (paper Algorithms 1-3, docs/design.md section 3).
 
 Compiled kernels on one agent's data: the simulator's loop calls them for every agent,
 and a swarm daemon calls them for itself, so both follow one implementation.

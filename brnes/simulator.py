@@ -1,6 +1,6 @@
 """The in-process simulator: every agent in one process, stepped by one compiled loop.
 
-One step, with the synchronous semantics of DESIGN.md section 3 (every advisor answers
+One step, with the synchronous semantics of docs/design.md section 3 (every advisor answers
 from its Q-table, visit counts and budget as they stood when the round began):
 
 1. *observe*: each active agent counts a visit to its state;

@@ -340,9 +340,12 @@ def issue_creds(authority: Path, agent: int | None, name: str | None, out: Path 
         f"credentials for [bold]{who}[/] in {dest}: {creds.cert.name}, {creds.key.name} (secret), {creds.ca.name}",
         highlight=False,
     )
-    if agent is not None:
+    if agent is not None:  # the id says which: agents are 0..N-1 of an N-agent swarm, guests N..N+guests-1
+        join = f"--id {agent} --creds {dest} --swarm <swarm> --connect tls/<environment host>:<port>"
         display.console.print(
-            f"  brnes agent --id {agent} --creds {dest} --swarm <swarm> --connect tls/<environment host>:<port>",
+            f"  as an agent (ids 0..N-1 of an N-agent swarm):\n    brnes agent {join}\n"
+            f"  as a guest (ids N..N+guests-1), e.g. a rogue:\n    brnes rogue {join}",
             highlight=False,
+            soft_wrap=True,  # commands to paste: never broken across lines
         )
     return 0

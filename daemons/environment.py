@@ -1,6 +1,6 @@
 """The environment daemon: steps the shared grid in lock-step rounds and keeps the run record.
 
-One round (DESIGN.md section 5, ``docs/protocol.md``): publish a tick with every body's
+One round (docs/design.md section 5, ``docs/protocol.md``): publish a tick with every body's
 cell and the last step's outcome; wait for each playing agent's action until the step
 deadline (an agent that misses it stays put, and the miss is counted); apply all actions
 at once with :class:`brnes.grid.GridWorld`; repeat. Episodes begin with a ``start`` tick

@@ -66,7 +66,7 @@ def zenoh_config(opts: NetOptions) -> zenoh.Config:
     if opts.listen:
         conf.insert_json5("listen/endpoints", json.dumps([check_endpoint(e, "listen") for e in opts.listen]))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(opts.multicast))
-    # One link per pair of peers instead of duplicates (ZENOH-NOTES: half the idle CPU).
+    # One link per pair of peers instead of duplicates (docs/design.md section 5: half the idle CPU).
     conf.insert_json5("scouting/gossip/autoconnect_strategy", json.dumps({"peer": {"to_peer": "greater-zid"}}))
     conf.insert_json5("transport/link/tx/lease", json.dumps(opts.lease_ms))
     for key, value in opts.extra.items():

@@ -11,7 +11,7 @@ x-agent: &agent
   image: brnes
   depends_on: [env]
   restart: on-failure
-  volumes: ["./runs:/runs"]
+  volumes: ["../runs:/runs"]
 
 services:
   router:
@@ -21,7 +21,7 @@ services:
   env:
     image: brnes
     depends_on: [router]
-    volumes: ["./runs:/runs"]
+    volumes: ["../runs:/runs"]
     command: ["env", "--swarm", "demo", "--connect", "tcp/router:7447", "--listen", "tcp/0.0.0.0:7448",
               "--scale", "small", "--framework", "brnes", "--attackers", "0.4", "--episodes", "200",
               "--seed", "1", "--out", "/runs/demo", "--step-timeout", "5"]

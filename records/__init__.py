@@ -1,1 +1,1 @@
-"""Run records on disk: the run folder every run leaves behind (STYLE.md 7)."""
+"""Run records on disk: the run folder every run leaves behind (docs/design.md section 1)."""
