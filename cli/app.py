@@ -334,7 +334,12 @@ def bench_paper(
         bool, typer.Option("--quick", help="100 episodes, 2 seeds, small and medium scales only.", show_default=OFF)
     ] = False,
     episodes: Annotated[
-        int | None, typer.Option("--episodes", help="Episodes per run.", show_default="1000; 100 with --quick")
+        int | None,
+        typer.Option(
+            "--episodes",
+            help="Episodes per run (the inference stage's swarms: at most 200, or 30 with --quick).",
+            show_default="1000; 100 with --quick",
+        ),
     ] = None,
     seeds: Annotated[
         int | None, typer.Option("--seeds", help="Seeds per case.", show_default="5; 2 with --quick")

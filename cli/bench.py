@@ -64,7 +64,8 @@ def bench_paper(out: Path | None, quick: bool, episodes: int | None, seeds: int 
             on_done=done,
         )
     display.console.print("inference stage (Fig. 6b): one swarm with a spy per privacy setting", highlight=False)
-    inferred = run_inference(out, episodes=30 if quick else 200)
+    # The spy swarms play at most 30 (quick) or 200 episodes, fewer when --episodes asks for fewer.
+    inferred = run_inference(out, episodes=min(int(preset["episodes"]), 30 if quick else 200))
     wall = time.perf_counter() - t0
     report = write_report([out], out)
     display.console.print(
