@@ -323,8 +323,14 @@ class Background:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        for proc in self.procs.values():
-            if proc.poll() is None:
+        # Ctrl-C first: a swarm up stops its children (in groups of their own) only when it is let to.
+        running = [proc for proc in reversed(self.procs.values()) if proc.poll() is None]
+        for proc in running:
+            proc.send_signal(signal.SIGINT)
+        for proc in running:
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
                 os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait()
 
@@ -349,7 +355,7 @@ def check_outputs(clone: Path, line: Line, command: str, status: str | None = "c
         if path == out and sub == "rogue":
             assert (folder / "rogue.json").exists()
         if path == out and sub == "spy":
-            assert (folder / "spy.csv").read_text().count("\n") >= 1
+            assert (folder / "spy.csv").read_text().count("\n") >= 2  # a header and an episode
         if path == out and sub == "creds":
             assert sorted(p.suffix for p in folder.iterdir()) == [".key", ".pem", ".pem"], list(folder.iterdir())
 
@@ -438,6 +444,10 @@ def run_guests(clone: Path, block: Block) -> None:
         bg.wait_for(f"{n} guests in the swarm", lambda: sum(e["event"] == GUEST for e in read_events(events)) >= n)
         for _, _, proc in watchers:
             bg.wait_for("a line of the live view", lambda proc=proc: "episodes" in bg.output(proc))
+        for _, command, _ in guests:
+            if brnes(command) == "spy" and option(command, "--out"):  # "spy.csv ... has it per episode"
+                csv = clone / str(option(command, "--out")) / "spy.csv"
+                bg.wait_for("an episode in spy.csv", lambda csv=csv: csv.exists() and csv.read_text().count("\n") >= 2)
         for line, command, _ in guests + watchers:
             bg.interrupt(command)
             check_outputs(clone, line, command, status=None)
