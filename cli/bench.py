@@ -63,9 +63,15 @@ def bench_paper(out: Path | None, quick: bool, episodes: int | None, seeds: int 
             manifest={"preset": "quick" if quick else "paper", **preset},
             on_done=done,
         )
-    display.console.print("inference stage (Fig. 6b): one swarm with a spy per privacy setting", highlight=False)
+    display.console.print(
+        "inference stage (Fig. 6b): one swarm with a spy per privacy setting and seed", highlight=False
+    )
     # The spy swarms play at most 30 (quick) or 200 episodes, fewer when --episodes asks for fewer.
-    inferred = run_inference(out, episodes=min(int(preset["episodes"]), 30 if quick else 200))
+    inferred = run_inference(
+        out,
+        episodes=min(int(preset["episodes"]), 30 if quick else 200),
+        seeds=tuple(range(1, preset["seeds"] + 1)),
+    )
     wall = time.perf_counter() - t0
     report = write_report([out], out)
     display.console.print(

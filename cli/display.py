@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 from collections import deque
 from types import TracebackType
@@ -11,7 +12,10 @@ from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
+from brnes.config import RunConfig
 from brnes.metrics import EpisodeMetrics
+from brnes.qlearning import N_ACTIONS
+from brnes.sharing import FRAMEWORK_RULES
 
 console = Console(stderr=True)
 """Progress and messages go to stderr, so stdout stays clean for piping."""
@@ -21,6 +25,51 @@ out = Console()
 def error(message: str, *, label: str = "error") -> None:
     """One red line on stderr: ``<label>: <message>`` (the message is shown as is, never read as Rich markup)."""
     console.print(f"[bold red]{label}:[/] {escape(message)}", highlight=False, soft_wrap=True)
+
+
+CHANCE = 1 / N_ACTIONS
+"""A spy's success rate by guessing: one of the four actions at random."""
+FEW_PREDICTIONS = 30
+"""Below this many predictions a success rate is not told apart from chance or from another rate."""
+
+
+def wilson_interval(hits: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The 95 % (``z`` = 1.96) Wilson score interval of a rate of ``hits`` in ``n`` trials; ``(0, 1)`` for none.
+
+    Unlike the normal approximation it stays inside [0, 1] and is honest for small ``n``
+    and rates near 0 or 1 (Wilson 1927; Brown, Cai & DasGupta 2001).
+    """
+    if n <= 0:
+        return 0.0, 1.0
+    p = hits / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def success_text(hits: int, n: int) -> str:
+    """A spy's success rate for a reader: ``40.9% of 171 (95% CI 33.8-48.4%; chance 25%: above chance)``.
+
+    With its 95 % interval and the chance level, and whether the interval clears chance, so a
+    rate over a few predictions does not read as a finding.
+    """
+    if n == 0:
+        return f"no predictions yet (chance {CHANCE:.0%})"
+    low, high = wilson_interval(hits, n)
+    if n < FEW_PREDICTIONS:
+        verdict = f"too few predictions to tell from chance (under {FEW_PREDICTIONS})"
+    elif low > CHANCE:
+        verdict = "above chance"
+    elif high < CHANCE:
+        verdict = "below chance"
+    else:
+        verdict = "not told apart from chance"
+    return f"{hits / n:.1%} of {n} (95% CI {100 * low:.1f}-{high:.1%}; chance {CHANCE:.0%}: {verdict})"
+
+
+def warning(message: str) -> None:
+    """One yellow line on stderr: ``warning: <message>``; the command goes on."""
+    console.print(f"[bold yellow]warning:[/] {escape(message)}", highlight=False, soft_wrap=True)
 
 
 class EpisodeProgress:
@@ -69,6 +118,34 @@ class EpisodeProgress:
                 file=sys.stderr,
                 flush=True,
             )
+
+
+def sharing_rows(config: RunConfig) -> list[tuple[str, str]]:
+    """What a run's advice went through: the LDP mechanism and its epsilon, the aggregator, the weight w.
+
+    A setting the framework does not use says so instead of a value that would read as applied.
+    """
+    s = config.sharing
+    rules = FRAMEWORK_RULES[s.framework]
+    unused = f"- ({s.framework} shares no advice)" if not rules.shares else ""
+    if rules.private:
+        ldp = f"{s.ldp}, epsilon {s.epsilon:g} per answer" if s.ldp != "none" else "none (answers are not perturbed)"
+    else:
+        ldp = unused or f"- ({s.framework} answers are not perturbed)"
+    aggregate = {
+        "trimmed-mean": f"trimmed-mean, trim {s.trim:g}",
+        "clipped-mean": f"clipped-mean, radius {s.clip_radius:g}",
+    }
+    weight = f"{s.weight:g}" if rules.weighted else unused or f"- ({s.framework} replaces the row by the advice)"
+    rows = [
+        ("LDP", ldp),
+        ("aggregator", unused or aggregate.get(s.aggregate, s.aggregate)),
+        ("weight w", weight),
+    ]
+    if rules.shares and s.ledger:
+        cap = "no cap" if s.privacy_cap is None else f"cap {s.privacy_cap:g} per requester"
+        rows.append(("privacy ledger", cap))
+    return rows
 
 
 def summary_table(title: str, rows: list[tuple[str, str]]) -> Table:
