@@ -258,12 +258,26 @@ def shell_env() -> dict[str, str]:
 
 
 def run(clone: Path, command: str, expect: tuple[int, ...] = (0,)) -> str:
-    """Run ``command`` in a shell in ``clone``; its exit code must be in ``expect``; returns its output."""
-    done = subprocess.run(
-        ["bash", "-c", command], cwd=clone, env=shell_env(), capture_output=True, text=True, timeout=TIMEOUT
+    """Run ``command`` in a shell in ``clone``; its exit code must be in ``expect``; returns its output.
+
+    In a process group of its own, so that a hang is ended whole (workers included) at ``TIMEOUT``.
+    """
+    proc = subprocess.Popen(
+        ["bash", "-c", command],
+        cwd=clone,
+        env=shell_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        process_group=0,
     )
-    output = done.stdout + done.stderr
-    assert done.returncode in expect, f"{command!r} exited {done.returncode}:\n{output[-3000:]}"
+    try:
+        output, _ = proc.communicate(timeout=TIMEOUT)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        output, _ = proc.communicate()
+        raise AssertionError(f"{command!r} still ran after {TIMEOUT:.0f} s (a hang):\n{output[-3000:]}") from None
+    assert proc.returncode in expect, f"{command!r} exited {proc.returncode}:\n{output[-3000:]}"
     return output
 
 
