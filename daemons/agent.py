@@ -22,12 +22,16 @@ given a rogue's role.
 
 from __future__ import annotations
 
+import fcntl
+import hashlib
 import logging
+import os
 import queue
+import tempfile
 import threading
 import time
-from collections.abc import Callable
-from contextlib import ExitStack
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -35,7 +39,8 @@ from typing import Protocol
 import numpy as np
 import zenoh
 
-from brnes.config import RunConfig
+from brnes._jit import CompileLog, watch_compiles
+from brnes.config import RunConfig, SharingConfig, scale_grid
 from brnes.daemons import protocol as p
 from brnes.daemons.counters import REPLAYED, STALE, Counters
 from brnes.daemons.inbound import Inbound
@@ -138,7 +143,14 @@ def serve(
     join_timeout: float = 30.0,
     idle_timeout: float = 120.0,
 ) -> int:
-    """An agent of ``role`` in this process: one session; start, run, stop. SIGTERM stops it like Ctrl-C."""
+    """An agent of ``role`` in this process: one session; start, run, stop. SIGTERM stops it like Ctrl-C.
+
+    The kernels are compiled (or loaded from numba's cache) first, before the session opens:
+    an agent that compiled inside its first steps would miss their deadlines, and its token,
+    which tells the environment and the launcher that it is ready, comes only after.
+    """
+    with stop_signals():
+        warm_up()
     with stop_signals(), open_session(net) as session:
         agent = AgentDaemon.start(
             session,
@@ -156,6 +168,51 @@ def serve(
         finally:
             agent.stop()
     return 0
+
+
+def warm_up() -> CompileLog:
+    """Compile every kernel a :class:`Learner` calls (or load it from numba's cache), driving a throwaway one.
+
+    Its kernels' types do not depend on the run's config, so a small BRNES run, whose agents
+    ask, answer, merge, act and learn, compiles what any agent, rogue or not, will call.
+    """
+    config = RunConfig(grid=scale_grid("small"), sharing=SharingConfig(framework="brnes"), episodes=1, seed=0)
+    with _compile_lock(), watch_compiles(lambda: log.info("compiling kernels (first run only)")) as compiled:
+        t0 = time.perf_counter()
+        learner = Learner(config, 0)  # one agent of the swarm compiles; the others, waiting, load its cache
+        learner.begin_episode(0)
+        learner.observe(0, 0, False)  # the EHC
+        learner.wants_to_ask(1)  # the zone
+        learner.answer(1, 0, 0)  # the EGC, the LDP mechanisms, the Byzantine strategies
+        learner.merge(1, {1: np.zeros(len(learner.q[0]))})  # the aggregators and the merge
+        learner.act()
+        learner.learn(0.0, 1, False)
+    if compiled.kernels:
+        log.info("kernels compiled in %.1f s (%d compilations)", time.perf_counter() - t0, compiled.kernels)
+    return compiled
+
+
+@contextmanager
+def _compile_lock() -> Iterator[None]:
+    """Hold a lock per numba cache while warming up: agents started together compile once, not once each.
+
+    Five agents compiling at once on two cores take five times as long as one (over a minute
+    here, against the launcher's two for readiness); the first compiles into the cache and the
+    others, let in one by one, load from it. Once a warm-up has succeeded for these sources
+    and this cache (a marker beside the lock says so), agents load in parallel, unlocked.
+    """
+    cache = os.environ.get("NUMBA_CACHE_DIR") or ""
+    core = Path(__file__).resolve().parents[1] / "brnes"
+    stamps = sorted((f.name, f.stat().st_mtime_ns, f.stat().st_size) for f in core.glob("*.py"))
+    key = hashlib.sha256(repr((cache, str(core), stamps)).encode()).hexdigest()[:16]
+    marker = Path(tempfile.gettempdir()) / f"brnes-kernels-{key}.warm"
+    if marker.exists():
+        yield
+        return
+    with open(Path(tempfile.gettempdir()) / f"brnes-kernels-{key}.lock", "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)  # released when the file closes, or the process dies
+        yield
+        marker.touch()
 
 
 class AgentDaemon:
