@@ -92,7 +92,8 @@ def main() -> int:
             print("interrupted: the rows above are the cases measured", file=sys.stderr, flush=True)
             return 130
     print(
-        "reference: the authors' research code, run alone here, ~1,500 agent-steps/s on the medium scale (DESIGN.md 4)"
+        "reference: the authors' research code, run alone here, ~1,500 agent-steps/s on the medium scale"
+        " (docs/design.md section 4)"
     )
     return 0
 

@@ -57,7 +57,7 @@ def bench_paper(out: Path | None, quick: bool, episodes: int | None, seeds: int 
     expected, source = estimate_s(todo, out, n_workers)
     spy_seeds = tuple(range(1, preset["seeds"] + 1))
     spies = [(e, k) for e in INFERENCE_EPSILONS for k in spy_seeds if not spy_done(out / "inference" / label_of(e, k))]
-    spy_episodes = 30 if quick else 200
+    spy_episodes = min(int(preset["episodes"]), 30 if quick else 200)  # fewer when --episodes asks for fewer
     display.console.print(
         f"sweep: {len(specs)} runs, {len(specs) - len(todo)} already done, into {out}; "
         f"expected about {duration(expected)} on {n_workers} workers (from {source}), "
