@@ -689,7 +689,7 @@ def write_report(paths: list[Path], out: Path) -> Path:
         figures = all_figures(runs, rows, spies, out)
     except ImportError:  # matplotlib is loaded by the first figure drawn
         figures = []
-        lines.append("matplotlib is not installed (`pip install -e '.[figures]'`): no figures drawn.")
+        lines.append("matplotlib is missing (a dependency: reinstall with `pip install -e .`): no figures drawn.")
     lines += [f"- {caption(f)}: ![{f.stem}]({f.name})" for f in figures]
     if not spies:
         lines.append(

@@ -187,7 +187,6 @@ def png_size(path) -> tuple[int, int]:  # type: ignore[no-untyped-def]
 
 
 def test_figures_are_valid_pngs_of_the_expected_size(tiny_sweep, tmp_path):
-    pytest.importorskip("matplotlib")
     report = write_report([tiny_sweep.runs], tmp_path).read_text()
     # one attacker case: 2 rows x 1 column, 4 x 6.4 inches at 100 dpi
     assert png_size(tmp_path / "fig4_sg_reward_small.png") == (400, 640)

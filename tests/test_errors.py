@@ -129,7 +129,6 @@ def test_report_on_a_run_of_no_episodes_is_one_line_and_writes_nothing(capsys, t
 
 
 def test_report_leaves_a_run_of_no_episodes_out_of_tables_and_figures(capsys, tmp_path):
-    pytest.importorskip("matplotlib")
     for seed, episodes in ((1, 0), (2, 6)):
         code, _, _ = run_main(
             capsys,

@@ -183,7 +183,6 @@ def _texts(fig) -> str:  # type: ignore[no-untyped-def]
 
 
 def test_every_figure_has_a_title_labelled_axes_a_legend_and_a_note(sweep):
-    pytest.importorskip("matplotlib")
     runs = collect([sweep.folder])
     figures = draw_all(runs, table3_rows(runs), [])
     assert set(figures) == {
@@ -210,7 +209,6 @@ def test_every_figure_has_a_title_labelled_axes_a_legend_and_a_note(sweep):
 
 
 def test_fig4_has_one_reward_range_per_figure(sweep):
-    pytest.importorskip("matplotlib")
     runs = collect([sweep.folder])
     fig = draw_all(runs, table3_rows(runs), [])["fig4_sg_reward_medium.png"]
     reward = [ax for ax in fig.axes if ax.get_ylabel().startswith("reward")]
@@ -220,7 +218,6 @@ def test_fig4_has_one_reward_range_per_figure(sweep):
 
 
 def test_fig6a_is_tg_in_seconds_and_steps_with_whiskers_that_stay_on_the_axis_and_independent(sweep):
-    pytest.importorskip("matplotlib")
     runs = collect([sweep.folder])
     fig = draw_all(runs, table3_rows(runs), [])["fig6a_tg.png"]
     labels = {ax.get_ylabel() for ax in fig.axes}
@@ -236,7 +233,6 @@ def test_fig6a_is_tg_in_seconds_and_steps_with_whiskers_that_stay_on_the_axis_an
 
 
 def test_fig3_compares_no_attackers_with_the_most_names_agents_marks_the_goal_and_has_a_colour_bar(sweep):
-    pytest.importorskip("matplotlib")
     runs = collect([sweep.folder])
     fig = draw_all(runs, table3_rows(runs), [])["fig3_heatmap.png"]
     panels = [ax for ax in fig.axes if ax.images]
@@ -251,7 +247,6 @@ def test_fig3_compares_no_attackers_with_the_most_names_agents_marks_the_goal_an
 
 
 def test_fig6b_has_every_epsilon_a_band_over_seeds_and_the_chance_line():
-    pytest.importorskip("matplotlib")
     spies = [
         SpyRecord(Path("."), eps, seed, "BRNES, small scale, 40% attackers", [10, 10, 10], [seed, 5, 3])
         for eps in INFERENCE_EPSILONS
@@ -287,7 +282,6 @@ def test_the_inference_stage_covers_the_privacy_sweeps_epsilons_and_spies_on_hon
 
 
 def test_every_figure_is_written_as_a_png(sweep, tmp_path):
-    pytest.importorskip("matplotlib")
     report = write_report([sweep.folder], tmp_path).read_text()
     for name in ("fig4_sg_reward_medium", "fig4_sg_reward_small", "fig5_convergence", "fig6a_tg", "fig3_heatmap"):
         data = (tmp_path / f"{name}.png").read_bytes()
