@@ -560,8 +560,9 @@ def summary_rows(run: RunRecord, logs: Path | None) -> tuple[list[tuple[str, str
     rows = [
         ("framework", cfg.sharing.framework),
         ("Byzantine agents", f"{byzantine} of {cfg.grid.agents} ({cfg.attack.strategy})"),
+        *display.sharing_rows(cfg),
         ("episodes", str(summary.get("episodes"))),
-        ("TG (s)", f"{summary.get('tg_seconds', 0):.2f}"),
+        ("TG (s)", f"{summary.get('tg_seconds', 0):.3f}"),
         ("environment steps", f"{summary.get('env_steps', 0):,}"),
         ("agent-steps", f"{summary.get('agent_steps', 0):,}"),
     ]

@@ -192,14 +192,18 @@ def test_late_joiner_waits_for_the_next_episode_and_the_dead_are_dropped(tmp_pat
 
 @pytest.mark.slow
 def test_a_missed_deadline_is_counted_and_the_agent_stays_put(tmp_path):
-    sw = Swarm(tmp_path, [*SMALL_40, "--episodes", "12", "--seed", "3"], step_timeout=0.3)
+    sw = Swarm(tmp_path, [*SMALL_40, "--episodes", "60", "--seed", "3"], step_timeout=0.3)
     try:
         for k in range(5):
             sw.agent(k)
         sw.wait_episodes(1, timeout=60)
         sw.agents[2].send_signal(signal.SIGSTOP)  # frozen, not dead: its lease (3 s) outlives the pause
-        time.sleep(1.5)
-        sw.agents[2].send_signal(signal.SIGCONT)
+        try:
+            # Until the environment has waited for it in vain (a warm swarm plays an episode in well under a
+            # second, so a fixed pause could fall after the last episode or while agent 2 sits at the goal).
+            sw.wait_event(30, event="missed", agent=2)
+        finally:
+            sw.agents[2].send_signal(signal.SIGCONT)
         assert sw.wait(timeout=240) == 0, sw.log_tail()
     finally:
         sw.close()
@@ -210,7 +214,7 @@ def test_a_missed_deadline_is_counted_and_the_agent_stays_put(tmp_path):
     assert misses[2] >= 1, misses
     events = [json.loads(line) for line in (sw.out / "events.jsonl").read_text().splitlines()]
     assert any(e["event"] == "missed" and e["agent"] == 2 for e in events)
-    assert len({r["episode"] for r in rows}) == 12
+    assert len({r["episode"] for r in rows}) == 60
 
 
 def _agent(tmp: Path, *args: str) -> subprocess.CompletedProcess[str]:
