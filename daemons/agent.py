@@ -151,7 +151,7 @@ def serve(
     """
     with stop_signals():
         warm_up()
-    with stop_signals(), open_session(net) as session:
+    with stop_signals() as stop, open_session(net) as session:
         agent = AgentDaemon.start(
             session,
             p.Keys(net.swarm),
@@ -162,6 +162,8 @@ def serve(
         )
         try:
             agent.run()
+            if stop.seen:  # its KeyboardInterrupt was lost (raised inside a __del__), then the environment said stop
+                raise KeyboardInterrupt
         except KeyboardInterrupt:
             log.info("agent %d interrupted: leaving swarm %r", agent.me, agent.keys.swarm)
             return 130

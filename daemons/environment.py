@@ -44,7 +44,7 @@ from brnes.config import RunConfig
 from brnes.daemons import protocol as p
 from brnes.daemons.counters import SPOOFED, STALE, Counters
 from brnes.daemons.inbound import Inbound
-from brnes.daemons.lifecycle import stop_signals
+from brnes.daemons.lifecycle import StopRequest, stop_signals
 from brnes.daemons.zconf import NetError, NetOptions, check_can_listen, open_session
 from brnes.errors import SettingsError
 from brnes.grid import NO_ACTION, GridWorld
@@ -105,7 +105,7 @@ def main(settings: EnvSettings, on_event: Callable[[dict[str, Any]], None] | Non
     with the folder as it was, so the same command can simply be run again.
     """
     env = EnvironmentDaemon(settings, on_event)
-    with stop_signals():
+    with stop_signals() as stop:
         env.check_record()
         check_can_listen(settings.net.listen)
         with open_session(settings.net) as session:
@@ -114,7 +114,7 @@ def main(settings: EnvSettings, on_event: Callable[[dict[str, Any]], None] | Non
             try:
                 env.start(session)
                 try:
-                    status, final = env.run(folder)
+                    status, final = env.run(folder, stop)
                 except KeyboardInterrupt:
                     status = STATUS_INTERRUPTED
                     log.warning("interrupted: telling the agents to stop")
@@ -286,14 +286,20 @@ class EnvironmentDaemon:
         """Write the end of the run record (tables, summary with ``status``) and close the event log."""
         self._finish(folder, status, final)
 
-    def run(self, folder: RunFolder) -> tuple[str, dict[int, p.Report]]:
-        """Every episode of the run (from the first not yet recorded); the status, and the final tables by agent."""
+    def run(self, folder: RunFolder, stop: StopRequest | None = None) -> tuple[str, dict[int, p.Report]]:
+        """Every episode of the run (from the first not yet recorded); the status, and the final tables by agent.
+
+        ``stop``: a signal whose ``KeyboardInterrupt`` Python lost (raised inside a ``__del__``) still
+        stops the run, at the next episode.
+        """
         need = self.s.min_agents or self.cfg.grid.agents
         self._wait_for_agents(need, self.s.join_timeout)
         final: dict[int, p.Report] = {}
         g = self.cfg.grid
         progress = ProgressLines(f"{self.cfg.sharing.framework} {g.height}x{g.width}", self.cfg.episodes)
         for episode in range(self.first_episode, self.cfg.episodes):
+            if stop is not None and stop.seen:
+                raise KeyboardInterrupt
             members = self._members()
             if not members:
                 self._wait_for_agents(1, self.s.join_timeout)

@@ -95,11 +95,13 @@ EpisodeHook = Callable[[int, SpyEpisode, float], None]
 def main(settings: SpySettings, on_episode: EpisodeHook | None = None) -> int:
     """``brnes spy``: spy until the swarm stops (0) or the spy is interrupted (130); its record is written anyway."""
     record = SpyRecord(settings.out)  # the folder is checked before joining
-    with stop_signals(), open_session(settings.net) as session:
+    with stop_signals() as stop, open_session(settings.net) as session:
         spy = SpyDaemon.start(session, settings, record, on_episode)
         status = STATUS_FAILED
         try:
             spy.run()
+            if stop.seen:  # a KeyboardInterrupt lost inside a __del__: still an interrupted run
+                raise KeyboardInterrupt
             status = STATUS_COMPLETE
         except KeyboardInterrupt:
             status = STATUS_INTERRUPTED
