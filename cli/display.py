@@ -15,6 +15,7 @@ from rich.table import Table
 from brnes.config import RunConfig
 from brnes.metrics import EpisodeMetrics
 from brnes.qlearning import N_ACTIONS
+from brnes.records.runstats import EpisodeFigures, ProgressLines
 from brnes.sharing import FRAMEWORK_RULES
 
 console = Console(stderr=True)
@@ -82,7 +83,7 @@ class EpisodeProgress:
         self._reward: deque[float] = deque(maxlen=window)
         self._done = 0
         self._live = console.is_terminal
-        self._every = max(1, total // 10)
+        self._lines = ProgressLines(title, total, window)  # off a terminal: the lines a swarm prints too
         self._progress = Progress(
             TextColumn("[bold]{task.description}"),
             BarColumn(),
@@ -108,16 +109,15 @@ class EpisodeProgress:
         self._sg.append(m.honest_mean(m.steps.astype(float)))
         self._reward.append(m.honest_mean(m.reward))
         self._done += 1
-        sg = sum(self._sg) / len(self._sg)
-        reward = sum(self._reward) / len(self._reward)
         if self._live:
+            sg = sum(self._sg) / len(self._sg)
+            reward = sum(self._reward) / len(self._reward)
             self._progress.update(self._task, advance=1, sg=sg, reward=reward)
-        elif self._done % self._every == 0 or self._done == self.total:
-            print(
-                f"{self.title}: episode {self._done}/{self.total}  SG {sg:.1f}  reward {reward:.2f}",
-                file=sys.stderr,
-                flush=True,
-            )
+            return
+        figures = EpisodeFigures(m.episode, self._sg[-1], self._reward[-1], int(m.deadline_misses.sum()))
+        line = self._lines.add(self._done, figures)
+        if line is not None:
+            print(line, file=sys.stderr, flush=True)
 
 
 def sharing_rows(config: RunConfig) -> list[tuple[str, str]]:

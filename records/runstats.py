@@ -176,5 +176,6 @@ class ProgressLines:
         if done % self.every and done != self.total:
             return None
         sg, reward = _mean(list(self._sg)), _mean(list(self._reward))
-        line = f"{self.title}: episode {done}/{self.total}  SG {sg:.1f}  reward {reward:.2f}"
+        recent = f"mean of the last {len(self._sg)} episodes" if len(self._sg) > 1 else "this episode"
+        line = f"{self.title}: episode {done}/{self.total}  SG {sg:.1f}  reward {reward:.2f} ({recent})"
         return line + (f"  deadline misses so far {self.misses:,}" if self.misses else "")
