@@ -82,7 +82,8 @@ def bench_paper(out: Path | None, quick: bool, episodes: int | None, seeds: int 
             display.console.print(
                 "inference stage (Fig. 6b): one swarm with a spy per privacy setting and seed", highlight=False
             )
-            inferred = run_inference(out, episodes=spy_episodes, seeds=spy_seeds)
+            with JobProgress("inference", len(spies), unit="swarms", console=display.console) as spy_progress:
+                inferred = run_inference(out, episodes=spy_episodes, seeds=spy_seeds, on_done=spy_progress.advance)
         except KeyboardInterrupt:
             finished = len(specs) - len(todo) + len(ran)
             display.console.print(

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -55,8 +56,12 @@ def run_inference(
     seeds: tuple[int, ...] = INFERENCE_SEEDS,
     scale: str = "small",
     timeout: float = 1800.0,
+    on_done: Callable[[str], None] | None = None,
 ) -> list[str]:
-    """Run the settings and seeds not done yet under ``root/inference``; return the labels that ran."""
+    """Run the settings and seeds not done yet under ``root/inference``; return the labels that ran.
+
+    ``on_done(label)`` is called as each swarm finishes (a progress display).
+    """
     ran = []
     for seed in seeds:
         for eps in epsilons:
@@ -79,6 +84,8 @@ def run_inference(
             ]
             spy_swarm(folder, run_args, target=honest_target(scale, seed), timeout=timeout)
             ran.append(label_of(eps, seed))
+            if on_done is not None:
+                on_done(ran[-1])
     return ran
 
 
