@@ -7,7 +7,9 @@ publisher, subscriber, queryable and token in one place), run (follow the ticks)
 its EHC says so, asks the agents in its neighbour zone (their published positions) for
 advice, all at once with a deadline; it merges what comes back, acts, and publishes its
 action. Its queryable answers other agents' requests with its LDP-noised row, applying the
-EGC and its budget itself. All the learning is :class:`brnes.learner.Learner`, which calls
+EGC and its budget itself, without ever waiting in Zenoh's callback: an ask for the step after
+its current one is parked and answered by the agent's own thread when it gets there, asks for
+later steps are refused and counted ``future``. All the learning is :class:`brnes.learner.Learner`, which calls
 the simulator's own kernels.
 
 At every episode end it reports its figures to the environment and writes a checkpoint
@@ -42,7 +44,7 @@ import zenoh
 from brnes._jit import CompileLog, watch_compiles
 from brnes.config import RunConfig, SharingConfig, scale_grid
 from brnes.daemons import protocol as p
-from brnes.daemons.counters import REPLAYED, STALE, Counters
+from brnes.daemons.counters import FUTURE, REPLAYED, STALE, Counters
 from brnes.daemons.inbound import Inbound
 from brnes.daemons.join import IdSource, Joined, OwnId, fetch_config
 from brnes.daemons.lifecycle import stop_signals
@@ -217,6 +219,12 @@ def _compile_lock() -> Iterator[None]:
         marker.touch()
 
 
+def _finalize(query: zenoh.Query) -> None:
+    """Tell the asker no more replies are coming (as `with query:` does; the stubs leave `drop` untyped)."""
+    with query:
+        pass
+
+
 class AgentDaemon:
     """One agent in a swarm: :meth:`start` joins, :meth:`run` follows the ticks, :meth:`stop` leaves."""
 
@@ -267,6 +275,10 @@ class AgentDaemon:
         self._cv = threading.Condition()  # guards the learner and the step it is at
         self._at: tuple[int, int] = (-1, -1)  # (episode, step) the learner has observed
         self._positions: dict[tuple[int, int], dict[int, int]] = {}
+        # Asks for the step after this agent's current one (the asker saw that tick first), answered by the
+        # agent's own thread when it gets there; at most two per body, the rest refused as from the future.
+        self._parked: list[tuple[zenoh.Query, p.Ask]] = []
+        self._park_max = 2 * self.lim.agents
         self._deadline_s = 2.0
         self._tick: p.Tick | None = None
         self._last_tick: tuple[int, int, int, int] = (-1, -1, -1, -1)
@@ -294,7 +306,10 @@ class AgentDaemon:
         log.info("agent %d joined swarm %r (run %s) as %s", me, keys.swarm, self.run_id, learner.role)
 
     def stop(self) -> None:
-        """Leave: the token first (its body leaves at once), then every other handle, then the observer."""
+        """Leave: the parked asks finalized, the token (its body leaves at once), every other handle, the observer."""
+        with self._cv:
+            parked, self._parked = self._parked, []
+        self._send_parked([(query, None) for query, _ in parked])
         try:
             self._handles.close()
         finally:
@@ -362,38 +377,79 @@ class AgentDaemon:
             )
 
     def _on_query(self, query: zenoh.Query) -> None:
-        with query:  # finalized on the way out, so the asker never waits for its timeout
-            try:
-                data = query.payload.to_bytes() if query.payload is not None else b""
-                reply = self._answer(data)
-                if reply is not None:
-                    query.reply(query.key_expr, reply)
-            except Exception as e:  # never let a request take the daemon down
-                self.counters.bad("ask", f"{type(e).__name__}: {e}")
+        """Answer, refuse or park a request at once: never wait here (a blocked callback thread stalls Zenoh)."""
+        parked = False
+        try:
+            data = query.payload.to_bytes() if query.payload is not None else b""
+            reply, parked = self._answer(query, data)
+            if reply is not None:
+                query.reply(query.key_expr, reply)
+        except Exception as e:  # never let a request take the daemon down
+            self.counters.bad("ask", f"{type(e).__name__}: {e}")
+        finally:
+            if not parked:
+                _finalize(query)  # now, so the asker never waits for its timeout
 
-    def _answer(self, data: bytes) -> bytes | None:
+    def _answer(self, query: zenoh.Query, data: bytes) -> tuple[bytes | None, bool]:
+        """The reply to a request, or none; and whether the query was parked for the next step (then no reply yet)."""
         try:
             head = p.decode(data, "ping")
-            return p.encode("pong", run=self.run_id, id=self.me) if head else None
+            return (p.encode("pong", run=self.run_id, id=self.me) if head else None), False
         except p.ProtocolError:
             pass
         # On this agent's own key: the key names the advisor, not the asker, so no sender check.
         ask = self.inbound.read("ask", p.Ask.decode, data)
         if ask is None:
-            return None
+            return None, False
         want = (ask.episode, ask.step)
-        row = None
         with self._cv:
-            # A request can arrive before this agent has seen the tick of that step: wait for it.
-            self._cv.wait_for(lambda: self._at >= want, timeout=self._deadline_s)
-            if self._at == want:
-                if self.observer is not None:
-                    self.observer.asked(ask, self._tick)
-                out = self.learner.answer(ask.advisee, ask.state, ask.visits)
-                row = None if out is None else out.tolist()
-            else:
+            at = self._at
+            if want == at:
+                return self._advice(ask), False
+            if want == (at[0], at[1] + 1) and len(self._parked) < self._park_max:
+                # The asker saw the tick of the next step before this agent did: answered when this agent does.
+                self._parked.append((query, ask))
+                return None, True
+        if want < at:
+            self.counters.drop(STALE, "ask")
+            return self._advice(ask, row=False), False
+        # Beyond the next step (or more of them than bodies could send): nobody honest asks that. Refused, no reply.
+        self.counters.drop(FUTURE, "ask", f"for (episode, step) {want} at {at}")
+        return None, False
+
+    def _advice(self, ask: p.Ask, *, row: bool = True) -> bytes:
+        """The ``advice`` reply to ``ask``: from the learner (under the lock, at the ask's step) or ``row = nil``."""
+        answer = None
+        if row:
+            if self.observer is not None:
+                self.observer.asked(ask, self._tick)
+            out = self.learner.answer(ask.advisee, ask.state, ask.visits)
+            answer = None if out is None else out.tolist()
+        return p.Advice(run=self.run_id, advisor=self.me, episode=ask.episode, step=ask.step, row=answer).encode()
+
+    def _release_parked(self) -> list[tuple[zenoh.Query, bytes | None]]:
+        """Under the lock, just after the step moved: the replies to the parked asks (answered now if for this step)."""
+        parked, self._parked = self._parked, []
+        out: list[tuple[zenoh.Query, bytes | None]] = []
+        for query, ask in parked:
+            if (ask.episode, ask.step) == self._at:
+                out.append((query, self._advice(ask)))
+            else:  # the step it waited for never came to this agent (a new episode, a miss): too late now
                 self.counters.drop(STALE, "ask")
-        return p.Advice(run=self.run_id, advisor=self.me, episode=ask.episode, step=ask.step, row=row).encode()
+                out.append((query, self._advice(ask, row=False)))
+        return out
+
+    @staticmethod
+    def _send_parked(replies: list[tuple[zenoh.Query, bytes | None]]) -> None:
+        """Outside the lock: send each released reply and finalize its query."""
+        for query, reply in replies:
+            try:
+                if reply is not None:
+                    query.reply(query.key_expr, reply)
+            except Exception as e:  # the asker is gone or the session closing: nothing to answer
+                log.debug("could not answer a parked ask: %s", e)
+            finally:
+                _finalize(query)
 
     # -- the run ---------------------------------------------------------------------------
 
@@ -435,6 +491,8 @@ class AgentDaemon:
                     self._at = (tick.episode, -1)
                     self._positions.clear()
                     self._liars.clear()
+                    released = self._release_parked()
+                self._send_parked(released)
                 self._wait_for_mesh(tick)
                 self._act_pub.put(p.Act(self.run_id, self.me, tick.episode, -1, -1).encode())
                 continue
@@ -480,7 +538,9 @@ class AgentDaemon:
             self._positions = {k: v for k, v in self._positions.items() if k >= self._at}
             for peer, cell in self._positions.get(self._at, {}).items():  # claims that came before the tick
                 self._check_claim(peer, cell)
+            released = self._release_parked()  # from the tables as they stand when the step begins, as if asked now
             self._cv.notify_all()
+        self._send_parked(released)
         self._pos_pub.put(
             p.Position(self.run_id, me, tick.episode, tick.step, self._published_cell(tick), tick.done[me]).encode()
         )

@@ -18,7 +18,9 @@ SPOOFED = "spoofed"
 """A payload whose id is not the one its key (the sender's) carries, or an id that may not say what it says."""
 REPLAYED = "replayed"
 """A message seen before (ticks only move forward)."""
-REASONS = (MALFORMED, WRONG_RUN, STALE, SPOOFED, REPLAYED)
+FUTURE = "future"
+"""A valid request for a step this daemon has not reached and is not about to (an insider's flood): refused at once."""
+REASONS = (MALFORMED, WRONG_RUN, STALE, SPOOFED, REPLAYED, FUTURE)
 
 _LOG_FIRST = 5
 """How many drops of each reason and kind are logged one by one (then every 1000th)."""
@@ -33,6 +35,7 @@ class Counters:
     stale: int = 0
     spoofed: int = 0
     replayed: int = 0
+    future: int = 0
     by_kind: dict[str, int] = field(default_factory=dict)
     """Malformed messages per kind (``tick``, ``pos``, ``ask``, ...)."""
     _seen: dict[tuple[str, str], int] = field(default_factory=dict, repr=False)
@@ -44,13 +47,13 @@ class Counters:
 
     @property
     def rejected(self) -> int:
-        """Messages dropped because something is wrong with them: malformed, of another run, spoofed, replayed.
+        """Messages dropped because something is wrong with them: malformed, of another run, spoofed, replayed, future.
 
         Stale ones are apart: a valid message that came after its step was over is the normal cost
         of a lock-step swarm (every peer's position reaches every agent, most of them late), and
         counting them with the rest would hide the one forged message among thousands of late ones.
         """
-        return self.malformed + self.wrong_run + self.spoofed + self.replayed
+        return self.malformed + self.wrong_run + self.spoofed + self.replayed + self.future
 
     def rejected_dict(self) -> dict[str, Any]:
         """For ``summary.json``: the count per reason of rejection (not stale), and the malformed ones per kind."""

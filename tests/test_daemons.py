@@ -99,6 +99,7 @@ def test_inbound_accepts_valid_messages_and_counts_every_drop_by_reason(caplog):
         "stale": 0,
         "spoofed": 2,
         "replayed": 0,
+        "future": 0,
         "by_kind": c.by_kind,
     }
     logged = [r.getMessage() for r in caplog.records]

@@ -1,0 +1,165 @@
+"""A member misbehaving under its own identity: asks for a step that has not happened must not stall the swarm.
+
+The asker below is a real Zenoh session in this test process. At every step tick it sees, it sends
+several valid ``ask`` queries to every agent, for a step far ahead (with this run's id). An advisor
+that waited for that step inside its Zenoh query callback blocked Zenoh's threads: links lost their
+lease and nobody met a deadline. Secured, the asker holds a genuine guest certificate (a member);
+unsecured, it is any peer. Either way the run must be the simulator's and the advisors must count
+the asks as ``future``.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+from conftest import run_config, simulated
+from swarmkit import BRNES, Swarm, episode_rows
+
+from brnes.daemons import protocol as p
+from brnes.daemons import security
+from brnes.daemons.zconf import NetOptions, free_tcp_port, open_session
+from brnes.records.events import GONE, MISSED, read_events
+
+SEED = 11
+SMALL = ["--scale", "small", "--framework", "brnes", "--episodes", "20", "--seed", str(SEED)]
+CFG = run_config("small", "brnes", 0.0, episodes=20, seed=SEED)
+AGENTS = 5
+PER_AGENT = 3
+"""Asks per agent per tick."""
+
+
+@dataclass
+class FutureAsker:
+    """Sends ``PER_AGENT`` valid asks per agent for the last step of the run's limits, at every step tick it sees."""
+
+    opts: NetOptions
+    ticks: int = 0
+    asks: int = 0
+    error: str = ""
+    stop: threading.Event = field(default_factory=threading.Event)
+
+    def run(self) -> None:
+        keys = p.Keys(self.opts.swarm)
+        latest: list[dict] = []
+
+        def on_tick(sample: zenoh.Sample) -> None:  # only records: never block a callback
+            self.ticks += 1
+            latest.append(msgpack.unpackb(sample.payload.to_bytes()))
+
+        try:
+            with open_session(self.opts) as session:
+                sub = session.declare_subscriber(keys.tick, on_tick)
+                seen = 0
+                deadline = time.monotonic() + 300
+                while not self.stop.is_set() and time.monotonic() < deadline:
+                    if len(latest) > seen and latest[-1].get("phase") == "step":
+                        seen, t = len(latest), latest[-1]
+                        for k in range(AGENTS):
+                            for n in range(PER_AGENT):
+                                far = p.Ask(t["run"], (k + 1) % AGENTS, t["episode"], CFG.grid.max_steps, n, 0)
+                                session.get(keys.advice(k), payload=far.encode(), timeout=0.5)  # replies ignored
+                                self.asks += 1
+                    time.sleep(0.001)
+                del sub
+        except Exception as e:
+            self.error = f"{type(e).__name__}: {e}"
+
+    def start(self) -> threading.Thread:
+        thread = threading.Thread(target=self.run, daemon=True)
+        thread.start()
+        return thread
+
+
+def _run_under_asks(tmp: Path, asker: FutureAsker, creds: Path | None) -> tuple[Swarm, str]:
+    """A 5-agent swarm with the asker connected from before the start; returns it and how the wait ended."""
+    secure = ("--creds", str(creds)) if creds is not None else ()
+    sw = Swarm(
+        tmp, SMALL, step_timeout=5, env_args=secure, endpoint=f"{'tls' if creds else 'tcp'}/127.0.0.1:{free_tcp_port()}"
+    )
+    thread = None
+    ended = "completed"
+    try:
+        sw.wait_log("env", "waiting for", timeout=60)
+        asker.opts = NetOptions(**{**asker.opts.__dict__, "swarm": sw.name, "connect": (sw.endpoint,)})
+        thread = asker.start()
+        time.sleep(1.0)  # let the asker connect before the run starts
+        for k in range(AGENTS):
+            sw.agent(k, *secure)
+        try:
+            code = sw.wait(timeout=150)
+            if code != 0:
+                ended = f"exit {code}"
+        except AssertionError as e:
+            ended = f"not finished ({str(e).splitlines()[0][:120]})"
+    finally:
+        asker.stop.set()
+        if thread is not None:
+            thread.join(timeout=10)
+        sw.close()
+    return sw, ended
+
+
+def _figures(sw: Swarm, asker: FutureAsker, label: str, ended: str) -> str:
+    rows = episode_rows(sw.out) if (sw.out / "episodes.csv").exists() else []
+    episodes = len({r["episode"] for r in rows})
+    misses = sum(int(r["deadline_misses"]) for r in rows)
+    summary = json.loads((sw.out / "summary.json").read_text()) if (sw.out / "summary.json").exists() else {}
+    by_agents = summary.get("dropped_messages", {}).get("by_agents", {})
+    events = [e["event"] for e in read_events(sw.out / "events.jsonl")] if (sw.out / "events.jsonl").exists() else []
+    return (
+        f"\n{label}: {ended}; {episodes} of {CFG.episodes} episodes, {misses} deadline misses in the rows, "
+        f"{events.count(MISSED)} missed and {events.count(GONE)} gone events; "
+        f"the asker saw {asker.ticks} ticks and sent {asker.asks} asks ({asker.error or 'session open'}); "
+        f"dropped by the agents: {by_agents}; equal to the simulator: {rows == simulated(CFG).rows}"
+    )
+
+
+def _assert_unharmed(sw: Swarm, asker: FutureAsker, ended: str) -> None:
+    assert ended == "completed", sw.log_tail()
+    rows = episode_rows(sw.out)
+    assert rows == simulated(CFG).rows  # the honest run is the simulator's, bit for bit ...
+    assert sum(int(r["deadline_misses"]) for r in rows) == 0  # ... nobody missed a deadline, no link was lost
+    assert not [e for e in read_events(sw.out / "events.jsonl") if e["event"] in (MISSED, GONE)]
+    assert np.array_equal(np.load(sw.out / "qtables.npz")["q"], simulated(CFG).q)
+    assert asker.asks > 1000, asker
+    summary = json.loads((sw.out / "summary.json").read_text())
+    by_agents = summary["dropped_messages"]["by_agents"]
+    # Every advisor counted the asks it refused (reported with its last episode, so a few may come after it).
+    assert sorted(by_agents) == [str(k) for k in range(AGENTS)]
+    assert sum(by_agents.values()) > asker.asks // 2
+    logs = "".join(sw.launcher.log(f"agent-{k}").read_text(errors="replace") for k in range(AGENTS))
+    assert "dropped a future ask message" in logs  # ... and logged them
+
+
+@pytest.mark.slow
+def test_asks_for_a_future_step_do_not_stall_a_secured_swarm(tmp_path, capsys):
+    authority = tmp_path / "creds"
+    security.issue_swarm(authority, AGENTS)
+    guest = tmp_path / "guest-creds"
+    r = subprocess.run(
+        [*BRNES, "creds", str(authority), "--id", "5", "--out", str(guest)], capture_output=True, text=True, timeout=60
+    )
+    assert r.returncode == 0, r.stderr
+    asker = FutureAsker(NetOptions(mode="client", extra=security.tls_settings(security.load(guest, "agent-5"))))
+    sw, ended = _run_under_asks(tmp_path, asker, authority)
+    with capsys.disabled():
+        print(_figures(sw, asker, "secured, a guest's certificate", ended))
+    _assert_unharmed(sw, asker, ended)
+
+
+@pytest.mark.slow
+def test_asks_for_a_future_step_do_not_stall_an_unsecured_swarm(tmp_path, capsys):
+    asker = FutureAsker(NetOptions(mode="peer", listen=("tcp/127.0.0.1:0",)))
+    sw, ended = _run_under_asks(tmp_path, asker, None)
+    with capsys.disabled():
+        print(_figures(sw, asker, "unsecured, any peer", ended))
+    _assert_unharmed(sw, asker, ended)
