@@ -9,8 +9,8 @@ advice, all at once with a deadline; it merges what comes back, acts, and publis
 action. Its queryable answers other agents' requests with its LDP-noised row, applying the
 EGC and its budget itself, without ever waiting in Zenoh's callback: an ask for the step after
 its current one is parked and answered by the agent's own thread when it gets there, asks for
-later steps are refused and counted ``future``. All the learning is :class:`brnes.learner.Learner`, which calls
-the simulator's own kernels.
+later steps are refused and counted ``future``. All the learning is
+:class:`brnes.learner.Learner`, which calls the simulator's own kernels.
 
 At every episode end it reports its figures to the environment and writes a checkpoint
 (Q-table, visit counts, budgets, stream state) atomically.

@@ -39,7 +39,7 @@ PER_AGENT = 3
 
 @dataclass
 class FutureAsker:
-    """Sends ``PER_AGENT`` valid asks per agent for the last step of the run's limits, at every step tick it sees."""
+    """Sends ``PER_AGENT`` valid asks per agent for the last step the run's limits allow, at every step tick it sees."""
 
     opts: NetOptions
     ticks: int = 0
@@ -65,7 +65,7 @@ class FutureAsker:
                         seen, t = len(latest), latest[-1]
                         for k in range(AGENTS):
                             for n in range(PER_AGENT):
-                                far = p.Ask(t["run"], (k + 1) % AGENTS, t["episode"], CFG.grid.max_steps, n, 0)
+                                far = p.Ask(t["run"], (k + 1) % AGENTS, CFG.episodes, CFG.grid.max_steps, n, 0)
                                 session.get(keys.advice(k), payload=far.encode(), timeout=0.5)  # replies ignored
                                 self.asks += 1
                     time.sleep(0.001)
