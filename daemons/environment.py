@@ -43,7 +43,7 @@ from brnes.byzantine import choose_byzantine, roles_of
 from brnes.config import RunConfig
 from brnes.daemons import protocol as p
 from brnes.daemons.counters import SPOOFED, STALE, Counters
-from brnes.daemons.inbound import Inbound
+from brnes.daemons.inbound import Inbound, RawInbox
 from brnes.daemons.lifecycle import StopRequest, stop_signals
 from brnes.daemons.zconf import NetError, NetOptions, check_can_listen, open_session
 from brnes.errors import SettingsError
@@ -152,7 +152,9 @@ class EnvironmentDaemon:
         self._alive: set[int] = set()
         self._alive_cv = threading.Condition()
         self._acts: queue.Queue[p.Act] = queue.Queue()
-        self._reports: queue.Queue[p.Report] = queue.Queue()
+        self._reports = RawInbox(
+            self.inbound, "report", p.Report.decode
+        )  # decoded on the run's thread, never on receive
         self.events: EventLog | None = None
         self._tick_pub: zenoh.Publisher | None = None
         self._handles = ExitStack()
@@ -265,8 +267,7 @@ class EnvironmentDaemon:
         declare(session.declare_queryable(keys.config, self._on_config_query))
         declare(session.declare_queryable(keys.join, self._on_join_query))
         declare(session.declare_subscriber(keys.action(), inbound.subscriber("act", p.Act.decode, self._acts.put)))
-        reports = inbound.subscriber("report", p.Report.decode, self._reports.put)
-        declare(session.declare_subscriber(keys.report(), reports))
+        declare(session.declare_subscriber(keys.report(), self._reports.callback))
         declare(session.declare_subscriber(keys.hello(), inbound.subscriber("hello", p.Hello.decode, self._on_hello)))
         declare(session.liveliness().declare_subscriber(keys.agent_alive(), self._on_liveliness, history=True))
         declare(session.liveliness().declare_token(keys.env_alive))
@@ -466,7 +467,12 @@ class EnvironmentDaemon:
         return reports
 
     def _collect(
-        self, inbox: queue.Queue[Any], kind: str, current: Callable[[Any], bool], expected: set[int], deadline: float
+        self,
+        inbox: queue.Queue[Any] | RawInbox[Any],
+        kind: str,
+        current: Callable[[Any], bool],
+        expected: set[int],
+        deadline: float,
     ) -> dict[int, Any]:
         """One message per expected agent that is ``current``, until all came or ``deadline``; others are stale."""
         got: dict[int, Any] = {}

@@ -11,13 +11,23 @@ by reason, and the first few of each kind are logged.
 
 from __future__ import annotations
 
+import logging
+import queue
+import threading
+import time
+from collections import deque
 from collections.abc import Callable
-from typing import Protocol, TypeVar
+from typing import Generic, Protocol, TypeVar
 
 import zenoh
 
 from brnes.daemons import protocol as p
 from brnes.daemons.counters import MALFORMED, SPOOFED, WRONG_RUN, Counters
+
+log = logging.getLogger(__name__)
+
+OVERFLOW = "overflow"
+"""Drop reason: a sender's inbox was full (it sent more than the protocol has it send), so its newest message went."""
 
 
 class RunMessage(Protocol):
@@ -89,3 +99,73 @@ class Inbound:
                 sink(msg)
 
         return handle
+
+
+class RawInbox(Generic[M]):
+    """Raw messages a receive callback hands over, decoded later on the daemon's own thread.
+
+    A Zenoh callback only copies the payload into the sender's bounded slot (the sender is the
+    id in the key, which the access control checked), never decodes it: a message built to be
+    costly to decode costs the daemon's thread, not the receive thread every link shares. Each
+    sender has its own bound, so a member flooding its own key fills only its own slot: what is
+    over it is dropped and counted as :data:`OVERFLOW`, and the other senders' messages wait
+    untouched. :meth:`get` takes the senders in turn.
+    """
+
+    def __init__(
+        self, inbound: Inbound, kind: str, decode: Callable[[bytes, p.Limits], M], per_sender: int = 4
+    ) -> None:
+        self.inbound, self.kind, self.decode, self.per_sender = inbound, kind, decode, per_sender
+        self._slots: dict[int | None, deque[tuple[bytes, str]]] = {}
+        self._turn: deque[int | None] = deque()  # senders with something waiting, in the order to serve them
+        self._cv = threading.Condition()
+        self.overflowed = 0
+        """Messages dropped because their sender's slot was full."""
+
+    def callback(self, sample: zenoh.Sample) -> None:
+        """The subscriber callback: keep the raw payload, or drop and count it if its sender's slot is full."""
+        key = str(sample.key_expr)
+        sender = self.inbound.keys.agent_of(key)
+        data = sample.payload.to_bytes()
+        with self._cv:
+            slot = self._slots.setdefault(sender, deque())
+            if len(slot) >= self.per_sender:
+                full = True
+            else:
+                full = False
+                if not slot:
+                    self._turn.append(sender)
+                slot.append((data, key))
+                self._cv.notify()
+        if full:
+            # Counters has no reason for this yet (its file is another's): counted here, logged like a drop.
+            self.overflowed += 1
+            if self.overflowed <= 5 or self.overflowed % 1000 == 0:
+                log.warning(
+                    "dropped an %s %s message (%d so far): %d bytes from %s, over %d queued",
+                    OVERFLOW,
+                    self.kind,
+                    self.overflowed,
+                    len(data),
+                    sender,
+                    self.per_sender,
+                )
+
+    def get(self, timeout: float) -> M:
+        """The next checked message (decoded here, on the caller's thread); :class:`queue.Empty` after ``timeout``."""
+        deadline = time.monotonic() + timeout
+        while True:
+            with self._cv:
+                while not self._turn:
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        raise queue.Empty
+                    self._cv.wait(left)
+                sender = self._turn.popleft()
+                slot = self._slots[sender]
+                data, key = slot.popleft()
+                if slot:
+                    self._turn.append(sender)
+            msg = self.inbound.read(self.kind, self.decode, data, key)  # counted there if dropped
+            if msg is not None:
+                return msg

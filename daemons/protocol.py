@@ -23,7 +23,9 @@ PROTOCOL_VERSION = 1
 MAX_MESSAGE_BYTES = 64 * 1024
 """Largest message accepted, except reports that carry final tables."""
 MAX_REPORT_BYTES = 16 * 1024 * 1024
-"""Largest report (it may carry a final Q-table: 8 bytes x cells x 4, plus visit counts)."""
+"""Largest report of any run (it may carry a final Q-table: 8 bytes x cells x 4, plus visit counts)."""
+REPORT_HEADER_BYTES = MAX_MESSAGE_BYTES
+"""Room in a report for everything but its tables: figures, budgets, per-peer tallies (a few hundred bytes here)."""
 
 SWARM_NAME = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 
@@ -112,12 +114,19 @@ def encode(msg_type: str, /, **fields: Any) -> bytes:
     return out
 
 
-def decode(data: bytes, kind: str, *, max_bytes: int = MAX_MESSAGE_BYTES) -> dict[str, Any]:
-    """Unpack and check the envelope: size, msgpack, map, version, type."""
+def decode(
+    data: bytes, kind: str, *, max_bytes: int = MAX_MESSAGE_BYTES, max_entries: int | None = None
+) -> dict[str, Any]:
+    """Unpack and check the envelope: size, msgpack, map, version, type.
+
+    The size is checked before any unpacking, and ``max_entries`` (when given) bounds every map
+    and array inside, so a message built to be costly to decode is refused before it costs.
+    """
     if len(data) > max_bytes:
         raise ProtocolError(f"{kind}: {len(data)} bytes is over the {max_bytes}-byte limit")
+    bounds = {} if max_entries is None else {"max_map_len": max_entries, "max_array_len": max_entries}
     try:
-        msg = msgpack.unpackb(data, raw=False, strict_map_key=True)
+        msg = msgpack.unpackb(data, raw=False, strict_map_key=True, **bounds)
     except Exception as e:  # msgpack raises several unrelated types for bad input
         raise ProtocolError(f"{kind}: not msgpack ({type(e).__name__})") from e
     if not isinstance(msg, dict):
@@ -197,6 +206,16 @@ class Limits:
     def max_id(self) -> int:
         """Largest valid agent id."""
         return self.agents - 1
+
+    @property
+    def report_bytes(self) -> int:
+        """Largest report of this run: its final tables (cells x 4 float64 and cells int64) and a small header."""
+        return min(MAX_REPORT_BYTES, self.cells * 5 * 8 + REPORT_HEADER_BYTES)
+
+    @property
+    def report_entries(self) -> int:
+        """Most entries a map or array of a report may hold: no field of it has more than one per body or state."""
+        return max(self.cells, self.agents, 64)
 
 
 # -- messages ---------------------------------------------------------------------------------
@@ -473,7 +492,7 @@ class Report:
     @classmethod
     def decode(cls, data: bytes, lim: Limits) -> Report:
         """Checked wire form."""
-        m = decode(data, "report", max_bytes=MAX_REPORT_BYTES)
+        m = decode(data, "report", max_bytes=lim.report_bytes, max_entries=lim.report_entries)
         metrics = m.get("metrics")
         if not isinstance(metrics, dict):
             raise ProtocolError("report: metrics must be a map")

@@ -344,7 +344,7 @@ def access_rules(swarm: str, ids: int) -> dict[str, object]:
     Default deny. ``env`` may do anything under ``brnes/<swarm>/**``. ``agent-K`` may put only on
     its own pos/act/report/hello keys, hold only its own liveliness token, serve (declare a
     queryable, reply) only on its own advice key, and subscribe to, query and receive anything in
-    the swarm. ``watch`` may subscribe, receive and ask for the run's config (``env/config``, as
+    the swarm but the reports (``agent/*/report``: figures and final Q-tables, for ``env`` alone). ``watch`` may subscribe, receive and ask for the run's config (``env/config``, as
     ``brnes watch`` does), nothing else. Anyone else (no certificate from the CA, or another
     common name such as ``agent-<ids>``) nothing. Flows are seen from the enforcing node:
     ``ingress`` is what the participant sends, ``egress`` what is sent to it.
@@ -353,12 +353,18 @@ def access_rules(swarm: str, ids: int) -> dict[str, object]:
         raise CredentialError(f"ids must be at least 0, got {ids}")
     keys = Keys(swarm)
     everything = [f"{keys.prefix}/**"]
+    readable = [f"{keys.prefix}/env/**", f"{keys.prefix}/alive/**"] + [
+        key("*") for key in (keys.position, keys.action, keys.advice, keys.hello)
+    ]
     rules = [
         _rule("env-send", "ingress", _ALL, everything),
         _rule("env-receive", "egress", _ALL, everything),
-        _rule("member-ask", "ingress", [*_SUBSCRIBE, "query"], everything),
-        # Declarations go to members too, so their publishers' matching status works.
-        _rule("member-receive", "egress", [*_RECEIVE, "reply", "declare_subscriber", "declare_queryable"], everything),
+        # Members read everything but the reports: those carry every agent's figures and final Q-tables, for the
+        # environment alone (LDP and the ledger would protect nothing if a member could read them).
+        _rule("member-ask", "ingress", [*_SUBSCRIBE, "query"], readable),
+        _rule("member-receive", "egress", [*_RECEIVE, "reply"], readable),
+        # Declarations go to members too, so their publishers' matching status works (the report's included).
+        _rule("member-see", "egress", ["declare_subscriber", "declare_queryable"], everything),
         # A query reaches a member only through a queryable it may declare (its own advice key), so this may be wide,
         # and a get on agent/*/advice still reaches every agent.
         _rule("member-asked", "egress", ["query"], [keys.advice("*")]),
@@ -379,7 +385,7 @@ def access_rules(swarm: str, ids: int) -> dict[str, object]:
             "rules": ["watch-subscribe", "watch-receive", "watch-ask-config", "watch-get-config"],
         },
     ]
-    member = ["member-ask", "member-receive", "member-asked"]
+    member = ["member-ask", "member-receive", "member-see", "member-asked"]
     for agent in range(ids):
         a = agent_name(agent)
         own = _agent_rules(keys, agent)
