@@ -344,8 +344,9 @@ def access_rules(swarm: str, ids: int) -> dict[str, object]:
     Default deny. ``env`` may do anything under ``brnes/<swarm>/**``. ``agent-K`` may put only on
     its own pos/act/report/hello keys, hold only its own liveliness token, serve (declare a
     queryable, reply) only on its own advice key, and subscribe to, query and receive anything in
-    the swarm but the reports (``agent/*/report``: figures and final Q-tables, for ``env`` alone). ``watch`` may subscribe, receive and ask for the run's config (``env/config``, as
-    ``brnes watch`` does), nothing else. Anyone else (no certificate from the CA, or another
+    the swarm but the reports (``agent/*/report``: figures and final Q-tables, for ``env`` alone).
+    ``watch`` may subscribe, receive and ask for the run's config (``env/config``, as ``brnes
+    watch`` does), nothing else. Anyone else (no certificate from the CA, or another
     common name such as ``agent-<ids>``) nothing. Flows are seen from the enforcing node:
     ``ingress`` is what the participant sends, ``egress`` what is sent to it.
     """
@@ -359,9 +360,10 @@ def access_rules(swarm: str, ids: int) -> dict[str, object]:
     rules = [
         _rule("env-send", "ingress", _ALL, everything),
         _rule("env-receive", "egress", _ALL, everything),
-        # Members read everything but the reports: those carry every agent's figures and final Q-tables, for the
-        # environment alone (LDP and the ledger would protect nothing if a member could read them).
-        _rule("member-ask", "ingress", [*_SUBSCRIBE, "query"], readable),
+        _rule("member-ask", "ingress", [*_SUBSCRIBE, "query"], everything),
+        # Members receive everything but the reports: those carry every agent's figures and final Q-tables, for the
+        # environment alone (LDP and the ledger would protect nothing if a member could read them). Checked on what
+        # is sent to the member, per message key, so a wide subscription (``**``, ``agent/*/report``) still gets none.
         _rule("member-receive", "egress", [*_RECEIVE, "reply"], readable),
         # Declarations go to members too, so their publishers' matching status works (the report's included).
         _rule("member-see", "egress", ["declare_subscriber", "declare_queryable"], everything),
