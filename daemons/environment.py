@@ -152,9 +152,8 @@ class EnvironmentDaemon:
         self._alive: set[int] = set()
         self._alive_cv = threading.Condition()
         self._acts: queue.Queue[p.Act] = queue.Queue()
-        self._reports = RawInbox(
-            self.inbound, "report", p.Report.decode
-        )  # decoded on the run's thread, never on receive
+        # Decoded on the run's thread, never on a receive thread; over the run's report size, refused unread.
+        self._reports = RawInbox(self.inbound, "report", p.Report.decode, self.lim.report_bytes)
         self.events: EventLog | None = None
         self._tick_pub: zenoh.Publisher | None = None
         self._handles = ExitStack()

@@ -106,16 +106,18 @@ class RawInbox(Generic[M]):
 
     A Zenoh callback only copies the payload into the sender's bounded slot (the sender is the
     id in the key, which the access control checked), never decodes it: a message built to be
-    costly to decode costs the daemon's thread, not the receive thread every link shares. Each
+    costly to decode costs the daemon's thread, not the receive thread every link shares; one over
+    ``max_bytes`` is refused (counted as malformed) before it is kept at all. Each
     sender has its own bound, so a member flooding its own key fills only its own slot: what is
     over it is dropped and counted as :data:`OVERFLOW`, and the other senders' messages wait
     untouched. :meth:`get` takes the senders in turn.
     """
 
     def __init__(
-        self, inbound: Inbound, kind: str, decode: Callable[[bytes, p.Limits], M], per_sender: int = 4
+        self, inbound: Inbound, kind: str, decode: Callable[[bytes, p.Limits], M], max_bytes: int, per_sender: int = 4
     ) -> None:
         self.inbound, self.kind, self.decode, self.per_sender = inbound, kind, decode, per_sender
+        self.max_bytes = max_bytes
         self._slots: dict[int | None, deque[tuple[bytes, str]]] = {}
         self._turn: deque[int | None] = deque()  # senders with something waiting, in the order to serve them
         self._cv = threading.Condition()
@@ -127,6 +129,11 @@ class RawInbox(Generic[M]):
         key = str(sample.key_expr)
         sender = self.inbound.keys.agent_of(key)
         data = sample.payload.to_bytes()
+        if len(data) > self.max_bytes:  # refused at once: never held, never decoded
+            self.inbound.counters.drop(
+                MALFORMED, self.kind, f"{len(data)} bytes is over the {self.max_bytes}-byte limit"
+            )
+            return
         with self._cv:
             slot = self._slots.setdefault(sender, deque())
             if len(slot) >= self.per_sender:

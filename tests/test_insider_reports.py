@@ -37,8 +37,8 @@ CFG = run_config("small", "brnes", 0.4, episodes=20, seed=11)
 
 
 def _costly_report() -> bytes:
-    """A report-typed message whose one field is a map of 1.3 million entries (about 15.7 MB)."""
-    pad = {f"k{i:07d}": i for i in range(1_300_000)}
+    """A report-typed message whose one field is a map of 1.3 million entries (15.7 MB: under the old 16 MiB limit)."""
+    pad = {str(i): i for i in range(1_300_000)}
     return msgpack.packb({"v": p.PROTOCOL_VERSION, "t": "report", "run": "x", "id": 5, "pad": pad}, use_bin_type=True)
 
 
@@ -75,8 +75,7 @@ class Insider:
                 while not self.stop.is_set() and time.monotonic() < deadline:
                     if self.flood:
                         pub.put(costly)
-                        self.published += 1
-                        time.sleep(0.2)
+                        self.published += 1  # as fast as the link takes them (congestion control BLOCK)
                     else:
                         self.replies += sum(1 for r in session.get(keys.report(), timeout=0.5) if r.ok is not None)
                         time.sleep(0.5)
