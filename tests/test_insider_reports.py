@@ -5,7 +5,8 @@ credentials ``brnes creds AUTH --id 5`` issues (guest slot 5 of a 5-agent swarm)
 its own keys, including ``agent/5/report``, and subscribe to anything the ACL lets a member.
 
 - Costly reports: it publishes a 15.7 MB msgpack report (a 1.3-million-entry map, under the old
-  16 MiB limit) on its own report key, again and again through the run. Decoded on the
+  16 MiB limit) on its own report key, again and again through the run, each followed by ten
+  40 KB ones (under the run's report size, a 5000-entry map each). Decoded on the
   environment's receive thread, each stopped the router for seconds, and so the whole swarm.
 - Reading tables: it subscribes to ``agent/*/report`` (and ``get``s there); the final reports
   carry every agent's Q-table.
@@ -42,6 +43,23 @@ def _costly_report() -> bytes:
     return msgpack.packb({"v": p.PROTOCOL_VERSION, "t": "report", "run": "x", "id": 5, "pad": pad}, use_bin_type=True)
 
 
+def _crowded_report() -> bytes:
+    """A report-typed message under the run's report size (about 40 KB) whose map holds 5000 entries."""
+    pad = {str(i): i for i in range(5000)}
+    return msgpack.packb({"v": p.PROTOCOL_VERSION, "t": "report", "run": "x", "id": 5, "pad": pad}, use_bin_type=True)
+
+
+def test_a_report_is_refused_by_its_size_and_its_entries_before_it_costs():
+    lim = p.Limits.of(CFG, 4)
+    assert lim.report_bytes == CFG.grid.cells * 5 * 8 + p.REPORT_HEADER_BYTES < len(_costly_report())
+    with pytest.raises(p.ProtocolError, match="byte limit"):
+        p.Report.decode(_costly_report(), lim)
+    crowded = _crowded_report()
+    assert len(crowded) < lim.report_bytes
+    with pytest.raises(p.ProtocolError, match="not msgpack"):  # msgpack stops at the first map over the bound
+        p.Report.decode(crowded, lim)
+
+
 @dataclass
 class Insider:
     """Agent 5's certificate: floods its own report key with costly reports, and/or listens for others' reports."""
@@ -57,7 +75,7 @@ class Insider:
 
     def run(self) -> None:
         keys = p.Keys(self.opts.swarm)
-        costly = _costly_report() if self.flood else b""
+        costly, crowded = (_costly_report(), _crowded_report()) if self.flood else (b"", b"")
 
         def on_tick(sample: zenoh.Sample) -> None:
             self.ticks += 1
@@ -75,7 +93,9 @@ class Insider:
                 while not self.stop.is_set() and time.monotonic() < deadline:
                     if self.flood:
                         pub.put(costly)
-                        self.published += 1  # as fast as the link takes them (congestion control BLOCK)
+                        for _ in range(10):  # under the size cap: these reach the slot, which they overflow
+                            pub.put(crowded)
+                        self.published += 11  # as fast as the link takes them (congestion control BLOCK)
                     else:
                         self.replies += sum(1 for r in session.get(keys.report(), timeout=0.5) if r.ok is not None)
                         time.sleep(0.5)
@@ -139,7 +159,7 @@ def test_costly_reports_from_a_member_neither_stall_nor_change_the_run(tmp_path,
     assert episode_rows(sw.out) == simulated(CFG).rows
     assert np.array_equal(np.load(sw.out / "qtables.npz")["q"], simulated(CFG).q)
     assert events.count(GONE) == events.count(MISSED) == events.count(NO_REPORT) == 0  # no honest member stalled
-    assert dropped["by_kind"].get("report", 0) + dropped["overflow"] >= 3  # the attack was counted
+    assert dropped["by_kind"]["report"] >= 3 and dropped["overflow"] > 0  # the attack was counted
 
 
 @pytest.mark.slow
