@@ -134,10 +134,13 @@ class RawInbox(Generic[M]):
                 MALFORMED, self.kind, f"{len(data)} bytes is over the {self.max_bytes}-byte limit"
             )
             return
+        n = 0
         with self._cv:
             slot = self._slots.setdefault(sender, deque())
             if len(slot) >= self.per_sender:
                 full = True
+                self.overflowed += 1
+                n = self.overflowed
             else:
                 full = False
                 if not slot:
@@ -146,13 +149,12 @@ class RawInbox(Generic[M]):
                 self._cv.notify()
         if full:
             # Counters has no reason for this yet (its file is another's): counted here, logged like a drop.
-            self.overflowed += 1
-            if self.overflowed <= 5 or self.overflowed % 1000 == 0:
+            if n <= 5 or n % 1000 == 0:
                 log.warning(
                     "dropped an %s %s message (%d so far): %d bytes from %s, over %d queued",
                     OVERFLOW,
                     self.kind,
-                    self.overflowed,
+                    n,
                     len(data),
                     sender,
                     self.per_sender,
@@ -176,3 +178,5 @@ class RawInbox(Generic[M]):
             msg = self.inbound.read(self.kind, self.decode, data, key)  # counted there if dropped
             if msg is not None:
                 return msg
+            if time.monotonic() >= deadline:  # a sender that keeps its slot full of bad ones cannot hold the caller
+                raise queue.Empty
