@@ -197,13 +197,15 @@ def test_a_missed_deadline_is_counted_and_the_agent_stays_put(tmp_path):
         for k in range(5):
             sw.agent(k)
         sw.wait_episodes(1, timeout=60)
-        sw.agents[2].send_signal(signal.SIGSTOP)  # frozen, not dead: its lease (3 s) outlives the pause
-        try:
-            # Until the environment has waited for it in vain (a warm swarm plays an episode in well under a
-            # second, so a fixed pause could fall after the last episode or while agent 2 sits at the goal).
-            sw.wait_event(30, event="missed", agent=2)
-        finally:
+        # Frozen, not dead: each pause (1 s) is shorter than its lease (3 s). A pause can fall while agent 2
+        # sits at the goal or between episodes, where nothing waits for its action: pause again, a few times.
+        for _ in range(10):
+            sw.agents[2].send_signal(signal.SIGSTOP)
+            time.sleep(1.0)
             sw.agents[2].send_signal(signal.SIGCONT)
+            if any(e["event"] == ev.MISSED and e["agent"] == 2 for e in ev.read_events(sw.out / "events.jsonl")):
+                break
+            time.sleep(0.5)
         assert sw.wait(timeout=240) == 0, sw.log_tail()
     finally:
         sw.close()
