@@ -192,14 +192,15 @@ def test_late_joiner_waits_for_the_next_episode_and_the_dead_are_dropped(tmp_pat
 
 @pytest.mark.slow
 def test_a_missed_deadline_is_counted_and_the_agent_stays_put(tmp_path):
-    sw = Swarm(tmp_path, [*SMALL_40, "--episodes", "60", "--seed", "3"], step_timeout=0.3)
+    sw = Swarm(tmp_path, [*SMALL_40, "--episodes", "200", "--seed", "3"], step_timeout=0.3)
     try:
         for k in range(5):
             sw.agent(k)
         sw.wait_episodes(1, timeout=60)
         # Frozen, not dead: each pause (1 s) is shorter than its lease (3 s). A pause can fall while agent 2
-        # sits at the goal or between episodes, where nothing waits for its action: pause again, a few times.
-        for _ in range(10):
+        # sits at the goal or between episodes, where nothing waits for its action (about half the time, in
+        # CI): pause again, up to 20 times, while the run (200 episodes, a few a second) goes on.
+        for _ in range(20):
             sw.agents[2].send_signal(signal.SIGSTOP)
             time.sleep(1.0)
             sw.agents[2].send_signal(signal.SIGCONT)
@@ -216,7 +217,7 @@ def test_a_missed_deadline_is_counted_and_the_agent_stays_put(tmp_path):
     assert misses[2] >= 1, misses
     events = [json.loads(line) for line in (sw.out / "events.jsonl").read_text().splitlines()]
     assert any(e["event"] == "missed" and e["agent"] == 2 for e in events)
-    assert len({r["episode"] for r in rows}) == 60
+    assert len({r["episode"] for r in rows}) == 200
 
 
 def _agent(tmp: Path, *args: str) -> subprocess.CompletedProcess[str]:
