@@ -68,6 +68,22 @@ def success_text(hits: int, n: int) -> str:
     return f"{hits / n:.1%} of {n} (95% CI {100 * low:.1f}-{high:.1%}; chance {CHANCE:.0%}: {verdict})"
 
 
+ADVICE = ("advice_asked", "advice_given", "advice_received", "advice_adopted")
+"""The advice counters a summary totals."""
+
+
+def learning_rows(sg: list[float], reward: list[float], advice: dict[str, int]) -> list[tuple[str, str]]:
+    """The summary's learning rows, for ``sim`` and a swarm alike: honest SG first/last tenth, reward, advice totals."""
+    k = max(1, len(sg) // 10)
+    return [
+        (f"honest SG, first {k}", f"{sum(sg[:k]) / k:.1f}"),
+        (f"honest SG, last {k}", f"{sum(sg[-k:]) / k:.1f}"),
+        (f"honest reward, last {k}", f"{sum(reward[-k:]) / k:.2f}"),
+        ("advice asked / given", f"{advice['advice_asked']:,} / {advice['advice_given']:,}"),
+        ("advice received / adopted", f"{advice['advice_received']:,} / {advice['advice_adopted']:,}"),
+    ]
+
+
 def warning(message: str) -> None:
     """One yellow line on stderr: ``warning: <message>``; the command goes on."""
     console.print(f"[bold yellow]warning:[/] {escape(message)}", highlight=False, soft_wrap=True)

@@ -7,8 +7,6 @@ import time
 from contextlib import ExitStack
 from pathlib import Path
 
-import numpy as np
-
 from brnes._jit import CompileLog
 from brnes.cli import display
 from brnes.cli.options import RunOptions
@@ -16,8 +14,6 @@ from brnes.metrics import EpisodeMetrics
 from brnes.records.runfolder import STATUS_COMPLETE, STATUS_FAILED, STATUS_INTERRUPTED, RunFolder
 from brnes.seeding import draw_seed
 from brnes.simulator import Simulator, warm_up
-
-ADVICE = ("advice_asked", "advice_given", "advice_received", "advice_adopted")
 
 
 def default_out(command: str, seed: int) -> Path:
@@ -102,16 +98,10 @@ def summary_rows(sim: Simulator, history: list[EpisodeMetrics], path: Path) -> l
         ("agent-steps", f"{t.agent_steps:,}"),
     ]
     if history:
-        k = max(1, len(history) // 10)
-        sg = np.array([m.honest_mean(m.steps.astype(float)) for m in history])
-        rew = np.array([m.honest_mean(m.reward) for m in history])
-        total = {key: sum(int(getattr(m, key).sum()) for m in history) for key in ADVICE}
-        rows += [
-            (f"honest SG, first {k}", f"{sg[:k].mean():.1f}"),
-            (f"honest SG, last {k}", f"{sg[-k:].mean():.1f}"),
-            (f"honest reward, last {k}", f"{rew[-k:].mean():.2f}"),
-            ("advice asked / given", f"{total['advice_asked']:,} / {total['advice_given']:,}"),
-            ("advice received / adopted", f"{total['advice_received']:,} / {total['advice_adopted']:,}"),
-        ]
+        sg = [float(m.honest_mean(m.steps.astype(float))) for m in history]
+        reward = [float(m.honest_mean(m.reward)) for m in history]
+        rows += display.learning_rows(
+            sg, reward, {key: sum(int(getattr(m, key).sum()) for m in history) for key in display.ADVICE}
+        )
     rows.append(("run folder", str(path)))
     return rows

@@ -568,16 +568,8 @@ def summary_rows(run: RunRecord, logs: Path | None) -> tuple[list[tuple[str, str
     ]
     figures = episode_figures(run.episodes)
     if figures:
-        k = max(1, len(figures) // 10)
-        sg, reward = [f.sg for f in figures], [f.reward for f in figures]
-        total = {key: sum(int(r[key]) for r in run.episodes) for key in ADVICE}
-        rows += [
-            (f"honest SG, first {k}", f"{sum(sg[:k]) / k:.1f}"),
-            (f"honest SG, last {k}", f"{sum(sg[-k:]) / k:.1f}"),
-            (f"honest reward, last {k}", f"{sum(reward[-k:]) / k:.2f}"),
-            ("advice asked / given", f"{total['advice_asked']:,} / {total['advice_given']:,}"),
-            ("advice received / adopted", f"{total['advice_received']:,} / {total['advice_adopted']:,}"),
-        ]
+        advice = {key: sum(int(r[key]) for r in run.episodes) for key in display.ADVICE}
+        rows += display.learning_rows([f.sg for f in figures], [f.reward for f in figures], advice)
     rows += [
         ("deadline misses", f"{misses:,}"),
         ("guests joined", _guests(summary.get("guests") or {})),
@@ -587,9 +579,6 @@ def summary_rows(run: RunRecord, logs: Path | None) -> tuple[list[tuple[str, str
     if logs is not None:
         rows.append(("logs", str(logs)))
     return rows, misses
-
-
-ADVICE = ("advice_asked", "advice_given", "advice_received", "advice_adopted")
 
 
 def _guests(guests: dict[str, Any]) -> str:
