@@ -34,7 +34,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Protocol
 
@@ -44,7 +44,7 @@ import zenoh
 from brnes._jit import CompileLog, watch_compiles
 from brnes.config import RunConfig, SharingConfig, scale_grid
 from brnes.daemons import protocol as p
-from brnes.daemons.counters import FUTURE, REPLAYED, STALE, Counters
+from brnes.daemons.counters import FUTURE, REPLAYED, SPOOFED, STALE, Counters
 from brnes.daemons.inbound import Inbound
 from brnes.daemons.join import IdSource, Joined, OwnId, fetch_config
 from brnes.daemons.lifecycle import stop_signals
@@ -56,6 +56,8 @@ from brnes.metrics import PeerTally
 from brnes.records.checkpoint import CheckpointError, checkpoint_path, load_checkpoint, save_checkpoint
 
 log = logging.getLogger("brnes.agent")
+_PARK_PER_ASKER = 2
+"""Next-step asks kept per asker until this agent reaches that step: an honest advisee sends one per step."""
 
 
 @dataclass(frozen=True)
@@ -276,7 +278,8 @@ class AgentDaemon:
         self._at: tuple[int, int] = (-1, -1)  # (episode, step) the learner has observed
         self._positions: dict[tuple[int, int], dict[int, int]] = {}
         # Asks for the step after this agent's current one (the asker saw that tick first), answered by the
-        # agent's own thread when it gets there; at most two per body, the rest refused as from the future.
+        # agent's own thread when it gets there; at most two per asker (its id is the key's), the rest refused
+        # as from the future: one certificate fills only its own two places.
         self._parked: list[tuple[zenoh.Query, p.Ask]] = []
         self._park_max = 2 * self.lim.agents
         self._deadline_s = 2.0
@@ -297,6 +300,7 @@ class AgentDaemon:
         self._pos_pub = declare(session.declare_publisher(keys.position(me), congestion_control=block))
         self._act_pub = declare(session.declare_publisher(keys.action(me), congestion_control=block))
         self._report_pub = declare(session.declare_publisher(keys.report(me), congestion_control=block))
+        self._final_pub = declare(session.declare_publisher(keys.final(me), congestion_control=block))
         declare(session.declare_subscriber(keys.tick, self._on_tick))
         declare(session.declare_subscriber(keys.position(), self._on_position))
         declare(session.declare_queryable(keys.advice(me), self._on_query))
@@ -397,16 +401,21 @@ class AgentDaemon:
             return (p.encode("pong", run=self.run_id, id=self.me) if head else None), False
         except p.ProtocolError:
             pass
-        # On this agent's own key: the key names the advisor, not the asker, so no sender check.
         ask = self.inbound.read("ask", p.Ask.decode, data)
         if ask is None:
+            return None, False
+        # The asker is who the key says (in a secured swarm the ACL lets agent-K ask only on .../advice/K): the ledger
+        # and the noise slots key on that id, so a payload that claims another is refused, not answered under it.
+        asker = self.keys.advisee_of(str(query.key_expr))
+        if asker != ask.advisee:
+            self.counters.drop(SPOOFED, "ask", f"id {ask.advisee} asked on the key of {asker}")
             return None, False
         want = (ask.episode, ask.step)
         with self._cv:
             at = self._at
             if want == at:
                 return self._advice(ask), False
-            if want == (at[0], at[1] + 1) and len(self._parked) < self._park_max:
+            if want == (at[0], at[1] + 1) and self._may_park(ask.advisee):
                 # The asker saw the tick of the next step before this agent did: answered when this agent does.
                 self._parked.append((query, ask))
                 return None, True
@@ -416,6 +425,11 @@ class AgentDaemon:
         # Beyond the next step (or more of them than bodies could send): nobody honest asks that. Refused, no reply.
         self.counters.drop(FUTURE, "ask", f"for (episode, step) {want} at {at}")
         return None, False
+
+    def _may_park(self, asker: int) -> bool:
+        """Under the lock: room for one more next-step ask of ``asker`` (two per asker, as many as a body sends)."""
+        mine = sum(1 for _, ask in self._parked if ask.advisee == asker)
+        return mine < _PARK_PER_ASKER and len(self._parked) < self._park_max
 
     def _advice(self, ask: p.Ask, *, row: bool = True) -> bytes:
         """The ``advice`` reply to ``ask``: from the learner (under the lock, at the ask's step) or ``row = nil``."""
@@ -609,7 +623,9 @@ class AgentDaemon:
         state, visits = self.learner.request
         ask = p.Ask(self.run_id, self.me, tick.episode, tick.step, state, visits).encode()
         timeout = max(0.05, deadline - time.monotonic())
-        replies = gather_advice(self.session, [(j, self.keys.advice(j), ask) for j in targets], timeout, self.inbound)
+        replies = gather_advice(
+            self.session, [(j, self.keys.advice(j, self.me), ask) for j in targets], timeout, self.inbound
+        )
         now = (tick.episode, tick.step)
         return {j: np.array(a.row) for j, a in replies if a.advisor == j and (a.episode, a.step) == now and a.row}
 
@@ -619,7 +635,9 @@ class AgentDaemon:
         deadline = time.monotonic() + 15.0
         ping = p.encode("ping", run=self.run_id, id=self.me)
         while others and time.monotonic() < deadline:
-            pending = [(j, self.session.get(self.keys.advice(j), payload=ping, timeout=0.5)) for j in sorted(others)]
+            pending = [
+                (j, self.session.get(self.keys.advice(j, self.me), payload=ping, timeout=0.5)) for j in sorted(others)
+            ]
             for j, replies in pending:
                 if any(r.ok is not None for r in replies):
                     others.discard(j)
@@ -651,6 +669,10 @@ class AgentDaemon:
         # The checkpoint first: once the environment has recorded an episode, this agent's checkpoint of it is on disk.
         if self.checkpoint_dir is not None:
             save_checkpoint(checkpoint_path(self.checkpoint_dir, self.me), checkpoint, self.run_id)
-        self._report_pub.put(report.encode())
+        # The figures on the report key (the environment and `brnes watch` read it); the final tables, after the last
+        # episode, on the final key alone, which only the environment may receive (docs/protocol.md).
+        self._report_pub.put(replace(report, q=None, visits=None, budgets=None).encode())
+        if final:
+            self._final_pub.put(report.encode())
         if self.observer is not None:
             self.observer.episode_ended(tick, learner)

@@ -151,9 +151,12 @@ class EnvironmentDaemon:
         self._on_event = on_event
         self._alive: set[int] = set()
         self._alive_cv = threading.Condition()
+        self._stopping = False
         self._acts: queue.Queue[p.Act] = queue.Queue()
         # Decoded on the run's thread, never on a receive thread; over the run's report size, refused unread.
         self._reports = RawInbox(self.inbound, "report", p.Report.decode, self.lim.report_bytes)
+        self._finals = RawInbox(self.inbound, "report", p.Report.decode, self.lim.report_bytes)  # the last episode's
+        self._secured = settings.net.creds is not None  # then an id is its certificate's (the ACL checks the join key)
         self.events: EventLog | None = None
         self._tick_pub: zenoh.Publisher | None = None
         self._handles = ExitStack()
@@ -177,7 +180,8 @@ class EnvironmentDaemon:
             else:
                 self._alive.discard(agent)
             self._alive_cv.notify_all()
-        self._event(ev.ALIVE if sample.kind == zenoh.SampleKind.PUT else ev.GONE, agent=agent)
+        if not self._stopping:
+            self._event(ev.ALIVE if sample.kind == zenoh.SampleKind.PUT else ev.GONE, agent=agent)
 
     def _on_config_query(self, query: zenoh.Query) -> None:
         with query:  # finalized on the way out, so the asker never waits for its timeout
@@ -195,6 +199,12 @@ class EnvironmentDaemon:
                 kind, wanted = p.decode_join(query.payload.to_bytes() if query.payload is not None else b"")
             except p.ProtocolError as e:
                 self.counters.bad("join", str(e))
+                return
+            asked_as = str(query.key_expr).rsplit("/", 1)[-1]
+            if asked_as != (p.ANY_ID if wanted < 0 else str(wanted)):
+                # The key is what the ACL checked (agent-K may ask on .../join/K only): a payload that disagrees lies.
+                self.counters.drop(SPOOFED, "join", f"asked for id {wanted} on the join key of {asked_as!r}")
+                query.reply(query.key_expr, p.encode_joined(-1, f"the join key says {asked_as}, the request {wanted}"))
                 return
             grant, why = self._grant(kind, wanted)
             query.reply(query.key_expr, p.encode_joined(grant, why))
@@ -214,7 +224,9 @@ class EnvironmentDaemon:
                         f"{'agents' if kind == 'agent' else 'guests'} take ids {slots.start}..{slots.stop - 1}, "
                         f"got {wanted}",
                     )
-                if wanted in taken:
+                # Secured, only agent-K's certificate can ask for K (the join key), so a reservation not yet
+                # fulfilled is that same participant asking again (a restart): granted again, not refused.
+                if wanted in self._alive or (wanted in taken and not self._secured):
                     return -1, f"id {wanted} is already in the swarm; pick another id"
                 grant = wanted
             else:
@@ -264,9 +276,10 @@ class EnvironmentDaemon:
         declare, keys, inbound = self._handles.enter_context, self.keys, self.inbound
         self._tick_pub = declare(session.declare_publisher(keys.tick, congestion_control=zenoh.CongestionControl.BLOCK))
         declare(session.declare_queryable(keys.config, self._on_config_query))
-        declare(session.declare_queryable(keys.join, self._on_join_query))
+        declare(session.declare_queryable(keys.join(), self._on_join_query))
         declare(session.declare_subscriber(keys.action(), inbound.subscriber("act", p.Act.decode, self._acts.put)))
         declare(session.declare_subscriber(keys.report(), self._reports.callback))
+        declare(session.declare_subscriber(keys.final(), self._finals.callback))
         declare(session.declare_subscriber(keys.hello(), inbound.subscriber("hello", p.Hello.decode, self._on_hello)))
         declare(session.liveliness().declare_subscriber(keys.agent_alive(), self._on_liveliness, history=True))
         declare(session.liveliness().declare_token(keys.env_alive))
@@ -275,6 +288,7 @@ class EnvironmentDaemon:
 
     def stop(self) -> None:
         """Tell everyone to stop (the stop tick), then undeclare every handle."""
+        self._stopping = True  # agents leaving after the stop tick are not "gone": they were told to go
         try:
             if self._tick_pub is not None:
                 self._publish(self._tick(self.cfg.episodes, 0, p.PHASE_STOP, [], None))
@@ -426,7 +440,7 @@ class EnvironmentDaemon:
                 playing.discard(agent)
         final = episode == self.cfg.episodes - 1
         self._publish(self._tick(episode, world.steps, p.PHASE_END, sorted(playing), last, final=final))
-        reports = self._collect_reports(episode, set(playing), time.monotonic() + self.s.report_timeout)
+        reports = self._collect_reports(episode, set(playing), time.monotonic() + self.s.report_timeout, final=final)
 
         # A row for everyone who started the episode: one that left keeps what was measured of it.
         for i in sorted(started):
@@ -456,8 +470,12 @@ class EnvironmentDaemon:
         acts = self._collect(self._acts, "act", lambda a: a.episode == episode and a.step == step, expected, deadline)
         return {agent: act.action for agent, act in acts.items()}
 
-    def _collect_reports(self, episode: int, expected: set[int], deadline: float) -> dict[int, p.Report]:
-        reports = self._collect(self._reports, "report", lambda r: r.episode == episode, expected, deadline)
+    def _collect_reports(
+        self, episode: int, expected: set[int], deadline: float, *, final: bool = False
+    ) -> dict[int, p.Report]:
+        # The last episode's reports carry the final tables, on the key only the environment receives.
+        inbox = self._finals if final else self._reports
+        reports = self._collect(inbox, "report", lambda r: r.episode == episode, expected, deadline)
         for agent, r in reports.items():
             self._agent_dropped[agent] = r.dropped
             self._agent_stale[agent] = r.stale
@@ -542,7 +560,8 @@ class EnvironmentDaemon:
                 # Rejected (something wrong with them) apart from stale (valid, but late: normal in lock-step).
                 "dropped_messages": {
                     **self.counters.rejected_dict(),
-                    "overflow": self._reports.overflowed,  # reports over a sender's bounded slot
+                    "overflow": self._reports.overflowed
+                    + self._finals.overflowed,  # reports over a sender's bounded slot
                     "by_agents": {str(k): v for k, v in sorted(self._agent_dropped.items())},
                 },
                 "stale_messages": {

@@ -56,7 +56,9 @@ def guest_id(session: zenoh.Session, keys: p.Keys, wanted: int | None, kind: str
     """
     deadline = time.monotonic() + 10.0
     while time.monotonic() < deadline:
-        for reply in session.get(keys.join, payload=p.encode_join(kind, -1 if wanted is None else wanted), timeout=2.0):
+        # The id wanted is in the key too: in a secured swarm the ACL lets agent-K ask for K alone.
+        key = keys.join(p.ANY_ID if wanted is None else wanted)
+        for reply in session.get(key, payload=p.encode_join(kind, -1 if wanted is None else wanted), timeout=2.0):
             if reply.ok is None:
                 continue
             try:

@@ -19,13 +19,16 @@ import numpy as np
 from brnes.errors import SettingsError
 from brnes.metrics import AGENT_FLOAT_FIELDS, AGENT_INT_FIELDS, PEER_TALLY_FIELDS
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 MAX_MESSAGE_BYTES = 64 * 1024
 """Largest message accepted, except reports that carry final tables."""
 MAX_REPORT_BYTES = 16 * 1024 * 1024
 """Largest report of any run (it may carry a final Q-table: 8 bytes x cells x 4, plus visit counts)."""
 REPORT_HEADER_BYTES = MAX_MESSAGE_BYTES
 """Room in a report for everything but its tables: figures, budgets, per-peer tallies (a few hundred bytes here)."""
+
+ANY_ID = "any"
+"""The join key's last chunk for a guest taking any free slot (unsecured swarms only: a certificate names its id)."""
 
 SWARM_NAME = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 
@@ -65,10 +68,12 @@ class Keys:
         """Environment: the run's config (queryable)."""
         return f"{self.prefix}/env/config"
 
-    @property
-    def join(self) -> str:
-        """Environment: hands out ids, agents' and guests' (queryable)."""
-        return f"{self.prefix}/env/join"
+    def join(self, agent: int | str = "*") -> str:
+        """Environment: hands out ids (queryable on ``*``); asked on the id wanted, or :data:`ANY_ID` (any guest slot).
+
+        The id is in the key so that, in a secured swarm, the ACL lets ``agent-K`` ask for ``K`` only.
+        """
+        return f"{self.prefix}/env/join/{agent}"
 
     @property
     def env_alive(self) -> str:
@@ -87,13 +92,26 @@ class Keys:
         """Agent -> environment: its action each step (and its ``ready`` at episode start)."""
         return f"{self.prefix}/agent/{agent}/act"
 
-    def advice(self, agent: int | str = "*") -> str:
-        """An agent's advice queryable."""
-        return f"{self.prefix}/agent/{agent}/advice"
+    def advice(self, advisor: int | str = "*", advisee: int | str = "*") -> str:
+        """Advisor ``advisor``'s advice queryable (``advisee`` ``*``), or one advisee's ask of it.
+
+        The asker's id is the key's last chunk, so that in a secured swarm the ACL lets
+        ``agent-K`` ask only as ``K``: the ledger and the noise slots key on it, not on a payload field.
+        """
+        return f"{self.prefix}/agent/{advisor}/advice/{advisee}"
+
+    def advisee_of(self, key: str) -> int | None:
+        """The asker's id in an advice key ``.../agent/<advisor>/advice/<advisee>``, if the key is one."""
+        m = re.match(rf"^{re.escape(self.prefix)}/agent/\d{{1,9}}/advice/(\d{{1,9}})$", key)
+        return int(m.group(1)) if m else None
 
     def report(self, agent: int | str = "*") -> str:
-        """Agent -> environment: its figures at each episode end (and its final tables)."""
+        """Agent -> environment (and ``watch``): its figures at each episode end, never its tables."""
         return f"{self.prefix}/agent/{agent}/report"
+
+    def final(self, agent: int | str = "*") -> str:
+        """Agent -> environment alone: the last episode's report with the final tables (only ``env`` may receive it)."""
+        return f"{self.prefix}/agent/{agent}/final"
 
     def hello(self, agent: int | str = "*") -> str:
         """Guest -> environment: what it is (``rogue``, ``spy``), before it joins."""

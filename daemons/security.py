@@ -327,14 +327,21 @@ def _rule(rule_id: str, flow: str, messages: list[str], key_exprs: list[str]) ->
 
 
 def _agent_rules(keys: Keys, agent: int) -> list[dict[str, object]]:
-    """What only agent ``agent`` may send (ingress at the enforcer): puts, token, queryable, replies on its own keys."""
+    """What only agent ``agent`` may do: send on its own keys, and ask only as itself.
+
+    Ingress at the enforcer: puts, token, queryable and replies on its own keys; queries for its
+    own id (``env/join/K``) and with its own id (``agent/*/advice/K``), so the id a request names
+    is the certificate's.
+    """
     a = agent_name(agent)
-    own = [keys.position(agent), keys.action(agent), keys.report(agent), keys.hello(agent)]
+    own = [keys.position(agent), keys.action(agent), keys.report(agent), keys.final(agent), keys.hello(agent)]
     return [
         _rule(f"{a}-put", "ingress", ["put"], own),
         _rule(f"{a}-token", "ingress", ["liveliness_token"], [keys.agent_alive(agent)]),
         # Replies are checked on the reply's key: an agent cannot answer in another's name, even to a wildcard get.
         _rule(f"{a}-serve", "ingress", ["declare_queryable", "reply"], [keys.advice(agent)]),
+        # The asker's id is in the key: the advisor's ledger and noise slots, and the join, key on it.
+        _rule(f"{a}-ask", "ingress", ["query"], [keys.join(agent), keys.advice("*", agent)]),
     ]
 
 
@@ -342,25 +349,27 @@ def access_rules(swarm: str, ids: int) -> dict[str, object]:
     """The environment's ``access_control`` object for swarm ``swarm``, agent ids ``0 .. ids-1`` (guest slots included).
 
     Default deny. ``env`` may do anything under ``brnes/<swarm>/**``. ``agent-K`` may put only on
-    its own pos/act/report/hello keys, hold only its own liveliness token, serve (declare a
-    queryable, reply) only on its own advice key, and subscribe to, query and receive anything in
-    the swarm but the reports (``agent/*/report``: figures and final Q-tables, for ``env`` alone).
-    ``watch`` may subscribe, receive and ask for the run's config (``env/config``, as ``brnes
-    watch`` does), nothing else. Anyone else (no certificate from the CA, or another
-    common name such as ``agent-<ids>``) nothing. Flows are seen from the enforcing node:
-    ``ingress`` is what the participant sends, ``egress`` what is sent to it.
+    its own pos/act/report/final/hello keys, hold only its own liveliness token, serve (declare a
+    queryable, reply) only on its own advice key, ask only as itself (the join key ``env/join/K``,
+    advice keys ``agent/*/advice/K``) besides the run's config, subscribe to anything and receive
+    anything in the swarm but the reports and final tables (for ``env`` alone). ``watch`` may
+    subscribe, receive all but the final tables (``agent/*/final``, for ``env`` alone) and ask for
+    the run's config (``env/config``, as ``brnes watch`` does), nothing else. Anyone else (no
+    certificate from the CA, or another common name such as ``agent-<ids>``) nothing. Flows are
+    seen from the enforcing node: ``ingress`` is what the participant sends, ``egress`` what is sent to it.
     """
     if ids < 0:
         raise CredentialError(f"ids must be at least 0, got {ids}")
     keys = Keys(swarm)
     everything = [f"{keys.prefix}/**"]
-    readable = [f"{keys.prefix}/env/**", f"{keys.prefix}/alive/**"] + [
-        key("*") for key in (keys.position, keys.action, keys.advice, keys.hello)
+    readable = [f"{keys.prefix}/env/**", f"{keys.prefix}/alive/**", keys.advice()] + [
+        key("*") for key in (keys.position, keys.action, keys.hello)
     ]
     rules = [
         _rule("env-send", "ingress", _ALL, everything),
         _rule("env-receive", "egress", _ALL, everything),
-        _rule("member-ask", "ingress", [*_SUBSCRIBE, "query"], everything),
+        _rule("member-subscribe", "ingress", _SUBSCRIBE, everything),
+        _rule("member-ask-config", "ingress", ["query"], [keys.config]),
         # Members receive everything but the reports: those carry every agent's figures and final Q-tables, for the
         # environment alone (LDP and the ledger would protect nothing if a member could read them). Checked on what
         # is sent to the member, per message key, so a wide subscription (``**``, ``agent/*/report``) still gets none.
@@ -368,10 +377,11 @@ def access_rules(swarm: str, ids: int) -> dict[str, object]:
         # Declarations go to members too, so their publishers' matching status works (the report's included).
         _rule("member-see", "egress", ["declare_subscriber", "declare_queryable"], everything),
         # A query reaches a member only through a queryable it may declare (its own advice key), so this may be wide,
-        # and a get on agent/*/advice still reaches every agent.
-        _rule("member-asked", "egress", ["query"], [keys.advice("*")]),
+        # and a get on agent/*/advice/K still reaches every agent.
+        _rule("member-asked", "egress", ["query"], [keys.advice()]),
         _rule("watch-subscribe", "ingress", _SUBSCRIBE, everything),
-        _rule("watch-receive", "egress", _RECEIVE, everything),
+        # The figures (reports) but never the final tables: those are on agent/*/final, which no rule lets watch have.
+        _rule("watch-receive", "egress", _RECEIVE, [*readable, keys.report()]),
         _rule("watch-ask-config", "ingress", ["query"], [keys.config]),
         _rule("watch-get-config", "egress", ["reply"], [keys.config]),
     ]
@@ -387,7 +397,7 @@ def access_rules(swarm: str, ids: int) -> dict[str, object]:
             "rules": ["watch-subscribe", "watch-receive", "watch-ask-config", "watch-get-config"],
         },
     ]
-    member = ["member-ask", "member-receive", "member-see", "member-asked"]
+    member = ["member-subscribe", "member-ask-config", "member-receive", "member-see", "member-asked"]
     for agent in range(ids):
         a = agent_name(agent)
         own = _agent_rules(keys, agent)

@@ -259,7 +259,11 @@ class SpyDaemon:
             timeout = max(0.05, tick.deadline_ms / 2000.0)
             target = self.s.target
             asks = [
-                (s, self.keys.advice(target), p.Ask(self.run_id, self.me, tick.episode, tick.step, s, 0).encode())
+                (
+                    s,
+                    self.keys.advice(target, self.me),
+                    p.Ask(self.run_id, self.me, tick.episode, tick.step, s, 0).encode(),
+                )
                 for s in states
             ]
             replies = gather_advice(self.session, asks, timeout, self.inbound)

@@ -270,7 +270,7 @@ def ask_every_step(sw: Swarm, advisor: int, *, answers: int, timeout: float) -> 
             if not ticks.empty() or t.phase != p.PHASE_STEP or advisor not in t.members or t.done[advisor]:
                 continue  # only the newest tick: the advisor answers for the step it is at
             ask = p.Ask(joined.run, 0, t.episode, t.step, t.cells[0], 0)
-            for r in session.get(keys.advice(advisor), payload=ask.encode(), timeout=2.0):
+            for r in session.get(keys.advice(advisor, 0), payload=ask.encode(), timeout=2.0):
                 if r.ok is not None:
                     advice = p.Advice.decode(r.ok.payload.to_bytes(), lim)
                     if advice.row is not None:

@@ -35,6 +35,8 @@ CFG = run_config("small", "brnes", 0.0, episodes=20, seed=SEED)
 AGENTS = 5
 PER_AGENT = 3
 """Asks per agent per tick."""
+ASKER = 5
+"""The asker's id: the first guest slot (its certificate, secured, is ``agent-5``)."""
 
 
 @dataclass
@@ -65,8 +67,9 @@ class FutureAsker:
                         seen, t = len(latest), latest[-1]
                         for k in range(AGENTS):
                             for n in range(PER_AGENT):
-                                far = p.Ask(t["run"], (k + 1) % AGENTS, CFG.episodes, CFG.grid.max_steps, n, 0)
-                                session.get(keys.advice(k), payload=far.encode(), timeout=0.5)  # replies ignored
+                                # As itself (the guest id its certificate names), so its asks pass the ACL.
+                                far = p.Ask(t["run"], ASKER, CFG.episodes, CFG.grid.max_steps, n, 0)
+                                session.get(keys.advice(k, ASKER), payload=far.encode(), timeout=0.5)  # replies ignored
                                 self.asks += 1
                     time.sleep(0.001)
                 del sub

@@ -88,18 +88,23 @@ class Insider:
                 subs = [session.declare_subscriber(keys.tick, on_tick)]
                 if not self.flood:
                     subs.append(session.declare_subscriber(keys.report(), on_report))
-                pub = session.declare_publisher(keys.report(5), congestion_control=zenoh.CongestionControl.BLOCK)
+                    subs.append(session.declare_subscriber(keys.final(), on_report))
+                block = zenoh.CongestionControl.BLOCK
+                pub = session.declare_publisher(keys.report(5), congestion_control=block)
+                final_pub = session.declare_publisher(keys.final(5), congestion_control=block)
                 deadline = time.monotonic() + 240
                 while not self.stop.is_set() and time.monotonic() < deadline:
                     if self.flood:
-                        pub.put(costly)
-                        for _ in range(10):  # under the size cap: these reach the slot, which they overflow
-                            pub.put(crowded)
-                        self.published += 11  # as fast as the link takes them (congestion control BLOCK)
+                        for publisher in (pub, final_pub):  # figures' key and final tables' key alike
+                            publisher.put(costly)
+                            for _ in range(10):  # under the size cap: these reach the slot, which they overflow
+                                publisher.put(crowded)
+                        self.published += 22  # as fast as the link takes them (congestion control BLOCK)
                     else:
-                        self.replies += sum(1 for r in session.get(keys.report(), timeout=0.5) if r.ok is not None)
+                        for key in (keys.report(), keys.final()):
+                            self.replies += sum(1 for r in session.get(key, timeout=0.5) if r.ok is not None)
                         time.sleep(0.5)
-                del subs, pub
+                del subs, pub, final_pub
         except Exception as e:  # reported, and asserted on by the tests
             self.error = f"{type(e).__name__}: {e}"
 

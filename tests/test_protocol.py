@@ -80,8 +80,8 @@ def test_round_trips():
     [
         (b"\xc1", "not msgpack"),
         (msgpack.packb([1, 2]), "expected a map"),
-        (msgpack.packb({"v": 2, "t": "pos"}), "protocol version"),
-        (msgpack.packb({"v": 1, "t": "act"}), "expected a 'pos'"),
+        (msgpack.packb({"v": p.PROTOCOL_VERSION + 1, "t": "pos"}), "protocol version"),
+        (msgpack.packb({"v": p.PROTOCOL_VERSION, "t": "act"}), "expected a 'pos'"),
         (b"\x00" * (p.MAX_MESSAGE_BYTES + 1), "over the"),
         (p.Position("r1", 5, 0, 0, 0, False).encode(), "id must be an integer in [0, 4]"),
         (p.Position("r1", 1, 0, 0, 25, False).encode(), "cell"),

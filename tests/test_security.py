@@ -24,7 +24,7 @@ import pytest
 import zenoh
 
 from brnes.daemons import security as sec
-from brnes.daemons.protocol import Keys
+from brnes.daemons.protocol import ANY_ID, Keys
 from brnes.daemons.zconf import NetOptions, free_tcp_port, zenoh_config
 
 IDS = 8
@@ -191,13 +191,13 @@ def test_outsider_can_neither_send_nor_ask_nor_listen(bench: Bench, tmp_path: Pa
     a5.session.put(k.position(5), b"pos-5")
     assert env_inbox.wait_for(lambda items: (k.position(5), b"pos-5") in items)
     assert a3_inbox.wait_for(lambda items: (k.position(5), b"pos-5") in items)
-    assert a3.ask(k.advice(5)) == [b"advice-5"]
+    assert a3.ask(k.advice(5, 3)) == [b"advice-5"]
     # The outsider: no link at all, its put reaches no one, its get has no answer, it heard nothing.
     assert list(outsider.session.info.peers_zid()) == [] and list(outsider.session.info.routers_zid()) == []
     outsider.session.put(k.action(5), b"forged-act")
-    assert outsider.ask(k.advice(5)) == []
+    assert outsider.ask(k.advice(5, 3)) == []
     assert not env_inbox.wait_for(lambda items: any(p == b"forged-act" for _, p in items), timeout=0.5)
-    assert not a3_inbox.has(b"forged-act") and a5.queries == [(k.advice(5), k.advice(5))]
+    assert not a3_inbox.has(b"forged-act") and a5.queries == [(k.advice(5), k.advice(5, 3))]
     assert not out_inbox.has(b"pos-5")
 
 
@@ -212,6 +212,7 @@ def test_rogue_agent_is_held_to_its_own_keys(bench: Bench, mode: str) -> None:
     a5 = bench.member("agent-5")
     a5_inbox = a5.subscribe(f"{k.prefix}/**")
     a5_alive = a5.watch_alive(k.agent_alive())
+    env.serve(k.join(), b"joined")
     rogue = bench.rogue("agent-3", mode)  # as a peer it also listens: it tries to get linked directly
     rogue.serve(k.advice(4), b"forged-advice-4")
     rogue.serve(k.advice(3), b"advice-3")
@@ -227,15 +228,24 @@ def test_rogue_agent_is_held_to_its_own_keys(bench: Bench, mode: str) -> None:
         assert inbox.wait_for(lambda items: (k.position(3), b"pos-3") in items)
         assert not {k.position(4), k.tick, k.action(4)} & inbox.keys()
     # Advice: its own queryable answers; the one in agent 4's name never gets a get for agent 4.
-    assert a5.ask(k.advice(3)) == [b"advice-3"]
-    assert a5.ask(k.advice(4)) == [] and env.ask(k.advice(4)) == []
+    assert a5.ask(k.advice(3, 5)) == [b"advice-3"]
+    assert a5.ask(k.advice(4, 5)) == [] and env.ask(k.advice(4)) == []
     assert [q for q in rogue.queries if q[0] == k.advice(4)] == []
     # A wildcard get reaches the rogue's session, which hands it to both its queryables; the reply in agent 4's
     # name is dropped by the environment (replies are checked on their own key).
-    assert a5.ask(k.advice("*")) == [b"advice-3"]
+    assert a5.ask(k.advice("*", 5)) == [b"advice-3"]
     assert sorted(rogue.queries) == sorted(
-        [(k.advice(3), k.advice(3)), (k.advice(3), k.advice("*")), (k.advice(4), k.advice("*"))]
+        [(k.advice(3), k.advice(3, 5)), (k.advice(3), k.advice("*", 5)), (k.advice(4), k.advice("*", 5))]
     )
+    # Asking in another's name (a Sybil: one certificate, many ids) or for every id at once is refused at the router:
+    # agent-5 asks only on .../advice/5, so the advisor's ledger and noise slots key on the certificate's id.
+    queries_before = len(rogue.queries)
+    assert a5.ask(k.advice(3, 2)) == [] and a5.ask(k.advice(3)) == [] and a5.ask(k.advice(3, "**")) == []
+    assert len(rogue.queries) == queries_before
+    # The join key, likewise: only its own id (a squatter cannot reserve another member's id or every guest slot).
+    assert a5.ask(k.join(5)) == [b"joined"]
+    assert a5.ask(k.join(4)) == [] and a5.ask(k.join(ANY_ID)) == [] and a5.ask(k.join()) == []
+    assert [key for _, key in env.queries] == [k.join(5)]
     # Liveliness: its own token is seen, a token in agent 4's name is not.
     assert a5_alive.wait_for(lambda items: any(key == k.agent_alive(3) for key, _ in items))
     assert k.agent_alive(4) not in a5_alive.keys()
@@ -291,10 +301,33 @@ def test_watch_reads_but_cannot_write(bench: Bench) -> None:
     for inbox in (env_inbox, a5_inbox):
         assert not inbox.has(b"forged-pos-5") and not inbox.has(b"forged-tick")
     # It may not ask agents, nor serve anyone (while the environment and agent 5 can).
-    assert watch.ask(k.advice(5)) == [] and a5.queries == []
+    assert watch.ask(k.advice(5)) == [] and watch.ask(k.advice(5, 6)) == [] and a5.queries == []
     assert env.ask(k.advice(5)) == [b"advice-5"]
-    assert a5.ask(k.advice(6)) == [] and watch.queries == []
+    assert a5.ask(k.advice(6, 5)) == [] and watch.queries == []
     assert a5.ask(k.config) == [b"config"]
+
+
+def test_final_tables_reach_the_environment_alone(bench: Bench) -> None:
+    # Reports (figures) go to the environment and the watcher; final tables (agent/K/final) to the environment only;
+    # other members get neither, however wide their subscription.
+    k = bench.keys
+    env = bench.env()
+    env_inbox = env.subscribe(f"{k.prefix}/**")
+    a5 = bench.member("agent-5")
+    a3 = bench.member("agent-3")
+    a3_inbox = a3.subscribe(f"{k.prefix}/**")
+    a3_reports = a3.subscribe(k.final())
+    watch = bench.rogue("watch")
+    watch_inbox = watch.subscribe(f"{k.prefix}/**")
+    settle()
+    a5.session.put(k.report(5), b"figures-5")
+    a5.session.put(k.final(5), b"tables-5")
+    a5.session.put(k.position(5), b"pos-5")  # the sentinel: once it arrived, so would have the others
+    assert env_inbox.wait_for(lambda items: {(k.report(5), b"figures-5"), (k.final(5), b"tables-5")} <= set(items))
+    assert watch_inbox.wait_for(lambda items: (k.position(5), b"pos-5") in items)
+    assert a3_inbox.wait_for(lambda items: (k.position(5), b"pos-5") in items)
+    assert watch_inbox.has(b"figures-5") and not watch_inbox.has(b"tables-5")
+    assert not a3_inbox.has(b"figures-5") and not a3_inbox.has(b"tables-5") and not a3_reports.has(b"tables-5")
 
 
 # -- an impostor environment ------------------------------------------------------------------
