@@ -12,21 +12,17 @@ from __future__ import annotations
 
 import json
 import subprocess
-import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
-import msgpack
 import numpy as np
 import pytest
-import zenoh
 from conftest import run_config, simulated
 from swarmkit import BRNES, Swarm, episode_rows
 
-from brnes.daemons import protocol as p
 from brnes.daemons import security
-from brnes.daemons.zconf import NetOptions, free_tcp_port, open_session
+from brnes.daemons.zconf import NetOptions, free_tcp_port
+from brnes.experiments.insiders import FutureAsker
 from brnes.records.events import GONE, MISSED, read_events
 
 SEED = 11
@@ -39,47 +35,11 @@ ASKER = 5
 """The asker's id: the first guest slot (its certificate, secured, is ``agent-5``)."""
 
 
-@dataclass
-class FutureAsker:
-    """Sends ``PER_AGENT`` valid asks per agent for the last step the run's limits allow, at every step tick it sees."""
-
-    opts: NetOptions
-    ticks: int = 0
-    asks: int = 0
-    error: str = ""
-    stop: threading.Event = field(default_factory=threading.Event)
-
-    def run(self) -> None:
-        keys = p.Keys(self.opts.swarm)
-        latest: list[dict] = []
-
-        def on_tick(sample: zenoh.Sample) -> None:  # only records: never block a callback
-            self.ticks += 1
-            latest.append(msgpack.unpackb(sample.payload.to_bytes()))
-
-        try:
-            with open_session(self.opts) as session:
-                sub = session.declare_subscriber(keys.tick, on_tick)
-                seen = 0
-                deadline = time.monotonic() + 300
-                while not self.stop.is_set() and time.monotonic() < deadline:
-                    if len(latest) > seen and latest[-1].get("phase") == "step":
-                        seen, t = len(latest), latest[-1]
-                        for k in range(AGENTS):
-                            for n in range(PER_AGENT):
-                                # As itself (the guest id its certificate names), so its asks pass the ACL.
-                                far = p.Ask(t["run"], ASKER, CFG.episodes, CFG.grid.max_steps, n, 0)
-                                session.get(keys.advice(k, ASKER), payload=far.encode(), timeout=0.5)  # replies ignored
-                                self.asks += 1
-                    time.sleep(0.001)
-                del sub
-        except Exception as e:
-            self.error = f"{type(e).__name__}: {e}"
-
-    def start(self) -> threading.Thread:
-        thread = threading.Thread(target=self.run, daemon=True)
-        thread.start()
-        return thread
+def _asker(opts: NetOptions) -> FutureAsker:
+    """As itself (guest 5: secured, its certificate's id), so its asks pass the ACL; for the last step the run allows."""
+    return FutureAsker(
+        opts, me=ASKER, agents=AGENTS, per_agent=PER_AGENT, episodes=CFG.episodes, max_steps=CFG.grid.max_steps
+    )
 
 
 def _run_under_asks(tmp: Path, asker: FutureAsker, creds: Path | None) -> tuple[Swarm, str]:
@@ -88,12 +48,11 @@ def _run_under_asks(tmp: Path, asker: FutureAsker, creds: Path | None) -> tuple[
     sw = Swarm(
         tmp, SMALL, step_timeout=5, env_args=secure, endpoint=f"{'tls' if creds else 'tcp'}/127.0.0.1:{free_tcp_port()}"
     )
-    thread = None
     ended = "completed"
     try:
         sw.wait_log("env", "waiting for", timeout=60)
         asker.opts = NetOptions(**{**asker.opts.__dict__, "swarm": sw.name, "connect": (sw.endpoint,)})
-        thread = asker.start()
+        asker.start()
         time.sleep(1.0)  # let the asker connect before the run starts
         for k in range(AGENTS):
             sw.agent(k, *secure)
@@ -104,9 +63,7 @@ def _run_under_asks(tmp: Path, asker: FutureAsker, creds: Path | None) -> tuple[
         except AssertionError as e:
             ended = f"not finished ({str(e).splitlines()[0][:120]})"
     finally:
-        asker.stop.set()
-        if thread is not None:
-            thread.join(timeout=10)
+        asker.finish()
         sw.close()
     return sw, ended
 
@@ -121,7 +78,7 @@ def _figures(sw: Swarm, asker: FutureAsker, label: str, ended: str) -> str:
     return (
         f"\n{label}: {ended}; {episodes} of {CFG.episodes} episodes, {misses} deadline misses in the rows, "
         f"{events.count(MISSED)} missed and {events.count(GONE)} gone events; "
-        f"the asker saw {asker.ticks} ticks and sent {asker.asks} asks ({asker.error or 'session open'}); "
+        f"the asker saw {asker.ticks} ticks and sent {asker.sent} asks ({asker.error or 'session open'}); "
         f"dropped by the agents: {by_agents}; equal to the simulator: {rows == simulated(CFG).rows}"
     )
 
@@ -133,12 +90,12 @@ def _assert_unharmed(sw: Swarm, asker: FutureAsker, ended: str) -> None:
     assert sum(int(r["deadline_misses"]) for r in rows) == 0  # ... nobody missed a deadline, no link was lost
     assert not [e for e in read_events(sw.out / "events.jsonl") if e["event"] in (MISSED, GONE)]
     assert np.array_equal(np.load(sw.out / "qtables.npz")["q"], simulated(CFG).q)
-    assert asker.asks > 1000, asker
+    assert asker.sent > 1000, asker
     summary = json.loads((sw.out / "summary.json").read_text())
     by_agents = summary["dropped_messages"]["by_agents"]
     # Every advisor counted the asks it refused (reported with its last episode, so a few may come after it).
     assert sorted(by_agents) == [str(k) for k in range(AGENTS)]
-    assert sum(by_agents.values()) > asker.asks // 2
+    assert sum(by_agents.values()) > asker.sent // 2
     logs = "".join(sw.launcher.log(f"agent-{k}").read_text(errors="replace") for k in range(AGENTS))
     assert "dropped a future ask message" in logs  # ... and logged them
 
@@ -152,7 +109,7 @@ def test_asks_for_a_future_step_do_not_stall_a_secured_swarm(tmp_path, capsys):
         [*BRNES, "creds", str(authority), "--id", "5", "--out", str(guest)], capture_output=True, text=True, timeout=60
     )
     assert r.returncode == 0, r.stderr
-    asker = FutureAsker(NetOptions(mode="client", extra=security.tls_settings(security.load(guest, "agent-5"))))
+    asker = _asker(NetOptions(mode="client", extra=security.tls_settings(security.load(guest, "agent-5"))))
     sw, ended = _run_under_asks(tmp_path, asker, authority)
     with capsys.disabled():
         print(_figures(sw, asker, "secured, a guest's certificate", ended))
@@ -161,7 +118,7 @@ def test_asks_for_a_future_step_do_not_stall_a_secured_swarm(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_asks_for_a_future_step_do_not_stall_an_unsecured_swarm(tmp_path, capsys):
-    asker = FutureAsker(NetOptions(mode="peer", listen=("tcp/127.0.0.1:0",)))
+    asker = _asker(NetOptions(mode="peer", listen=("tcp/127.0.0.1:0",)))
     sw, ended = _run_under_asks(tmp_path, asker, None)
     with capsys.disabled():
         print(_figures(sw, asker, "unsecured, any peer", ended))

@@ -17,22 +17,19 @@ from __future__ import annotations
 
 import json
 import subprocess
-import threading
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable
 from pathlib import Path
 
-import msgpack
 import numpy as np
 import pytest
-import zenoh
 from conftest import simulated
 from swarmkit import BRNES, Swarm, episode_rows
 
 from brnes.config import RunConfig, SharingConfig, scale_grid
-from brnes.daemons import protocol as p
 from brnes.daemons import security
-from brnes.daemons.zconf import NetOptions, free_tcp_port, open_session
+from brnes.daemons.zconf import NetOptions, free_tcp_port
+from brnes.experiments.insiders import Insider, Squatter, Sybil
 from brnes.records.events import GONE, GUEST, MISSED, read_events
 
 SEED = 11
@@ -63,130 +60,19 @@ def _guest_creds(tmp: Path, authority: Path, agent: int) -> security.Credentials
     return security.load(out, f"agent-{agent}")
 
 
-@dataclass
-class Attacker:
-    """A session with a guest's certificate that, at every step tick it sees, does :meth:`act` (never blocking a callback)."""
-
-    creds: security.Credentials
-    swarm: str = ""
-    endpoint: str = ""
-    ticks: int = 0
-    sent: int = 0
-    answered: dict[str, int] = field(default_factory=dict)
-    error: str = ""
-    stop: threading.Event = field(default_factory=threading.Event)
-
-    def act(self, session: zenoh.Session, keys: p.Keys, tick: dict) -> None:
-        raise NotImplementedError
-
-    def count(self, label: str, replies: zenoh.Handler[zenoh.Reply]) -> None:
-        for reply in replies:
-            if reply.ok is not None:
-                self.answered[label] = self.answered.get(label, 0) + 1
-                self.on_answer(label, reply.ok.payload.to_bytes())
-
-    def on_answer(self, label: str, payload: bytes) -> None:
-        pass
-
-    def run(self) -> None:
-        keys = p.Keys(self.swarm)
-        latest: list[dict] = []
-
-        def on_tick(sample: zenoh.Sample) -> None:  # only records: never block a callback
-            self.ticks += 1
-            latest.append(msgpack.unpackb(sample.payload.to_bytes()))
-
-        opts = NetOptions(
-            swarm=self.swarm, mode="client", connect=(self.endpoint,), extra=security.tls_settings(self.creds)
-        )
-        try:
-            with open_session(opts) as session:
-                sub = session.declare_subscriber(keys.tick, on_tick)
-                seen, deadline = 0, time.monotonic() + 300
-                while not self.stop.is_set() and time.monotonic() < deadline:
-                    if len(latest) > seen:
-                        seen = len(latest)
-                        self.act(session, keys, latest[-1])
-                    time.sleep(0.005)
-                del sub
-        except Exception as e:
-            self.error = f"{type(e).__name__}: {e}"
-
-    def start(self) -> threading.Thread:
-        thread = threading.Thread(target=self.run, daemon=True)
-        thread.start()
-        return thread
-
-
-class Sybil(Attacker):
-    """Asks advisor 0 for the current step as every id 0-8: on each id's key, and on its own key naming each id."""
-
-    rows: int = 0
-
-    def act(self, session: zenoh.Session, keys: p.Keys, tick: dict) -> None:
-        if tick.get("phase") != "step":
-            return
-        state = (tick["step"] * 7) % CFG.grid.cells  # a new state each time: a fresh answer spends epsilon
-        for i in range(IDS):
-            ask = p.Ask(tick["run"], i, tick["episode"], tick["step"], state, 0).encode()
-            self.count(f"key {i}", session.get(keys.advice(0, i), payload=ask, timeout=0.5))
-            self.sent += 1
-            if i != ME:  # (for its own id, that was its own key)
-                self.count(f"own key, id {i}", session.get(keys.advice(0, ME), payload=ask, timeout=0.5))
-                self.sent += 1
-
-    def on_answer(self, label: str, payload: bytes) -> None:
-        advice = msgpack.unpackb(payload)
-        if advice.get("row") is not None:
-            self.rows += 1
-
-
-class Squatter(Attacker):
-    """Asks the environment for agent 4's id, for any guest slot, and for its own, over and over (from before the run)."""
-
-    def act(self, session: zenoh.Session, keys: p.Keys, tick: dict) -> None:
-        pass
-
-    def squat(self, session: zenoh.Session, keys: p.Keys) -> None:
-        for kind, wanted, key in (
-            ("agent", 4, keys.join(4)),  # another member's id, on its key: the ACL drops it
-            ("agent", 4, keys.join(ME)),  # ... on its own key, naming 4: the environment refuses it
-            ("rogue", -1, keys.join(p.ANY_ID)),  # any guest slot
-            ("rogue", -1, keys.join()),  # every id at once
-            ("rogue", 6, keys.join(6)),  # the next guest's slot
-        ):
-            self.count(
-                f"{kind} {wanted} on {key.rsplit('/', 1)[-1]}", session.get(key, payload=p.encode_join(kind, wanted))
-            )
-            self.sent += 1
-
-    def run(self) -> None:
-        keys = p.Keys(self.swarm)
-        opts = NetOptions(
-            swarm=self.swarm, mode="client", connect=(self.endpoint,), extra=security.tls_settings(self.creds)
-        )
-        try:
-            with open_session(opts) as session:
-                deadline = time.monotonic() + 300
-                while not self.stop.is_set() and time.monotonic() < deadline:
-                    self.squat(session, keys)
-                    self.stop.wait(0.5)
-        except Exception as e:
-            self.error = f"{type(e).__name__}: {e}"
-
-
-def _secured_swarm(tmp: Path, attacker: Attacker) -> tuple[Swarm, Path, threading.Thread]:
+def _secured_swarm(tmp: Path, make: Callable[[NetOptions], Insider]) -> tuple[Swarm, Path, Insider]:
+    """A secured 5-agent swarm's environment, and the attacker (certificate agent-5) connected to it, started."""
     authority = tmp / "creds"
     security.issue_swarm(authority, AGENTS)
-    attacker.creds = _guest_creds(tmp, authority, ME)
+    creds = _guest_creds(tmp, authority, ME)
     sw = Swarm(
         tmp, RUN, step_timeout=5, env_args=("--creds", str(authority)), endpoint=f"tls/127.0.0.1:{free_tcp_port()}"
     )
     sw.wait_log("env", "waiting for", timeout=60)
-    attacker.swarm, attacker.endpoint = sw.name, sw.endpoint
-    thread = attacker.start()
+    opts = NetOptions(swarm=sw.name, mode="client", connect=(sw.endpoint,), extra=security.tls_settings(creds))
+    attacker = make(opts).start()
     time.sleep(1.5)  # connected, and (the squatter) asking, before the first agent joins
-    return sw, authority, thread
+    return sw, authority, attacker
 
 
 def _assert_honest_run(sw: Swarm, answered_guest: int = 0) -> None:
@@ -208,15 +94,14 @@ def _assert_honest_run(sw: Swarm, answered_guest: int = 0) -> None:
 
 @pytest.mark.slow
 def test_one_certificate_asks_as_one_id_only(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    sybil = Sybil(creds=None)  # type: ignore[arg-type]
-    sw, authority, thread = _secured_swarm(tmp_path, sybil)
+    sw, authority, sybil = _secured_swarm(tmp_path, lambda opts: Sybil(opts, me=ME, ids=IDS, cells=CFG.grid.cells))
+    assert isinstance(sybil, Sybil)
     try:
         for k in range(AGENTS):
             sw.agent(k, "--creds", str(authority))
         code = sw.wait(timeout=150)
     finally:
-        sybil.stop.set()
-        thread.join(timeout=10)
+        sybil.finish()
         sw.close()
     summary = json.loads((sw.out / "summary.json").read_text())
     with capsys.disabled():
@@ -239,8 +124,7 @@ def test_one_certificate_asks_as_one_id_only(tmp_path: Path, capsys: pytest.Capt
 
 @pytest.mark.slow
 def test_one_certificate_reserves_its_own_id_only(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    squatter = Squatter(creds=None)  # type: ignore[arg-type]
-    sw, authority, thread = _secured_swarm(tmp_path, squatter)
+    sw, authority, squatter = _secured_swarm(tmp_path, lambda opts: Squatter(opts, me=ME, victim=4, next_guest=6))
     guest = _guest_creds(tmp_path, authority, 6)
     try:
         for k in range(AGENTS):
@@ -253,8 +137,7 @@ def test_one_certificate_reserves_its_own_id_only(tmp_path: Path, capsys: pytest
         )
         code = sw.wait(timeout=150)
     finally:
-        squatter.stop.set()
-        thread.join(timeout=10)
+        squatter.finish()
         sw.close()
     with capsys.disabled():
         print(
