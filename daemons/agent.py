@@ -396,6 +396,8 @@ class AgentDaemon:
 
     def _answer(self, query: zenoh.Query, data: bytes) -> tuple[bytes | None, bool]:
         """The reply to a request, or none; and whether the query was parked for the next step (then no reply yet)."""
+        if self.inbound.too_big("ask", data):  # before any decoding, a ping's included
+            return None, False
         try:
             head = p.decode(data, "ping")
             return (p.encode("pong", run=self.run_id, id=self.me) if head else None), False

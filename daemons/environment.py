@@ -196,7 +196,10 @@ class EnvironmentDaemon:
         """
         with query:
             try:
-                kind, wanted = p.decode_join(query.payload.to_bytes() if query.payload is not None else b"")
+                data = query.payload.to_bytes() if query.payload is not None else b""
+                if self.inbound.too_big("join", data):
+                    return
+                kind, wanted = p.decode_join(data)
             except p.ProtocolError as e:
                 self.counters.bad("join", str(e))
                 return

@@ -68,6 +68,8 @@ class Inbound:
         ``None`` means it was dropped, and counted: malformed, of another run, or spoofed (the
         key's id is not the payload's).
         """
+        if self.too_big(kind, data):
+            return None
         try:
             msg = decode(data, self.lim)
         except p.ProtocolError as e:
@@ -83,6 +85,14 @@ class Inbound:
                 self.counters.drop(SPOOFED, kind, f"id {said} on the key of agent {keyed}")
                 return None
         return msg
+
+    def too_big(self, kind: str, data: bytes) -> bool:
+        """Whether ``data`` is over what a ``kind`` message of this run can need; then it is counted, never decoded."""
+        cap = self.lim.message_bytes(kind)
+        if len(data) <= cap:
+            return False
+        self.counters.drop(MALFORMED, kind, f"{len(data)} bytes is over the {cap}-byte limit of a {kind} in this run")
+        return True
 
     def sample(self, kind: str, decode: Callable[[bytes, p.Limits], M], sample: zenoh.Sample) -> M | None:
         """:meth:`read` for a publication: its payload, checked against the key it came on."""

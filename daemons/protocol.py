@@ -24,6 +24,9 @@ MAX_MESSAGE_BYTES = 64 * 1024
 """Largest message accepted, except reports that carry final tables."""
 MAX_REPORT_BYTES = 16 * 1024 * 1024
 """Largest report of any run (it may carry a final Q-table: 8 bytes x cells x 4, plus visit counts)."""
+SMALL_MESSAGE_BYTES = 2048
+"""Largest pos, act, ask, advice, hello, ping or join: a run id, a few ids and numbers (a few hundred bytes)."""
+SMALL_KINDS = frozenset({"pos", "act", "ask", "advice", "hello", "ping", "pong", "join", "joined"})
 REPORT_HEADER_BYTES = MAX_MESSAGE_BYTES
 """Room in a report for everything but its tables: figures, budgets, per-peer tallies (a few hundred bytes here)."""
 
@@ -229,6 +232,21 @@ class Limits:
     def report_bytes(self) -> int:
         """Largest report of this run: its final tables (cells x 4 float64 and cells int64) and a small header."""
         return min(MAX_REPORT_BYTES, self.cells * 5 * 8 + REPORT_HEADER_BYTES)
+
+    def message_bytes(self, kind: str) -> int:
+        """Largest message of ``kind`` this run needs (refused unread above it): what its fields can take, with room.
+
+        A tick carries a few values per body and at most every cell in its obstacle and freeway
+        lists; a report, the final tables; the small kinds, a few ids and numbers. Other kinds
+        (the config) get the general limit.
+        """
+        if kind == "report":
+            return self.report_bytes
+        if kind == "tick":
+            return min(MAX_MESSAGE_BYTES, 32 * self.agents + 16 * self.cells + SMALL_MESSAGE_BYTES)
+        if kind in SMALL_KINDS:
+            return SMALL_MESSAGE_BYTES
+        return MAX_MESSAGE_BYTES
 
     @property
     def report_entries(self) -> int:

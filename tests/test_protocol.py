@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from brnes.daemons import protocol as p
+from brnes.daemons.inbound import Inbound
 from brnes.errors import SettingsError
 
 LIM = p.Limits(agents=5, cells=25, episodes=100, max_steps=500)
@@ -138,3 +139,48 @@ def test_keys_and_ids():
         with pytest.raises(SettingsError, match="not a valid swarm name") as e:
             p.Keys(bad)
         assert e.value.field == "swarm" and "--" not in e.value.message  # the CLI names the flag, not the library
+
+
+def _largest_tick(lim: p.Limits) -> p.Tick:
+    """A tick as large as a run's can be: every body a member, every cell an obstacle or a freeway, big numbers."""
+    n, half = lim.agents, lim.cells // 2
+    outcome = p.Outcome([-123.456789] * n, [True] * n, [True] * n)
+    return p.Tick(
+        "r" * 12,
+        lim.episodes,
+        lim.max_steps,
+        p.PHASE_STEP,
+        list(range(n)),
+        [lim.cells - 1] * n,
+        [False] * n,
+        list(range(half)),
+        list(range(half, lim.cells)),
+        outcome,
+        False,
+        3_600_000,
+        epoch=1_000_000,
+    )
+
+
+@pytest.mark.parametrize("scale", ["small", "medium", "large"])
+def test_each_kind_is_capped_at_what_the_run_needs(scale):
+    from brnes.config import RunConfig, scale_grid
+
+    lim = p.Limits.of(RunConfig(grid=scale_grid(scale), episodes=100_000), guests=1000)
+    inbound = Inbound(p.Keys("s"), lim, "r" * 12)
+    biggest = {
+        "tick": _largest_tick(lim).encode(),
+        "pos": p.Position("r" * 12, lim.max_id, lim.episodes, lim.max_steps, lim.cells - 1, True).encode(),
+        "act": p.Act("r" * 12, lim.max_id, lim.episodes, lim.max_steps, 3).encode(),
+        "ask": p.Ask("r" * 12, lim.max_id, lim.episodes, lim.max_steps, lim.cells - 1, 10**12).encode(),
+        "advice": p.Advice("r" * 12, lim.max_id, lim.episodes, lim.max_steps, [-1.234567891e300] * 4).encode(),
+        "join": p.encode_join("agent", 1_000_000),
+        "joined": p.encode_joined(-1, "x" * 300),
+    }
+    for kind, data in biggest.items():
+        assert not inbound.too_big(kind, data), (kind, len(data), lim.message_bytes(kind))
+        # A message of the kind, padded past the cap, is refused before any decoding, and counted.
+        padded = data + b"\x00" * (lim.message_bytes(kind) - len(data) + 1)
+        assert inbound.too_big(kind, padded)
+    assert inbound.counters.rejected == len(biggest)
+    assert lim.message_bytes("ask") == p.SMALL_MESSAGE_BYTES < lim.message_bytes("tick") <= p.MAX_MESSAGE_BYTES
