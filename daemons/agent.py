@@ -460,7 +460,9 @@ class AgentDaemon:
         path = checkpoint_path(self.checkpoint_dir, self.me)
         if not path.exists():
             return
-        saved = load_checkpoint(path, run_id=self.run_id, agent=self.me)
+        saved = load_checkpoint(
+            path, run_id=self.run_id, agent=self.me, max_elements=self.learner.q.size, max_requesters=self.lim.agents
+        )
         try:
             self.learner.restore(saved)
         except ValueError as e:

@@ -5,6 +5,11 @@ JSON ``meta`` entry (run id, agent, episode, budgets, generator states). It is w
 temporary file and renamed, so a crash mid-write leaves the previous checkpoint whole; a file
 that is truncated, corrupt, of another run or of another agent is refused with a message
 that says so, never taken for a fresh start.
+
+Each array's shape and type are read from its ``.npy`` header before the array itself: a file
+may declare a table of 2^40 elements in a few hundred bytes, and reading it would end in a
+``MemoryError`` (or the machine swapping) instead of an error that names the file. A Q-table
+holding NaN or infinity is refused too: it would silently poison every step it is read at.
 """
 
 from __future__ import annotations
@@ -20,6 +25,18 @@ from brnes.errors import BrnesError
 from brnes.records.runfolder import atomic_savez
 
 CHECKPOINT_VERSION = 2
+DEFAULT_MAX_ELEMENTS = 1 << 26
+"""Elements any one array may declare when the caller does not know the run's sizes (512 MB of float64).
+
+Far above any grid this project runs (the large scale's tables are 3600 elements), far below
+what would exhaust memory: it turns a forged header into a clear error, whoever reads the file.
+"""
+STREAM_MAX_ELEMENTS = 1 << 22
+"""Elements a random stream's unread rows may declare: at most 256 rows of one step's uniforms (4M is ~16000 each)."""
+_NUMERIC = "biuf"
+"""The dtype kinds a checkpoint holds (bool, integers, floats), each at most 8 bytes an element."""
+_META_BYTES = 4 << 20
+"""The largest ``meta`` text (numpy stores 4 bytes a character): generator states and counts take a few KB."""
 _ARRAYS = (
     "q",
     "visits",
@@ -69,16 +86,81 @@ def save_checkpoint(path: Path, checkpoint: dict[str, Any], run_id: str) -> None
     )
 
 
-def load_checkpoint(path: Path, *, run_id: str, agent: int) -> dict[str, Any]:
+def _caps(max_elements: int | None, max_requesters: int | None) -> dict[str, int]:
+    """The most elements each array of a checkpoint may declare, given the run's table and requester counts.
+
+    The tables (``q``, ``visits``, ``version``) are at most the run's Q-table; the ledger holds
+    one such table per requester; the stream's unread rows have a bound of their own.
+    Unknown sizes fall back to :data:`DEFAULT_MAX_ELEMENTS`.
+    """
+    table = DEFAULT_MAX_ELEMENTS if max_elements is None else max_elements
+    requesters = DEFAULT_MAX_ELEMENTS if max_requesters is None else max_requesters
+    per_requester = min(DEFAULT_MAX_ELEMENTS, table * requesters)
+    return {
+        "q": table,
+        "visits": table,
+        "version": table,
+        "pending": STREAM_MAX_ELEMENTS,
+        "ledger_requesters": requesters,
+        "ledger_spent": requesters,
+        "ledger_versions": per_requester,
+        "ledger_answers": per_requester,
+        "meta": 1,
+    }
+
+
+def _declared(path: Path, caps: dict[str, int]) -> str:
+    """Why an array of the ``.npz`` in ``path`` declares more than ``caps`` allows, from its header alone ("" if none).
+
+    Only the few bytes of each ``.npy`` header are read (its magic, shape and dtype), never the
+    data: a header can claim any shape, so it is checked before numpy allocates that shape.
+    A missing entry or a damaged header raises what :func:`numpy.load` would (the caller's
+    "corrupt or truncated").
+    """
+    with zipfile.ZipFile(path) as archive:
+        for name, cap in caps.items():
+            with archive.open(f"{name}.npy") as f:
+                version = np.lib.format.read_magic(f)
+                if version == (1, 0):
+                    shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+                elif version == (2, 0):
+                    shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+                else:  # numpy's savez writes 1.0 (2.0 for huge headers); anything else was not written by it
+                    raise ValueError(f"{name}.npy has .npy format {version}")
+            count = int(np.prod(shape, dtype=object))  # in Python integers: a forged shape cannot overflow
+            if name == "meta":
+                if dtype.kind != "U" or dtype.itemsize > _META_BYTES:
+                    return f"its {name} has type {dtype}, not a text of at most {_META_BYTES // 4} characters"
+            elif dtype.kind not in _NUMERIC or dtype.itemsize > 8:
+                return f"its {name} has type {dtype}, not a number"
+            if count > cap:
+                return f"its {name} declares shape {tuple(shape)} ({count} elements), more than the {cap} allowed"
+    return ""
+
+
+def load_checkpoint(
+    path: Path,
+    *,
+    run_id: str,
+    agent: int,
+    max_elements: int | None = None,
+    max_requesters: int | None = None,
+) -> dict[str, Any]:
     """The checkpoint in ``path`` as ``Learner.restore`` takes it, checked to be run ``run_id``'s agent ``agent``'s.
 
+    ``max_elements`` is the run's Q-table size (cells x actions) and ``max_requesters`` how many
+    ids may ask (agents and guests): no array may declare more than the run needs, checked from
+    the headers before anything is read. Without them, :data:`DEFAULT_MAX_ELEMENTS` bounds each.
     Errors name the ``checkpoint_dir`` setting: the folder the agent was told to keep its checkpoints in.
     """
     field = "checkpoint_dir"
+    oversized = ""
     try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {name: data[name] for name in _ARRAYS}
-            meta = json.loads(str(data["meta"]))
+        oversized = _declared(path, _caps(max_elements, max_requesters))
+        if not oversized:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {name: data[name] for name in _ARRAYS}
+                meta = json.loads(str(data["meta"]))
     except FileNotFoundError:
         raise CheckpointError(f"checkpoint {path}: no such file", field=field) from None
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as e:
@@ -87,6 +169,11 @@ def load_checkpoint(path: Path, *, run_id: str, agent: int) -> dict[str, Any]:
             "move it away to start this agent from nothing",
             field=field,
         ) from e
+    if oversized:
+        raise CheckpointError(
+            f"checkpoint {path} does not fit this run: {oversized}; move it away to start this agent from nothing",
+            field=field,
+        )
     if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_VERSION:
         why = f"checkpoint {path}: not a BRNES agent checkpoint of format {CHECKPOINT_VERSION}"
         raise CheckpointError(why, field=field)
@@ -98,6 +185,12 @@ def load_checkpoint(path: Path, *, run_id: str, agent: int) -> dict[str, Any]:
         )
     if meta.get("agent") != agent:
         raise CheckpointError(f"checkpoint {path} is agent {meta.get('agent')}'s, not agent {agent}'s", field=field)
+    if not np.isfinite(arrays["q"]).all():
+        raise CheckpointError(
+            f"checkpoint {path}: its Q-table is not finite ({int((~np.isfinite(arrays['q'])).sum())} NaN or "
+            "infinite values); move it away to start this agent from nothing",
+            field=field,
+        )
     try:
         return {
             "agent": int(meta["agent"]),
@@ -133,15 +226,20 @@ def save_env_state(folder: Path, state: dict[str, Any], pending: np.ndarray) -> 
 def load_env_state(folder: Path) -> tuple[dict[str, Any], np.ndarray]:
     """What :func:`save_env_state` wrote in ``folder``; a clear error when it is missing or damaged."""
     path = folder / ENV_STATE
+    oversized = ""
     try:
-        with np.load(path, allow_pickle=False) as data:
-            pending = data["pending"]
-            meta = json.loads(str(data["meta"]))
+        oversized = _declared(path, {"pending": STREAM_MAX_ELEMENTS, "meta": 1})
+        if not oversized:
+            with np.load(path, allow_pickle=False) as data:
+                pending = data["pending"]
+                meta = json.loads(str(data["meta"]))
     except FileNotFoundError:
         why = f"{folder} has no {ENV_STATE}: no episode of it was completed by a swarm environment"
         raise CheckpointError(why, field="resume") from None
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as e:
         raise CheckpointError(f"{path} is corrupt or truncated ({type(e).__name__}: {e})", field="resume") from e
+    if oversized:
+        raise CheckpointError(f"{path} is not a state this environment wrote: {oversized}", field="resume")
     if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_VERSION:
         raise CheckpointError(f"{path} is not a BRNES environment state of format {CHECKPOINT_VERSION}", field="resume")
     return meta, pending
