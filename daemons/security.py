@@ -24,7 +24,7 @@ from __future__ import annotations
 import datetime as dt
 import os
 import re
-import shutil
+import stat
 import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -110,11 +110,22 @@ def _read(path: Path, what: str) -> bytes:
 
 
 def _folder(folder: Path) -> Path:
-    """Create ``folder`` (owner-only: it may hold the CA key) if needed."""
+    """Create ``folder`` (owner-only: it may hold the CA key) if needed; refuse an existing one others may write to.
+
+    In a folder that its group or everyone may write to, anyone could swap a key or a
+    certificate for their own, or plant a link where one is about to be written, between
+    this process's writes and the participant's reads: refused before anything is written.
+    """
     try:
         folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        mode = folder.stat().st_mode
     except OSError as e:
         raise CredentialError(f"cannot create credentials folder {folder}: {e.strerror}") from None
+    if mode & (stat.S_IWGRP | stat.S_IWOTH):
+        raise CredentialError(
+            f"credentials folder {folder} has mode {stat.S_IMODE(mode):04o}: others may write to it and replace "
+            f"the keys; make it owner-only first (chmod 700 {folder})"
+        )
     return folder
 
 
@@ -258,8 +269,9 @@ def issue(folder: Path, name: str, out: Path | None = None, *, days: int = CERT_
     creds = Credentials(name, dest / f"{name}.pem", dest / f"{name}.key", dest / CA_CERT)
     _write(creds.key, _pem_key(key), 0o600)
     _write(creds.cert, cert.public_bytes(serialization.Encoding.PEM), 0o644)
-    if creds.ca.resolve() != (folder / CA_CERT).resolve():
-        shutil.copyfile(folder / CA_CERT, creds.ca)
+    if dest.resolve() != folder.resolve():
+        # Written anew, never through what is there: a link at creds.ca is replaced, its target left alone.
+        _write(creds.ca, _read(folder / CA_CERT, "CA certificate"), 0o644)
     return creds
 
 
