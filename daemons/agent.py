@@ -49,6 +49,7 @@ from brnes.daemons.inbound import Inbound
 from brnes.daemons.join import IdSource, Joined, OwnId, fetch_config
 from brnes.daemons.lifecycle import stop_signals
 from brnes.daemons.querying import gather_advice
+from brnes.daemons.ticks import TickGate, Verdict
 from brnes.daemons.zconf import NetError, NetOptions, open_session
 from brnes.errors import SettingsError
 from brnes.learner import Learner
@@ -281,7 +282,7 @@ class AgentDaemon:
         self._park_max = 2 * self.lim.agents
         self._deadline_s = 2.0
         self._tick: p.Tick | None = None
-        self._last_tick: tuple[int, int, int, int] = (-1, -1, -1, -1)
+        self._tick_gate = TickGate()  # which ticks to take: forward, within bounds, recovering from a forged one
         self._env_gone_at: float | None = None  # when the environment's token vanished (it crashed or was cut off)
         self._liars: set[int] = set()  # peers caught lying about their position this episode: not asked again in it
         self._resume()
@@ -327,10 +328,20 @@ class AgentDaemon:
         if tick is None:
             return
         with self._cv:
-            if tick.order <= self._last_tick:  # a replay (or a duplicate): ticks only move forward
-                self.counters.drop(REPLAYED, "tick")
+            verdict = self._tick_gate.admit(tick.order)
+            if verdict.kind == Verdict.REPLAY:  # a replay, a duplicate, or what follows a forged tick until recovery
+                self.counters.drop(REPLAYED, "tick", verdict.why)
                 return
-            self._last_tick = tick.order
+            if verdict.kind == Verdict.FUTURE:  # further than the environment could have gone: a forged tick
+                self.counters.drop(FUTURE, "tick", verdict.why)
+                return
+        if verdict.replaced is not None:
+            log.warning(
+                "agent %d: following the environment's ticks again: %s (the tick %s was forged, or a gap came before)",
+                self.me,
+                verdict.why,
+                verdict.replaced,
+            )
         self._ticks.put(tick)
 
     def _on_env_alive(self, sample: zenoh.Sample) -> None:
