@@ -67,8 +67,13 @@ ATTACKS = {
         "asks advisor 0 as ids 0-8 each step", lambda o, c: ins.Sybil(o, me=GUEST, ids=AGENTS + 4, cells=c.grid.cells)
     ),
     "squatter": Attack("asks env/join for id 4, any, *, 6 every 0.5 s", lambda o, c: ins.Squatter(o, me=GUEST)),
+    "far-tick": Attack(
+        "unsecured: one forged tick of epoch 1,000,000",
+        lambda o, c: ins.TickForger(o, next_epoch=False),
+        secured=False,
+    ),
     "forged-tick": Attack(
-        "unsecured: one tick of epoch 1,000,000 and one of the next epoch",
+        "unsecured: one of epoch 1,000,000, then one of the next epoch (in bounds: acted on)",
         lambda o, c: ins.TickForger(o),
         secured=False,
     ),

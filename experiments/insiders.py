@@ -247,8 +247,10 @@ class Squatter(Insider):
 
 @dataclass
 class TickForger(Insider):
-    """(Unsecured.) Copies the first step tick it sees and publishes it with ``FAR_EPOCH``, then with the next epoch."""
+    """(Unsecured.) Copies a step tick; publishes it as a start of epoch ``FAR_EPOCH``, then of the next epoch."""
 
+    next_epoch: bool = True
+    """Also forge a tick of the next epoch (inside the bounds an agent accepts: acted on until it recovers)."""
     forged: list[int] = field(default_factory=list)
     """The epochs of the ticks it published."""
 
@@ -256,7 +258,7 @@ class TickForger(Insider):
         """Its move on the latest tick."""
         if self.forged or tick.get("phase") != p.PHASE_STEP or tick.get("step", 0) < 2:
             return
-        for epoch in (FAR_EPOCH, int(tick.get("epoch", 0)) + 1):
+        for epoch in (FAR_EPOCH, int(tick.get("epoch", 0)) + 1)[: 2 if self.next_epoch else 1]:
             session.put(keys.tick, bytes(msgpack.packb({**tick, "epoch": epoch, "phase": p.PHASE_START, "step": 0})))
             self.forged.append(epoch)
             self.sent += 1

@@ -148,6 +148,9 @@ def test_one_certificate_reserves_its_own_id_only(tmp_path: Path, capsys: pytest
     assert squatter.sent > 50 and not squatter.error
     # The ACL let only its own key through; there, the payload naming id 4 got a refusal (an answer, id -1).
     assert set(squatter.answered) == {"agent 4 on 5"}
+    dropped = json.loads((sw.out / "summary.json").read_text())["dropped_messages"]
+    assert dropped["spoofed"] >= squatter.answered["agent 4 on 5"] > 0  # each refusal counted (before it was sent)
+    assert "dropped a spoofed join message" in sw.launcher.log("env").read_text(errors="replace")  # and logged
     events = list(read_events(sw.out / "events.jsonl"))
     assert {e["agent"] for e in events if e["event"] == GUEST} == {6}  # the genuine guest got in (its hello)
     assert not [e for e in events if e["event"] in (MISSED, GONE)]
