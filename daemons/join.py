@@ -39,6 +39,11 @@ def fetch_config(session: zenoh.Session, keys: p.Keys, timeout: float) -> Joined
             try:
                 answer = p.ConfigReply.decode(reply.ok.payload.to_bytes())
                 return Joined(answer.run, RunConfig.from_dict(answer.config), answer.roles, answer.guests)
+            except p.VersionError as e:
+                raise NetError(
+                    f"the environment of swarm {keys.swarm!r} speaks protocol version {e.version!r}, this brnes "
+                    f"speaks {p.PROTOCOL_VERSION}: run the same brnes release on every machine of the swarm"
+                ) from None
             except (p.ProtocolError, BrnesError, TypeError):
                 continue  # not a valid environment answer: keep looking
         time.sleep(0.2)

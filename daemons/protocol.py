@@ -47,6 +47,14 @@ class ProtocolError(ValueError):
     """An inbound message is malformed; the text says what is wrong."""
 
 
+class VersionError(ProtocolError):
+    """A well-formed message of another protocol version: the sender runs another release of brnes."""
+
+    def __init__(self, kind: str, version: object) -> None:
+        super().__init__(f"{kind}: protocol version {version!r}, expected {PROTOCOL_VERSION}")
+        self.version = version
+
+
 def check_swarm_name(name: str) -> str:
     """Return ``name`` if it can be a swarm name (letters, digits, ``_`` and ``-``); else a :class:`SettingsError`."""
     if not SWARM_NAME.match(name):
@@ -153,7 +161,7 @@ def decode(
     if not isinstance(msg, dict):
         raise ProtocolError(f"{kind}: expected a map, got {type(msg).__name__}")
     if msg.get("v") != PROTOCOL_VERSION:
-        raise ProtocolError(f"{kind}: protocol version {msg.get('v')!r}, expected {PROTOCOL_VERSION}")
+        raise VersionError(kind, msg.get("v"))
     if msg.get("t") != kind:
         raise ProtocolError(f"expected a {kind!r} message, got type {msg.get('t')!r}")
     return msg

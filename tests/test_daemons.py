@@ -277,3 +277,27 @@ def ask_every_step(sw: Swarm, advisor: int, *, answers: int, timeout: float) -> 
                         rows.append(advice.row)
         sub.undeclare()
     return rows
+
+
+def test_an_environment_of_another_protocol_version_is_named_as_such():
+    # An "environment" of the previous release: a real Zenoh session serving the config as version 1 would.
+    from brnes.daemons.join import fetch_config
+    from brnes.daemons.zconf import NetError, free_tcp_port
+
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    keys = p.Keys("old-release")
+    old = msgpack.packb(
+        {"v": p.PROTOCOL_VERSION - 1, "t": "config", "run": "r", "config": {}, "roles": [], "guests": 0}
+    )
+
+    def serve(query) -> None:  # type: ignore[no-untyped-def]
+        with query:
+            query.reply(query.key_expr, old)
+
+    with open_session(NetOptions(swarm=keys.swarm, listen=(endpoint,))) as env_session:
+        queryable = env_session.declare_queryable(keys.config, serve)
+        with open_session(NetOptions(swarm=keys.swarm, connect=(endpoint,), listen=("tcp/127.0.0.1:0",))) as session:
+            v = p.PROTOCOL_VERSION
+            with pytest.raises(NetError, match=f"speaks protocol version {v - 1}, this brnes speaks {v}: run the same"):
+                fetch_config(session, keys, timeout=15)
+        del queryable
