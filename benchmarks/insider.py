@@ -59,6 +59,10 @@ ATTACKS = {
         "3 asks per agent per tick for a step far ahead",
         lambda o, c: ins.FutureAsker(o, me=GUEST, agents=AGENTS, episodes=c.episodes, max_steps=c.grid.max_steps),
     ),
+    "future-claims": Attack(
+        "its own position claimed for the 50 steps after the next, each tick",
+        lambda o, c: ins.FuturePositions(o, me=GUEST),
+    ),
     "report-flood": Attack("15.7 MB and crowded reports on its report and final keys", lambda o, c: ins.ReportFlood(o)),
     "report-reader": Attack(
         "subscribes to and gets agent/*/report and agent/*/final", lambda o, c: ins.ReportReader(o)

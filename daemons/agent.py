@@ -57,8 +57,12 @@ from brnes.metrics import PeerTally
 from brnes.records.checkpoint import CheckpointError, checkpoint_path, load_checkpoint, save_checkpoint
 
 log = logging.getLogger("brnes.agent")
-_PARK_PER_ASKER = 2
-"""Next-step asks kept per asker until this agent reaches that step: an honest advisee sends one per step."""
+PARK_STEPS = 8
+"""How far ahead of this agent an ask may be and still wait for it (parked), in steps; also the asks kept per asker.
+
+An honest asker is ahead when this agent is late: it saw the tick first, or this agent is done (nobody waits
+for its action) and a busy machine has it a few ticks behind. An honest advisee sends one ask per step, so
+at most this many per asker wait; beyond, an ask is refused as from the future."""
 
 
 @dataclass(frozen=True)
@@ -222,6 +226,13 @@ def _compile_lock() -> Iterator[None]:
         marker.touch()
 
 
+def _soon(want: tuple[int, int], at: tuple[int, int]) -> bool:
+    """Whether step ``want`` is ahead of ``at`` by at most :data:`PARK_STEPS` (or among the next episode's first)."""
+    if want[0] == at[0]:
+        return 0 < want[1] - at[1] <= PARK_STEPS
+    return want[0] == at[0] + 1 and want[1] < PARK_STEPS
+
+
 def _finalize(query: zenoh.Query) -> None:
     """Tell the asker no more replies are coming (as `with query:` does; the stubs leave `drop` untyped)."""
     with query:
@@ -278,11 +289,11 @@ class AgentDaemon:
         self._cv = threading.Condition()  # guards the learner and the step it is at
         self._at: tuple[int, int] = (-1, -1)  # (episode, step) the learner has observed
         self._positions: dict[tuple[int, int], dict[int, int]] = {}
-        # Asks for the step after this agent's current one (the asker saw that tick first), answered by the
-        # agent's own thread when it gets there; at most two per asker (its id is the key's), the rest refused
-        # as from the future: one certificate fills only its own two places.
+        # Asks for a step a little ahead of this agent's (the asker saw that tick first, or this agent lags),
+        # answered by the agent's own thread when it gets there; at most PARK_STEPS per asker (its id is the
+        # key's), the rest refused as from the future: one certificate fills only its own places.
         self._parked: list[tuple[zenoh.Query, p.Ask]] = []
-        self._park_max = 2 * self.lim.agents
+        self._park_max = PARK_STEPS * self.lim.agents
         self._deadline_s = 2.0
         self._tick: p.Tick | None = None
         self._tick_gate = TickGate()  # which ticks to take: forward, within bounds, recovering from a forged one
@@ -366,14 +377,18 @@ class AgentDaemon:
         if pos is None:
             return
         with self._cv:
-            at = (pos.episode, pos.step)
-            if at >= self._at:  # keep only the current step and the next
+            at, (episode, step) = (pos.episode, pos.step), self._at
+            if at < self._at:
+                self.counters.drop(STALE, "pos")
+            elif episode >= 0 and at not in ((episode, step), (episode, step + 1), (episode + 1, 0)):
+                # Keep only the current step and the next (a peer that saw its tick first): a member publishing
+                # claims for steps far ahead must not grow this table without bound.
+                self.counters.drop(FUTURE, "pos", f"for (episode, step) {at} at {self._at}")
+            else:
                 self._positions.setdefault(at, {})[pos.agent] = pos.cell
                 if at == self._at:
                     self._check_claim(pos.agent, pos.cell)
                 self._cv.notify_all()
-            else:
-                self.counters.drop(STALE, "pos")
 
     def _check_claim(self, peer: int, cell: int) -> None:
         """Compare a peer's published cell with the environment's tick for the current step (under the lock)."""
@@ -428,7 +443,7 @@ class AgentDaemon:
             at = self._at
             if want == at:
                 return self._advice(ask), False
-            if want == (at[0], at[1] + 1) and self._may_park(ask.advisee):
+            if _soon(want, at) and self._may_park(ask.advisee):
                 # The asker saw the tick of the next step before this agent did: answered when this agent does.
                 self._parked.append((query, ask))
                 return None, True
@@ -440,9 +455,9 @@ class AgentDaemon:
         return None, False
 
     def _may_park(self, asker: int) -> bool:
-        """Under the lock: room for one more next-step ask of ``asker`` (two per asker, as many as a body sends)."""
+        """Under the lock: room for one more ask of ``asker`` ahead of this agent (:data:`PARK_STEPS` per asker)."""
         mine = sum(1 for _, ask in self._parked if ask.advisee == asker)
-        return mine < _PARK_PER_ASKER and len(self._parked) < self._park_max
+        return mine < PARK_STEPS and len(self._parked) < self._park_max
 
     def _advice(self, ask: p.Ask, *, row: bool = True) -> bytes:
         """The ``advice`` reply to ``ask``: from the learner (under the lock, at the ask's step) or ``row = nil``."""
@@ -455,15 +470,18 @@ class AgentDaemon:
         return p.Advice(run=self.run_id, advisor=self.me, episode=ask.episode, step=ask.step, row=answer).encode()
 
     def _release_parked(self) -> list[tuple[zenoh.Query, bytes | None]]:
-        """Under the lock, just after the step moved: the replies to the parked asks (answered now if for this step)."""
+        """Under the lock, the step just moved: replies to the parked asks for it (``nil`` to those it passed)."""
         parked, self._parked = self._parked, []
         out: list[tuple[zenoh.Query, bytes | None]] = []
         for query, ask in parked:
-            if (ask.episode, ask.step) == self._at:
+            want = (ask.episode, ask.step)
+            if want == self._at:
                 out.append((query, self._advice(ask)))
-            else:  # the step it waited for never came to this agent (a new episode, a miss): too late now
+            elif want < self._at:  # the step it waited for never came to this agent (a new episode, a miss): too late
                 self.counters.drop(STALE, "ask")
                 out.append((query, self._advice(ask, row=False)))
+            else:  # still ahead: it waits on
+                self._parked.append((query, ask))
         return out
 
     @staticmethod

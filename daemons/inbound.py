@@ -138,6 +138,10 @@ class RawInbox(Generic[M]):
         """The subscriber callback: keep the raw payload, or drop and count it if its sender's slot is full."""
         key = str(sample.key_expr)
         sender = self.inbound.keys.agent_of(key)
+        if sender is not None and not 0 <= sender <= self.inbound.lim.max_id:
+            # No slot for an id the run does not have (unsecured, anyone may put on any key): the slots stay bounded.
+            self.inbound.counters.drop(MALFORMED, self.kind, f"sender {sender} is not an id of this run")
+            return
         data = sample.payload.to_bytes()
         if len(data) > self.max_bytes:  # refused at once: never held, never decoded
             self.inbound.counters.drop(

@@ -7,6 +7,7 @@ never block. What it sent and what was answered is kept for the caller to report
 (``tests/test_insider*.py``) and ``benchmarks/insider.py`` run these against real swarms.
 
 - :class:`FutureAsker`: valid asks for a step far ahead (the advisor must not wait for it).
+- :class:`FuturePositions`: its own position claimed for steps far ahead (nobody may keep them all).
 - :class:`ReportFlood`: reports built to be costly to decode, on its own report and final keys.
 - :class:`ReportReader`: subscribes to and gets every agent's reports and final tables.
 - :class:`Sybil`: asks advisor 0 under every id (on each id's key, and on its own naming each).
@@ -128,6 +129,27 @@ class FutureAsker(Insider):
                 far = p.Ask(tick["run"], self.me, self.episodes, self.max_steps, n, 0)
                 session.get(keys.advice(k, self.me), payload=far.encode(), timeout=0.5)  # replies ignored
                 self.sent += 1
+
+
+@dataclass
+class FuturePositions(Insider):
+    """At every step tick, ``ahead`` claims of its own position for the steps after the next (on its own key)."""
+
+    ahead: int = 50
+    _pub: Any = None
+
+    def setup(self, session: zenoh.Session, keys: p.Keys) -> list[Any]:
+        """Its position publisher."""
+        self._pub = session.declare_publisher(keys.position(self.me))
+        return [self._pub]
+
+    def on_tick(self, session: zenoh.Session, keys: p.Keys, tick: dict[str, Any]) -> None:
+        """Claims for steps 2 .. ``ahead`` + 1 ahead of this one."""
+        if tick.get("phase") != p.PHASE_STEP:
+            return
+        for k in range(2, self.ahead + 2):
+            self._pub.put(p.Position(tick["run"], self.me, tick["episode"], tick["step"] + k, 0, False).encode())
+            self.sent += 1
 
 
 def _padded_report(entries: int) -> bytes:

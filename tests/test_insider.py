@@ -22,7 +22,7 @@ from swarmkit import BRNES, Swarm, episode_rows
 
 from brnes.daemons import security
 from brnes.daemons.zconf import NetOptions, free_tcp_port
-from brnes.experiments.insiders import FutureAsker
+from brnes.experiments.insiders import FutureAsker, FuturePositions, Insider
 from brnes.records.events import GONE, MISSED, read_events
 
 SEED = 11
@@ -42,7 +42,7 @@ def _asker(opts: NetOptions) -> FutureAsker:
     )
 
 
-def _run_under_asks(tmp: Path, asker: FutureAsker, creds: Path | None) -> tuple[Swarm, str]:
+def _run_under_asks(tmp: Path, asker: Insider, creds: Path | None) -> tuple[Swarm, str]:
     """A 5-agent swarm with the asker connected from before the start; returns it and how the wait ended."""
     secure = ("--creds", str(creds)) if creds is not None else ()
     sw = Swarm(
@@ -68,7 +68,7 @@ def _run_under_asks(tmp: Path, asker: FutureAsker, creds: Path | None) -> tuple[
     return sw, ended
 
 
-def _figures(sw: Swarm, asker: FutureAsker, label: str, ended: str) -> str:
+def _figures(sw: Swarm, asker: Insider, label: str, ended: str) -> str:
     rows = episode_rows(sw.out) if (sw.out / "episodes.csv").exists() else []
     episodes = len({r["episode"] for r in rows})
     misses = sum(int(r["deadline_misses"]) for r in rows)
@@ -83,7 +83,7 @@ def _figures(sw: Swarm, asker: FutureAsker, label: str, ended: str) -> str:
     )
 
 
-def _assert_unharmed(sw: Swarm, asker: FutureAsker, ended: str) -> None:
+def _assert_unharmed(sw: Swarm, asker: Insider, ended: str, kind: str = "ask") -> None:
     assert ended == "completed", sw.log_tail()
     rows = episode_rows(sw.out)
     assert rows == simulated(CFG).rows  # the honest run is the simulator's, bit for bit ...
@@ -97,7 +97,7 @@ def _assert_unharmed(sw: Swarm, asker: FutureAsker, ended: str) -> None:
     assert sorted(by_agents) == [str(k) for k in range(AGENTS)]
     assert sum(by_agents.values()) > asker.sent // 2
     logs = "".join(sw.launcher.log(f"agent-{k}").read_text(errors="replace") for k in range(AGENTS))
-    assert "dropped a future ask message" in logs  # ... and logged them
+    assert f"dropped a future {kind} message" in logs  # ... and logged them
 
 
 @pytest.mark.slow
@@ -123,3 +123,19 @@ def test_asks_for_a_future_step_do_not_stall_an_unsecured_swarm(tmp_path, capsys
     with capsys.disabled():
         print(_figures(sw, asker, "unsecured, any peer", ended))
     _assert_unharmed(sw, asker, ended)
+
+
+@pytest.mark.slow
+def test_positions_claimed_for_steps_far_ahead_are_not_kept(tmp_path, capsys):
+    # A member's own position, claimed for each of the 50 steps after the next at every tick: an agent keeps the
+    # claims of the current step and the next only (they once piled up, a table entry per claimed step).
+    authority = tmp_path / "creds"
+    security.issue_swarm(authority, AGENTS)
+    guest = tmp_path / "guest-creds"
+    security.issue(authority, "agent-5", guest)
+    opts = NetOptions(mode="client", extra=security.tls_settings(security.load(guest, "agent-5")))
+    claimer = FuturePositions(opts, me=ASKER, ahead=50)
+    sw, ended = _run_under_asks(tmp_path, claimer, authority)
+    with capsys.disabled():
+        print(_figures(sw, claimer, "secured, positions claimed ahead", ended))
+    _assert_unharmed(sw, claimer, ended, kind="pos")
