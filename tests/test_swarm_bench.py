@@ -1,0 +1,55 @@
+"""benchmarks/swarm.py runs end to end: real swarms, their floors, the table with every row (no timing thresholds)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(400)
+def test_the_swarm_benchmark_prints_every_row_and_target(tmp_path: Path) -> None:
+    # The quick form on smaller grids (step caps of 500 and 600): both swarms, both floors, one repeat.
+    out = tmp_path / "bench"
+    args = ["--quick", "--medium-size", "5", "--large-size", "6", "--floor-steps", "200", "--out", str(out)]
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "swarm.py"), *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=360,
+    )
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    text = done.stdout
+    assert "expected about" in text.splitlines()[0]
+    for row in (
+        "medium (10 agents, 5x5) swarm",
+        "medium floor",
+        "medium swarm / floor",
+        "large (20 agents, 6x6) swarm",
+        "large floor",
+        "large swarm / floor",
+    ):
+        assert any(line.startswith(row) for line in text.splitlines()), (row, text)
+    for head in ("env steps/s", "agent-steps/s", "ep. overhead ms med", "env CPU ms/step", "agent CPU ms/step"):
+        assert head in text
+    assert "medium floor, per env step: 1 tick of" in text
+    assert "large floor, per env step: 1 tick of" in text
+    for target in ("env steps/s:", "of its floor:", "medium per-episode overhead", "large per-episode overhead"):
+        assert sum(target in line and ("met" in line) for line in text.splitlines()) >= 1, (target, text)
+    results = json.loads((out / "results.json").read_text())
+    assert set(results) == {"medium", "large"}
+    for r in results.values():
+        assert r["runs"]["swarm"][0]["ended"] == "completed"
+        assert r["runs"]["floor"][0]["ended"] == "completed"
+        assert r["runs"]["swarm"][0]["episodes_seen"] == 2
+        # every floor agent answered and was answered: the floor exchanged what it claims
+        floor = r["runs"]["floor"][0]
+        assert len(floor["agents"]) == (10 if r is results["medium"] else 20)
+        assert all(a["answered"] == a["gets"] for a in floor["agents"])
