@@ -66,7 +66,7 @@ from brnes.cli.progress import JobProgress
 from brnes.config import scale_grid
 from brnes.daemons import protocol as p
 from brnes.daemons.lifecycle import stop_signals
-from brnes.daemons.zconf import NetOptions, free_tcp_port, open_session
+from brnes.daemons.zconf import NetError, NetOptions, free_tcp_port, open_session
 from brnes.experiments.jobs import duration
 from brnes.experiments.launcher import GRACE_S, LaunchError, LocalSwarm
 from brnes.records.runfolder import RunFolderError, read_run
@@ -205,20 +205,21 @@ def swarm_run(spec: Swarm, folder: Path, seed: int, step_timeout: float) -> dict
     ended, t0 = "completed", time.monotonic()
     env: dict[str, subprocess.Popen[bytes] | None] = {}
     watch = TickWatch(env, swarm.agents)
-    with swarm:
-        env["env"] = swarm.env
-        # A client of the environment: it receives the ticks and takes no part in the mesh.
-        opts = NetOptions(swarm=swarm.name, connect=(swarm.endpoint,), mode="client")
-        with open_session(opts) as session:
-            sub = session.declare_subscriber(p.Keys(swarm.name).tick, watch)
-            try:
-                swarm.start_agents()
-                code = swarm.wait(timeout)
-                ended = "completed" if code == 0 else f"exit {code}"
-            except LaunchError as e:
-                ended = "not finished: " + str(e).split("; see ")[0][:100]
-            finally:
-                sub.undeclare()
+    try:
+        with swarm:
+            env["env"] = swarm.env
+            # A client of the environment: it receives the ticks and takes no part in the mesh.
+            opts = NetOptions(swarm=swarm.name, connect=(swarm.endpoint,), mode="client")
+            with open_session(opts) as session:
+                sub = session.declare_subscriber(p.Keys(swarm.name).tick, watch)
+                try:
+                    swarm.start_agents()
+                    code = swarm.wait(timeout)
+                    ended = "completed" if code == 0 else f"exit {code}"
+                finally:
+                    sub.undeclare()
+    except (LaunchError, NetError) as e:
+        ended = "not finished: " + str(e).split("; see ")[0][:100]
     out = {"ended": ended, "wall_s": time.monotonic() - t0, **watch.figures()}
     out.update(run_figures(run))
     return out
@@ -533,6 +534,17 @@ def message_lines(name: str, rates: dict[str, float | int]) -> str:
     )
 
 
+def plain(obj: Any) -> Any:
+    """``obj`` with every NaN as ``None`` (strict JSON)."""
+    if isinstance(obj, float):
+        return None if obj != obj else obj
+    if isinstance(obj, dict):
+        return {k: plain(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [plain(v) for v in obj]
+    return obj
+
+
 # -- main ----------------------------------------------------------------------------------------------
 
 
@@ -615,7 +627,7 @@ def main() -> int:
         if any(r["ended"] != "completed" for r in raw[n]["swarm"] + raw[n]["floor"]):
             code = code or 1
     out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps(results, indent=2, default=str))
+    (out / "results.json").write_text(json.dumps(plain(results), indent=2, default=str))
     print()
     if rows:
         print(table(rows))
@@ -623,6 +635,11 @@ def main() -> int:
     for n in names:
         if raw[n]["rates"]:
             print(message_lines(n, raw[n]["rates"][-1]))
+        each = "; ".join(
+            f"{_cell(s['env_steps_s'], '{:.1f}')} / {_cell(f['env_steps_s'], '{:.1f}')}"
+            for s, f in zip(results[n]["figures"], results[n]["floor_figures"], strict=False)
+        )
+        print(f"{n}: env steps/s of each run, swarm / floor: {each}")
         for r in raw[n]["swarm"] + raw[n]["floor"]:
             if r["ended"] != "completed":
                 print(f"{n}: a run ended {r['ended']}")
