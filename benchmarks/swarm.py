@@ -217,7 +217,7 @@ def swarm_run(spec: Swarm, folder: Path, seed: int, step_timeout: float) -> dict
                     code = swarm.wait(timeout)
                     ended = "completed" if code == 0 else f"exit {code}"
                 finally:
-                    sub.undeclare()
+                    sub.undeclare()  # type: ignore[no-untyped-call]
     except (LaunchError, NetError) as e:
         ended = "not finished: " + str(e).split("; see ")[0][:100]
     out = {"ended": ended, "wall_s": time.monotonic() - t0, **watch.figures()}
