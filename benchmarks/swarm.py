@@ -503,7 +503,7 @@ def targets(results: dict[str, dict[str, Any]]) -> list[str]:
     if med is not None:
         s, f = med["best"]["env_steps_s"], med["floor_best"]["env_steps_s"]
         ok = check(s, s >= TARGET_MEDIUM_STEPS)
-        lines.append(f"medium swarm >= {TARGET_MEDIUM_STEPS:.0f} env steps/s: {s:.1f}: {verdict(ok)}")
+        lines.append(f"medium swarm >= {TARGET_MEDIUM_STEPS:.0f} env steps/s: {_cell(s, '{:.1f}')}: {verdict(ok)}")
         share = s / f if f == f and f else float("nan")
         lines.append(
             f"medium swarm >= {TARGET_FLOOR_SHARE:.0%} of its floor: {share:.0%} of {f:.1f}: "
@@ -513,13 +513,13 @@ def targets(results: dict[str, dict[str, Any]]) -> list[str]:
         if r is not None:
             o = r["best"]["overhead_median_ms"]
             lines.append(
-                f"{name} per-episode overhead < {TARGET_OVERHEAD_MS:.0f} ms (median): {o:.1f} ms: "
+                f"{name} per-episode overhead < {TARGET_OVERHEAD_MS:.0f} ms (median): {_cell(o, '{:.1f}')} ms: "
                 f"{verdict(check(o, o < TARGET_OVERHEAD_MS))}"
             )
     if lar is not None:
         s = lar["best"]["env_steps_s"]
         ok = check(s, s >= TARGET_LARGE_STEPS)
-        lines.append(f"large swarm >= {TARGET_LARGE_STEPS:.0f} env steps/s: {s:.1f}: {verdict(ok)}")
+        lines.append(f"large swarm >= {TARGET_LARGE_STEPS:.0f} env steps/s: {_cell(s, '{:.1f}')}: {verdict(ok)}")
     return lines
 
 
