@@ -10,6 +10,7 @@ from pathlib import Path
 from brnes._jit import CompileLog
 from brnes.cli import display
 from brnes.cli.options import RunOptions
+from brnes.daemons.lifecycle import stop_signals
 from brnes.metrics import EpisodeMetrics
 from brnes.records.runfolder import STATUS_COMPLETE, STATUS_FAILED, STATUS_INTERRUPTED, RunFolder
 from brnes.seeding import draw_seed
@@ -27,24 +28,29 @@ def run_sim(options: RunOptions, seed: int | None, out: Path | None) -> int:
         seed = draw_seed()
         display.console.print(f"seed: [bold]{seed}[/] (pass --seed {seed} to repeat this run)", highlight=False)
     config = RunOptions(**{**options.__dict__, "seed": seed}).to_config()
-    compiled = warm_up_kernels()  # before the folder and the clock: TG counts learning only
-    folder = RunFolder.create(out or default_out("sim", seed), config, command=sys.argv)
-    sim = Simulator(config)
-    history: list[EpisodeMetrics] = []
-    status = STATUS_FAILED
-    g = config.grid
-    title = f"{config.sharing.framework} {g.height}x{g.width}"
-    try:
-        with display.EpisodeProgress(config.episodes, title) as progress:
-            for m in sim.episodes(config.episodes):
-                folder.append([m])
-                history.append(m)
-                progress.update(m)
-        status = STATUS_COMPLETE
-    except KeyboardInterrupt:
-        status = STATUS_INTERRUPTED
-    finally:
-        folder.finish_simulation(status, sim, extra=compile_record(compiled))
+    with stop_signals() as stop:
+        compiled = warm_up_kernels()  # before the folder and the clock: TG counts learning only
+        if stop.seen:  # a Ctrl-C while numba compiled can be swallowed in there: nothing ran, nothing to keep
+            raise KeyboardInterrupt
+        folder = RunFolder.create(out or default_out("sim", seed), config, command=sys.argv)
+        sim = Simulator(config)
+        history: list[EpisodeMetrics] = []
+        status = STATUS_FAILED
+        g = config.grid
+        title = f"{config.sharing.framework} {g.height}x{g.width}"
+        try:
+            with display.EpisodeProgress(config.episodes, title) as progress:
+                for m in sim.episodes(config.episodes):
+                    folder.append([m])
+                    history.append(m)
+                    progress.update(m)
+                    if stop.seen:  # its KeyboardInterrupt was lost (raised inside a __del__): stop all the same
+                        raise KeyboardInterrupt
+            status = STATUS_COMPLETE
+        except KeyboardInterrupt:
+            status = STATUS_INTERRUPTED
+        finally:
+            folder.finish_simulation(status, sim, extra=compile_record(compiled))
     rows = summary_rows(sim, history, folder.path)
     if compiled.kernels:
         rows.insert(4, ("kernels compiled (s)", f"{compiled.seconds:.1f}, not in TG"))

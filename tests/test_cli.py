@@ -165,6 +165,33 @@ def test_ctrl_c_keeps_what_was_learned(tmp_path):
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["status"] == "interrupted"
 
 
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_sim_started_in_the_background_still_stops_on_a_signal(tmp_path, signum):
+    # `brnes sim ... &` in a script starts it with SIGINT ignored (a shell does that for background jobs); it used
+    # to run on through `kill -INT`, and SIGTERM killed it with nothing saved. Both now stop it as Ctrl-C does.
+    proc = subprocess.Popen(
+        [*BRNES, "sim", "--scale", "large", "--episodes", "100000", "--seed", "3", "--out", "run"],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )
+    csv_path = tmp_path / "run" / "episodes.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and (not csv_path.exists() or csv_path.read_text().count("\n") < 3 * 20):
+        time.sleep(0.1)
+    proc.send_signal(signum)
+    try:
+        _, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        raise AssertionError(f"brnes sim went on after signal {signum}") from None
+    assert proc.returncode == 130, err
+    assert read_run(tmp_path / "run").summary["status"] == "interrupted"
+
+
 def test_version_and_help(tmp_path):
     assert brnes("--version", cwd=tmp_path).stdout.startswith("brnes ")
     help_text = brnes("sim", "--help", cwd=tmp_path).stdout
