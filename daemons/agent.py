@@ -377,12 +377,12 @@ class AgentDaemon:
         if pos is None:
             return
         with self._cv:
-            at, (episode, step) = (pos.episode, pos.step), self._at
+            at, episode = (pos.episode, pos.step), self._at[0]
             if at < self._at:
                 self.counters.drop(STALE, "pos")
-            elif episode >= 0 and at not in ((episode, step), (episode, step + 1), (episode + 1, 0)):
-                # Keep only the current step and the next (a peer that saw its tick first): a member publishing
-                # claims for steps far ahead must not grow this table without bound.
+            elif episode >= 0 and at != self._at and not _soon(at, self._at):
+                # Keep the current step's claims and those up to PARK_STEPS ahead (a peer saw its tick first, or
+                # this agent lags, done): a member claiming steps far ahead must not grow this table without bound.
                 self.counters.drop(FUTURE, "pos", f"for (episode, step) {at} at {self._at}")
             else:
                 self._positions.setdefault(at, {})[pos.agent] = pos.cell
@@ -457,7 +457,7 @@ class AgentDaemon:
     def _may_park(self, asker: int) -> bool:
         """Under the lock: room for one more ask of ``asker`` ahead of this agent (:data:`PARK_STEPS` per asker)."""
         mine = sum(1 for _, ask in self._parked if ask.advisee == asker)
-        return mine < PARK_STEPS and len(self._parked) < self._park_max
+        return mine < self._park_max // 2 and len(self._parked) < self._park_max
 
     def _advice(self, ask: p.Ask, *, row: bool = True) -> bytes:
         """The ``advice`` reply to ``ask``: from the learner (under the lock, at the ask's step) or ``row = nil``."""

@@ -152,8 +152,9 @@ class EnvironmentDaemon:
         self._alive: set[int] = set()
         self._alive_cv = threading.Condition()
         self._stopping = False
-        # Bounded per sender (an agent sends one act per step): a member flooding its act key fills its own slot only.
-        self._acts = RawInbox(self.inbound, "act", p.Act.decode, self.lim.message_bytes("act"))
+        # Acts are small (2 KiB cap, checked before decoding) and decoded here in the callback. Not per-sender slots
+        # as the reports: unsecured, anyone may put on any act key, and replays there would crowd out the real one.
+        self._acts: queue.Queue[p.Act] = queue.Queue()
         # Decoded on the run's thread, never on a receive thread; over the run's report size, refused unread.
         self._reports = RawInbox(self.inbound, "report", p.Report.decode, self.lim.report_bytes)
         self._finals = RawInbox(self.inbound, "report", p.Report.decode, self.lim.report_bytes)  # the last episode's
@@ -281,7 +282,7 @@ class EnvironmentDaemon:
         self._tick_pub = declare(session.declare_publisher(keys.tick, congestion_control=zenoh.CongestionControl.BLOCK))
         declare(session.declare_queryable(keys.config, self._on_config_query))
         declare(session.declare_queryable(keys.join(), self._on_join_query))
-        declare(session.declare_subscriber(keys.action(), self._acts.callback))
+        declare(session.declare_subscriber(keys.action(), inbound.subscriber("act", p.Act.decode, self._acts.put)))
         declare(session.declare_subscriber(keys.report(), self._reports.callback))
         declare(session.declare_subscriber(keys.final(), self._finals.callback))
         declare(session.declare_subscriber(keys.hello(), inbound.subscriber("hello", p.Hello.decode, self._on_hello)))

@@ -28,6 +28,7 @@ in order, and the next genuine ticks undo it the same way.
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -100,6 +101,10 @@ def admissible(last: Order, order: Order) -> bool:
     return order > last and not ahead(last, order)
 
 
+REMEMBER = 4096
+"""Accepted orders remembered, to tell a replay from the environment's own ticks after a forgery."""
+
+
 class TickGate:
     """Decides, tick by tick, which ones an agent takes (the module's rules); not thread-safe: call it under a lock."""
 
@@ -108,6 +113,9 @@ class TickGate:
         """The last accepted order (``None`` before the first tick)."""
         self._refused: list[Order] = []
         """Refused ticks since the last accepted one, when they form a forward sequence of their own."""
+        self._taken: set[Order] = set()
+        self._taken_order: deque[Order] = deque()
+        """The last :data:`REMEMBER` accepted orders: a tick among them again is a replay, never a recovery."""
 
     def admit(self, order: Order) -> Verdict:
         """Take ``order`` or refuse it; a refused one may, with the ones before it, make the gate recover."""
@@ -126,10 +134,20 @@ class TickGate:
     def _accept(self, order: Order, replaced: Order | None = None, why: str = "") -> Verdict:
         self.last = order
         self._refused.clear()
+        self._taken.add(order)
+        self._taken_order.append(order)
+        if len(self._taken_order) > REMEMBER:
+            self._taken.discard(self._taken_order.popleft())
         return Verdict(Verdict.ACCEPT, why, replaced)
 
     def _refuse(self, order: Order, verdict: Verdict) -> Verdict:
-        """Keep ``order`` in the run of refusals (or start a new one with it); recover when the run is long enough."""
+        """Keep ``order`` in the run of refusals (or start a new one with it); recover when the run is long enough.
+
+        A tick this gate already took is a replay of the run's own traffic: it never counts towards a
+        recovery (genuine ticks after a forged one are ticks it has not seen yet).
+        """
+        if order in self._taken:
+            return verdict
         if self._refused and admissible(self._refused[-1], order):
             self._refused.append(order)
         else:

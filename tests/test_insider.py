@@ -128,7 +128,7 @@ def test_asks_for_a_future_step_do_not_stall_an_unsecured_swarm(tmp_path, capsys
 @pytest.mark.slow
 def test_positions_claimed_for_steps_far_ahead_are_not_kept(tmp_path, capsys):
     # A member's own position, claimed for each of the 50 steps after the next at every tick: an agent keeps the
-    # claims of the current step and the next only (they once piled up, a table entry per claimed step).
+    # claims of the current step and the 8 after it only (they once piled up, a table entry per claimed step).
     authority = tmp_path / "creds"
     security.issue_swarm(authority, AGENTS)
     guest = tmp_path / "guest-creds"

@@ -120,3 +120,18 @@ def test_an_accepted_tick_resets_the_count_of_refusals():
     assert gate.admit((0, 4, STEP, 11)).kind == ACCEPT  # a genuine tick in between
     assert gate.admit((0, 2, STEP, 2)).kind == REPLAY  # the third replay starts over: no recovery
     assert gate.last == (0, 4, STEP, 11)
+
+
+def test_a_replay_of_ticks_already_taken_never_makes_the_gate_recover():
+    # The run's own ticks, captured and replayed in order (three or more): before, they re-based the gate on the
+    # past and agents acted on old ticks. Ticks it took are remembered, so they stay replays.
+    from brnes.daemons.ticks import TickGate, Verdict
+
+    gate = TickGate()
+    taken = [(0, 0, 1, step) for step in range(10)]
+    for order in taken:
+        assert gate.admit(order).kind == Verdict.ACCEPT
+    for order in taken[2:8]:
+        assert gate.admit(order).kind == Verdict.REPLAY
+    assert gate.last == taken[-1]
+    assert gate.admit((0, 0, 1, 10)).kind == Verdict.ACCEPT  # the genuine next one still comes in
