@@ -72,12 +72,12 @@ ATTACKS = {
     ),
     "squatter": Attack("asks env/join for id 4, any, *, 6 every 0.5 s", lambda o, c: ins.Squatter(o, me=GUEST)),
     "far-tick": Attack(
-        "unsecured: one forged tick of epoch 1,000,000",
-        lambda o, c: ins.TickForger(o, next_epoch=False),
+        "unsecured: a copy of tick (1, 1) with epoch 1,000,000",
+        lambda o, c: ins.TickForger(o, near_at=None),
         secured=False,
     ),
     "forged-tick": Attack(
-        "unsecured: one of epoch 1,000,000, then one of the next epoch (in bounds: acted on)",
+        "unsecured: that, then at tick (2, 1) its episode's start with the next epoch (in bounds: acted on)",
         lambda o, c: ins.TickForger(o),
         secured=False,
     ),

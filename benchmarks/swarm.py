@@ -54,7 +54,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -68,7 +68,7 @@ from brnes.daemons import protocol as p
 from brnes.daemons.lifecycle import stop_signals
 from brnes.daemons.zconf import NetError, NetOptions, free_tcp_port, open_session
 from brnes.experiments.jobs import duration
-from brnes.experiments.launcher import GRACE_S, LaunchError, LocalSwarm
+from brnes.experiments.launcher import GRACE_S, LaunchError, LocalSwarm, signals_deferred
 from brnes.records.runfolder import RunFolderError, read_run
 
 FLOOR = Path(__file__).with_name("swarm_floor.py")
@@ -276,20 +276,6 @@ def _tick_like(grid: Any, run_id: str) -> bytes:
     return p.Tick(run_id, 1, 1, p.PHASE_STEP, cells, cells, [False] * n, [], [], last, False, 5000).encode()
 
 
-@contextlib.contextmanager
-def _signals_held() -> Iterator[None]:
-    """SIGINT and SIGTERM held while a child starts and is recorded, then raised (no child lost in between)."""
-    caught: list[int] = []
-    saved = {s: signal.signal(s, lambda signum, frame: caught.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, handler in saved.items():
-            signal.signal(s, handler)
-        if caught:
-            raise KeyboardInterrupt
-
-
 class Children:
     """Processes of a floor, each in its own process group; on leaving, SIGINT, the grace, SIGKILL, every one reaped."""
 
@@ -327,7 +313,7 @@ class Children:
     def spawn(self, label: str, args: Sequence[str]) -> subprocess.Popen[bytes]:
         log = (self.logs / f"{label}.log").open("ab")
         self._files.append(log)
-        with _signals_held():
+        with signals_deferred():
             proc = subprocess.Popen(
                 [sys.executable, str(FLOOR), *args],
                 stdout=subprocess.PIPE,

@@ -20,7 +20,9 @@ REPLAYED = "replayed"
 """A message seen before (ticks only move forward)."""
 FUTURE = "future"
 """A valid request for a step this daemon has not reached and is not about to (an insider's flood): refused at once."""
-REASONS = (MALFORMED, WRONG_RUN, STALE, SPOOFED, REPLAYED, FUTURE)
+OVERFLOW = "overflow"
+"""A valid message over its sender's bounded queue (a member flooding its own key): dropped, the others untouched."""
+REASONS = (MALFORMED, WRONG_RUN, STALE, SPOOFED, REPLAYED, FUTURE, OVERFLOW)
 
 _LOG_FIRST = 5
 """How many drops of each reason and kind are logged one by one (then every 1000th)."""
@@ -36,6 +38,7 @@ class Counters:
     spoofed: int = 0
     replayed: int = 0
     future: int = 0
+    overflow: int = 0
     by_kind: dict[str, int] = field(default_factory=dict)
     """Malformed messages per kind (``tick``, ``pos``, ``ask``, ...)."""
     _seen: dict[tuple[str, str], int] = field(default_factory=dict, repr=False)
@@ -47,13 +50,13 @@ class Counters:
 
     @property
     def rejected(self) -> int:
-        """Messages dropped because something is wrong with them: malformed, of another run, spoofed, replayed, future.
+        """Messages dropped because something is wrong with them: all but the stale ones.
 
         Stale ones are apart: a valid message that came after its step was over is the normal cost
         of a lock-step swarm (every peer's position reaches every agent, most of them late), and
         counting them with the rest would hide the one forged message among thousands of late ones.
         """
-        return self.malformed + self.wrong_run + self.spoofed + self.replayed + self.future
+        return self.malformed + self.wrong_run + self.spoofed + self.replayed + self.future + self.overflow
 
     def rejected_dict(self) -> dict[str, Any]:
         """For ``summary.json``: the count per reason of rejection (not stale), and the malformed ones per kind."""

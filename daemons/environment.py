@@ -565,8 +565,6 @@ class EnvironmentDaemon:
                 # Rejected (something wrong with them) apart from stale (valid, but late: normal in lock-step).
                 "dropped_messages": {
                     **self.counters.rejected_dict(),
-                    "overflow": self._reports.overflowed
-                    + self._finals.overflowed,  # reports over a sender's bounded slot
                     "by_agents": {str(k): v for k, v in sorted(self._agent_dropped.items())},
                 },
                 "stale_messages": {

@@ -22,12 +22,9 @@ from typing import Generic, Protocol, TypeVar
 import zenoh
 
 from brnes.daemons import protocol as p
-from brnes.daemons.counters import MALFORMED, SPOOFED, WRONG_RUN, Counters
+from brnes.daemons.counters import MALFORMED, OVERFLOW, SPOOFED, WRONG_RUN, Counters
 
 log = logging.getLogger(__name__)
-
-OVERFLOW = "overflow"
-"""Drop reason: a sender's inbox was full (it sent more than the protocol has it send), so its newest message went."""
 
 
 class RunMessage(Protocol):
@@ -131,8 +128,6 @@ class RawInbox(Generic[M]):
         self._slots: dict[int | None, deque[tuple[bytes, str]]] = {}
         self._turn: deque[int | None] = deque()  # senders with something waiting, in the order to serve them
         self._cv = threading.Condition()
-        self.overflowed = 0
-        """Messages dropped because their sender's slot was full."""
 
     def callback(self, sample: zenoh.Sample) -> None:
         """The subscriber callback: keep the raw payload, or drop and count it if its sender's slot is full."""
@@ -148,31 +143,16 @@ class RawInbox(Generic[M]):
                 MALFORMED, self.kind, f"{len(data)} bytes is over the {self.max_bytes}-byte limit"
             )
             return
-        n = 0
         with self._cv:
             slot = self._slots.setdefault(sender, deque())
-            if len(slot) >= self.per_sender:
-                full = True
-                self.overflowed += 1
-                n = self.overflowed
-            else:
-                full = False
+            full = len(slot) >= self.per_sender
+            if not full:
                 if not slot:
                     self._turn.append(sender)
                 slot.append((data, key))
                 self._cv.notify()
         if full:
-            # Counters has no reason for this yet (its file is another's): counted here, logged like a drop.
-            if n <= 5 or n % 1000 == 0:
-                log.warning(
-                    "dropped an %s %s message (%d so far): %d bytes from %s, over %d queued",
-                    OVERFLOW,
-                    self.kind,
-                    n,
-                    len(data),
-                    sender,
-                    self.per_sender,
-                )
+            self.inbound.counters.drop(OVERFLOW, self.kind, f"from {sender}, over {self.per_sender} queued")
 
     def get(self, timeout: float) -> M:
         """The next checked message (decoded here, on the caller's thread); :class:`queue.Empty` after ``timeout``."""

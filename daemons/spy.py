@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+from collections import deque
 from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, fields
@@ -154,6 +155,7 @@ class SpyDaemon:
         self.episode = SpyEpisode()
         self._on_episode = on_episode
         self._ticks: queue.Queue[p.Tick] = queue.Queue()
+        self._held: deque[p.Tick] = deque()  # ticks taken off the queue while skipping ahead, not yet handled
         self._lock = threading.Lock()
         self._cells: dict[tuple[int, int], int] = {}  # the target's published cell per (episode, step)
         self._seen: set[tuple[int, tuple[float, ...]]] = set()  # (state, row) of every answer so far
@@ -242,10 +244,7 @@ class SpyDaemon:
         """Ask, rebuild and predict until the swarm stops."""
         next_state = 0
         while True:
-            try:
-                tick = self._ticks.get(timeout=self.s.idle_timeout)
-            except queue.Empty:
-                raise NetError(f"swarm {self.keys.swarm!r} sent nothing for {self.s.idle_timeout:g} s") from None
+            tick = self._next_tick()
             if tick.phase == p.PHASE_STOP:
                 return
             if tick.phase == p.PHASE_END:
@@ -278,6 +277,31 @@ class SpyDaemon:
                     if answer not in self._seen:  # a repeat (a ledger's memoized answer) adds nothing
                         self._seen.add(answer)
                         self.episode.distinct += 1
+
+    def _next_tick(self) -> p.Tick:
+        """The next tick to handle; of several step ticks already waiting, only the newest.
+
+        The target answers an ask only at the step it is at (older asks get ``nil``), so a spy that
+        fell a step behind would ask about steps already gone for the rest of the run: each round
+        of asks takes a round trip, as long as a step of a fast swarm. It skips ahead instead, as a
+        real attacker would; start, end and stop ticks are never skipped.
+        """
+        if self._held:
+            return self._held.popleft()
+        try:
+            tick = self._ticks.get(timeout=self.s.idle_timeout)
+        except queue.Empty:
+            raise NetError(f"swarm {self.keys.swarm!r} sent nothing for {self.s.idle_timeout:g} s") from None
+        while tick.phase == p.PHASE_STEP:
+            try:
+                newer = self._ticks.get_nowait()
+            except queue.Empty:
+                break
+            if newer.phase != p.PHASE_STEP:
+                self._held.append(newer)
+                break
+            tick = newer
+        return tick
 
     def _close_episode(self, episode: int) -> None:
         with self._lock:

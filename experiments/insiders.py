@@ -12,7 +12,7 @@ never block. What it sent and what was answered is kept for the caller to report
 - :class:`ReportReader`: subscribes to and gets every agent's reports and final tables.
 - :class:`Sybil`: asks advisor 0 under every id (on each id's key, and on its own naming each).
 - :class:`Squatter`: asks the environment for another member's id, any slot, every id, the next guest's.
-- :class:`TickForger`: (unsecured) publishes forged ticks from the far future and from the next epoch.
+- :class:`TickForger`: (unsecured) republishes genuine ticks from the far future and as a restart of the next epoch.
 """
 
 from __future__ import annotations
@@ -269,18 +269,39 @@ class Squatter(Insider):
 
 @dataclass
 class TickForger(Insider):
-    """(Unsecured.) Copies a step tick; publishes it as a start of epoch ``FAR_EPOCH``, then of the next epoch."""
+    """(Unsecured.) Republishes genuine ticks under forged epochs; no certificate could let it in a secured swarm.
 
-    next_epoch: bool = True
-    """Also forge a tick of the next epoch (inside the bounds an agent accepts: acted on until it recovers)."""
-    forged: list[int] = field(default_factory=list)
-    """The epochs of the ticks it published."""
+    At the step tick of ``far_at`` (episode, step) it sends a copy with epoch :data:`FAR_EPOCH`, beyond every bound;
+    then, at the step tick of ``near_at`` (unless ``None``), a copy of that episode's start tick with the next epoch:
+    inside every bound, nothing tells it from a restarted environment's, so agents act on it until they recover.
+    """
+
+    far_at: tuple[int, int] = (1, 1)
+    near_at: tuple[int, int] | None = (2, 1)
+    forged: list[dict[str, Any]] = field(default_factory=list)
+    """The ticks it published, in order."""
+    _read: int = 0
+    _starts: dict[int, dict[str, Any]] = field(default_factory=dict)
 
     def on_tick(self, session: zenoh.Session, keys: p.Keys, tick: dict[str, Any]) -> None:
-        """Its move on the latest tick."""
-        if self.forged or tick.get("phase") != p.PHASE_STEP or tick.get("step", 0) < 2:
-            return
-        for epoch in (FAR_EPOCH, int(tick.get("epoch", 0)) + 1)[: 2 if self.next_epoch else 1]:
-            session.put(keys.tick, bytes(msgpack.packb({**tick, "epoch": epoch, "phase": p.PHASE_START, "step": 0})))
-            self.forged.append(epoch)
-            self.sent += 1
+        """Every genuine tick since the last call (its own forgeries come back to it too, and are passed over)."""
+        new, self._read = self._latest[self._read :], len(self._latest)
+        own = {f["epoch"] for f in self.forged}
+        for m in new:
+            if m.get("epoch") in own:
+                continue
+            if m.get("phase") == p.PHASE_START:
+                self._starts[int(m["episode"])] = m
+            if m.get("phase") != p.PHASE_STEP:
+                continue
+            at = (m.get("episode"), m.get("step"))
+            if not self.forged and at == self.far_at:
+                self._send(session, keys, {**m, "epoch": FAR_EPOCH})
+            elif len(self.forged) == 1 and at == self.near_at and int(m["episode"]) in self._starts:
+                start = self._starts[int(m["episode"])]
+                self._send(session, keys, {**start, "epoch": int(start["epoch"]) + 1})
+
+    def _send(self, session: zenoh.Session, keys: p.Keys, forged: dict[str, Any]) -> None:
+        session.put(keys.tick, bytes(msgpack.packb(forged)))
+        self.forged.append(forged)
+        self.sent += 1

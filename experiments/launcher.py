@@ -128,7 +128,7 @@ class Child:
 
 
 @contextlib.contextmanager
-def _signals_deferred() -> Iterator[None]:
+def signals_deferred() -> Iterator[None]:
     """Hold SIGINT and SIGTERM while a child starts and is recorded, then act on them (no child lost in between)."""
     if threading.current_thread() is not threading.main_thread():
         yield
@@ -255,7 +255,7 @@ class LocalSwarm:
         child_env = {**environ, "PYTHONUNBUFFERED": "1"}
         if self.command is not None and args[:1] == ["env"]:
             child_env[RECORD_COMMAND_ENV] = json.dumps(list(self.command))
-        with log.open("ab") as f, _signals_deferred():
+        with log.open("ab") as f, signals_deferred():
             start = f.tell()
             # A process group of its own: a terminal's Ctrl-C goes to the foreground group alone, the parent's,
             # which then stops the children in order. (Not a session of its own: the kernel's autogroup scheduler

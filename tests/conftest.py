@@ -11,6 +11,7 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
+import pytest
 
 from brnes.config import AttackConfig, RunConfig, SharingConfig, scale_grid
 
@@ -51,3 +52,14 @@ def simulated(cfg: RunConfig) -> Simulated:
     sim = Simulator(cfg)
     sim.run()
     return Simulated(sim_rows(cfg), sim.state.q.copy())
+
+
+@pytest.fixture(scope="session")
+def kernels_cached() -> None:
+    """The agents' kernels in numba's cache, as after any first run: a daemon started now says nothing of compiling.
+
+    (A cold cache adds a "compiling kernels" log line to a daemon's stderr, which a test of its exact output would see.)
+    """
+    from brnes.daemons.agent import warm_up
+
+    warm_up()

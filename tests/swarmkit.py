@@ -10,6 +10,8 @@ import time
 import uuid
 from pathlib import Path
 
+from brnes.daemons.zconf import NetOptions, free_tcp_port
+from brnes.experiments.insiders import Insider
 from brnes.experiments.launcher import BRNES_COMMAND, LaunchError, LocalSwarm
 from brnes.records.events import read_events
 
@@ -134,6 +136,44 @@ class Swarm:
 
     def close(self) -> None:
         self.launcher.stop()
+
+
+def run_with_insider(
+    tmp: Path,
+    run_args: list[str],
+    insider: Insider,
+    *,
+    creds: Path | None = None,
+    agents: int = 5,
+    timeout: float = 150,
+) -> tuple[Swarm, str, float]:
+    """A swarm of ``agents`` agent processes with ``insider`` connected before the first joins (secured by ``creds``).
+
+    Returns the swarm (closed), how its wait ended (``completed``, ``exit N`` or ``not finished (...)``)
+    and the seconds from the first agent's start to the end.
+    """
+    secure = ("--creds", str(creds)) if creds is not None else ()
+    endpoint = f"{'tls' if creds else 'tcp'}/127.0.0.1:{free_tcp_port()}"
+    sw = Swarm(tmp, run_args, step_timeout=5, env_args=secure, endpoint=endpoint)
+    ended, t0 = "completed", time.monotonic()
+    try:
+        sw.wait_log("env", "waiting for", timeout=60)
+        insider.opts = NetOptions(**{**insider.opts.__dict__, "swarm": sw.name, "connect": (sw.endpoint,)})
+        insider.start()
+        time.sleep(1.0)  # let it connect before the run starts
+        t0 = time.monotonic()
+        for k in range(agents):
+            sw.agent(k, *secure)
+        try:
+            code = sw.wait(timeout=timeout)
+            if code != 0:
+                ended = f"exit {code}"
+        except AssertionError as e:
+            ended = f"not finished ({str(e).splitlines()[0][:120]})"
+    finally:
+        insider.finish()
+        sw.close()
+    return sw, ended, time.monotonic() - t0
 
 
 def episode_rows(run: Path) -> list[dict[str, str]]:

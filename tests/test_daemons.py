@@ -100,6 +100,7 @@ def test_inbound_accepts_valid_messages_and_counts_every_drop_by_reason(caplog):
         "spoofed": 2,
         "replayed": 0,
         "future": 0,
+        "overflow": 0,
         "by_kind": c.by_kind,
     }
     logged = [r.getMessage() for r in caplog.records]
@@ -161,7 +162,9 @@ def test_the_monitor_drops_and_counts_bad_messages(lone_env: Swarm):
         assert c.by_kind.get("tick", 0) >= 1 and c.stale == 0
 
 
-def test_a_spoof_rogue_with_a_target_outside_the_run_is_a_one_line_settings_error(lone_env: Swarm):
+def test_a_spoof_rogue_with_a_target_outside_the_run_is_a_one_line_settings_error(
+    lone_env: Swarm, kernels_cached: None
+):
     sw = lone_env
     r = subprocess.run(
         guest_command(sw, "rogue", "--strategy", "spoof", "--target", "42"), capture_output=True, text=True, timeout=120

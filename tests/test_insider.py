@@ -12,16 +12,14 @@ from __future__ import annotations
 
 import json
 import subprocess
-import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import run_config, simulated
-from swarmkit import BRNES, Swarm, episode_rows
+from swarmkit import BRNES, Swarm, episode_rows, run_with_insider
 
 from brnes.daemons import security
-from brnes.daemons.zconf import NetOptions, free_tcp_port
+from brnes.daemons.zconf import NetOptions
 from brnes.experiments.insiders import FutureAsker, FuturePositions, Insider
 from brnes.records.events import GONE, MISSED, read_events
 
@@ -40,32 +38,6 @@ def _asker(opts: NetOptions) -> FutureAsker:
     return FutureAsker(
         opts, me=ASKER, agents=AGENTS, per_agent=PER_AGENT, episodes=CFG.episodes, max_steps=CFG.grid.max_steps
     )
-
-
-def _run_under_asks(tmp: Path, asker: Insider, creds: Path | None) -> tuple[Swarm, str]:
-    """A 5-agent swarm with the asker connected from before the start; returns it and how the wait ended."""
-    secure = ("--creds", str(creds)) if creds is not None else ()
-    sw = Swarm(
-        tmp, SMALL, step_timeout=5, env_args=secure, endpoint=f"{'tls' if creds else 'tcp'}/127.0.0.1:{free_tcp_port()}"
-    )
-    ended = "completed"
-    try:
-        sw.wait_log("env", "waiting for", timeout=60)
-        asker.opts = NetOptions(**{**asker.opts.__dict__, "swarm": sw.name, "connect": (sw.endpoint,)})
-        asker.start()
-        time.sleep(1.0)  # let the asker connect before the run starts
-        for k in range(AGENTS):
-            sw.agent(k, *secure)
-        try:
-            code = sw.wait(timeout=150)
-            if code != 0:
-                ended = f"exit {code}"
-        except AssertionError as e:
-            ended = f"not finished ({str(e).splitlines()[0][:120]})"
-    finally:
-        asker.finish()
-        sw.close()
-    return sw, ended
 
 
 def _figures(sw: Swarm, asker: Insider, label: str, ended: str) -> str:
@@ -110,7 +82,7 @@ def test_asks_for_a_future_step_do_not_stall_a_secured_swarm(tmp_path, capsys):
     )
     assert r.returncode == 0, r.stderr
     asker = _asker(NetOptions(mode="client", extra=security.tls_settings(security.load(guest, "agent-5"))))
-    sw, ended = _run_under_asks(tmp_path, asker, authority)
+    sw, ended, _ = run_with_insider(tmp_path, SMALL, asker, creds=authority)
     with capsys.disabled():
         print(_figures(sw, asker, "secured, a guest's certificate", ended))
     _assert_unharmed(sw, asker, ended)
@@ -119,7 +91,7 @@ def test_asks_for_a_future_step_do_not_stall_a_secured_swarm(tmp_path, capsys):
 @pytest.mark.slow
 def test_asks_for_a_future_step_do_not_stall_an_unsecured_swarm(tmp_path, capsys):
     asker = _asker(NetOptions(mode="peer", listen=("tcp/127.0.0.1:0",)))
-    sw, ended = _run_under_asks(tmp_path, asker, None)
+    sw, ended, _ = run_with_insider(tmp_path, SMALL, asker)
     with capsys.disabled():
         print(_figures(sw, asker, "unsecured, any peer", ended))
     _assert_unharmed(sw, asker, ended)
@@ -135,7 +107,7 @@ def test_positions_claimed_for_steps_far_ahead_are_not_kept(tmp_path, capsys):
     security.issue(authority, "agent-5", guest)
     opts = NetOptions(mode="client", extra=security.tls_settings(security.load(guest, "agent-5")))
     claimer = FuturePositions(opts, me=ASKER, ahead=50)
-    sw, ended = _run_under_asks(tmp_path, claimer, authority)
+    sw, ended, _ = run_with_insider(tmp_path, SMALL, claimer, creds=authority)
     with capsys.disabled():
         print(_figures(sw, claimer, "secured, positions claimed ahead", ended))
     _assert_unharmed(sw, claimer, ended, kind="pos")

@@ -16,17 +16,16 @@ from __future__ import annotations
 
 import json
 import subprocess
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import run_config, simulated
-from swarmkit import BRNES, Swarm, episode_rows
+from swarmkit import BRNES, Swarm, episode_rows, run_with_insider
 
 from brnes.daemons import protocol as p
 from brnes.daemons import security
-from brnes.daemons.zconf import NetOptions, free_tcp_port
+from brnes.daemons.zconf import NetOptions
 from brnes.experiments.insiders import Insider, ReportFlood, ReportReader, costly_report, crowded_report
 from brnes.records.events import GONE, MISSED, NO_REPORT, read_events
 
@@ -57,22 +56,8 @@ def _guest_creds(tmp: Path) -> tuple[Path, Path]:
 
 
 def _secured_run_with(tmp: Path, insider: Insider, authority: Path) -> tuple[Swarm, float]:
-    secure = ("--creds", str(authority))
-    sw = Swarm(tmp, SMALL, step_timeout=5, env_args=secure, endpoint=f"tls/127.0.0.1:{free_tcp_port()}")
-    try:
-        sw.wait_log("env", "waiting for", timeout=60)
-        insider.opts = NetOptions(**{**insider.opts.__dict__, "swarm": sw.name, "connect": (sw.endpoint,)})
-        insider.start()
-        time.sleep(1.0)  # let it connect before the run starts
-        t0 = time.monotonic()
-        for k in range(5):
-            sw.agent(k, *secure)
-        code = sw.wait(timeout=180)
-        took = time.monotonic() - t0
-        assert code == 0, f"{sw.episodes_done()} of 20 episodes in {took:.0f} s\n{sw.log_tail()}"
-    finally:
-        insider.finish()
-        sw.close()
+    sw, ended, took = run_with_insider(tmp, SMALL, insider, creds=authority, timeout=180)
+    assert ended == "completed", f"{ended}: {sw.episodes_done()} of 20 episodes in {took:.0f} s\n{sw.log_tail()}"
     return sw, took
 
 
