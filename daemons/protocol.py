@@ -504,7 +504,7 @@ class Report:
     visits: np.ndarray | None = None
     budgets: tuple[int, int] | None = None
     dropped: int = 0
-    """Inbound messages the agent has rejected so far (malformed, of another run, spoofed, replayed, from the future, over its queue)."""
+    """Inbound messages the agent has rejected so far (every reason but stale: see ``Counters.rejected``)."""
     peers: dict[int, list[int]] | None = None
     """Per peer, over the run: ``[asking steps, seen in zone, truly in zone, position lies]``."""
     stale: int = 0

@@ -6,7 +6,8 @@ step, it predicts the target's next action from the position the target publishe
 argmax of the rebuilt row, and checks the prediction against the action the target
 publishes. It is told nothing the protocol does not tell anyone: it claims to have visited
 each state 0 times so that the target's EGC lets it answer, and it fights whatever LDP the
-swarm uses. It takes no body on the grid.
+swarm uses. It takes no body on the grid. An advisor answers only at the step it is at, so the
+spy asks at the newest step tick it has, skipping those it fell behind on.
 
 :func:`main` is one session: start (join, take a guest slot, declare everything), run (until
 the swarm stops), stop; SIGTERM stops it like Ctrl-C. Its record folder (``out``, written by
