@@ -43,7 +43,7 @@ from brnes.byzantine import choose_byzantine, roles_of
 from brnes.config import RunConfig
 from brnes.daemons import protocol as p
 from brnes.daemons.counters import SPOOFED, STALE, Counters
-from brnes.daemons.inbound import Inbound, RawInbox
+from brnes.daemons.inbound import Inbound, RawInbox, StepActs
 from brnes.daemons.lifecycle import StopRequest, stop_signals
 from brnes.daemons.zconf import NetError, NetOptions, check_can_listen, open_session
 from brnes.errors import SettingsError
@@ -154,7 +154,7 @@ class EnvironmentDaemon:
         self._stopping = False
         # Acts are small (2 KiB cap, checked before decoding) and decoded here in the callback. Not per-sender slots
         # as the reports: unsecured, anyone may put on any act key, and replays there would crowd out the real one.
-        self._acts: queue.Queue[p.Act] = queue.Queue()
+        self._acts = StepActs(self.counters)  # the awaited step's acts only: bounded by the run's ids
         # Decoded on the run's thread, never on a receive thread; over the run's report size, refused unread.
         self._reports = RawInbox(self.inbound, "report", p.Report.decode, self.lim.report_bytes)
         self._finals = RawInbox(self.inbound, "report", p.Report.decode, self.lim.report_bytes)  # the last episode's
@@ -410,8 +410,9 @@ class EnvironmentDaemon:
         self._event(ev.EPISODE, episode=episode, members=members)
 
         # Start: every member answers "ready" once it can reach every other member.
+        self._acts.expect(episode, -1)
         self._publish(self._tick(episode, 0, p.PHASE_START, members, None))
-        ready = self._collect_acts(episode, -1, set(members), time.monotonic() + self.s.ready_timeout)
+        ready = self._acts.wait(set(members), time.monotonic() + self.s.ready_timeout, self._alive_ids)
         for agent in sorted(playing - set(ready)):
             self._drop(agent, episode, 0, ev.NOT_READY)
             playing.discard(agent)
@@ -423,10 +424,11 @@ class EnvironmentDaemon:
         last: p.Outcome | None = None
         while not world.episode_over:
             step = world.steps
+            self._acts.expect(episode, step)
             self._publish(self._tick(episode, step, p.PHASE_STEP, sorted(playing), last))
             done = self._done()
             acting = {i for i in playing if not done[i]}
-            acts = self._collect_acts(episode, step, acting, time.monotonic() + self.s.step_timeout)
+            acts = self._acts.wait(acting, time.monotonic() + self.s.step_timeout, self._alive_ids)
             actions = np.full(bodies, NO_ACTION, dtype=np.int64)
             for agent, action in acts.items():
                 actions[agent] = action
@@ -471,10 +473,6 @@ class EnvironmentDaemon:
         self._event(why, episode=episode, step=step, agent=agent)
         log.warning("agent %d %s in episode %d; the run goes on without it", agent, why, episode)
 
-    def _collect_acts(self, episode: int, step: int, expected: set[int], deadline: float) -> dict[int, int]:
-        acts = self._collect(self._acts, "act", lambda a: a.episode == episode and a.step == step, expected, deadline)
-        return {agent: act.action for agent, act in acts.items()}
-
     def _collect_reports(
         self, episode: int, expected: set[int], deadline: float, *, final: bool = False
     ) -> dict[int, p.Report]:
@@ -490,7 +488,7 @@ class EnvironmentDaemon:
 
     def _collect(
         self,
-        inbox: queue.Queue[Any] | RawInbox[Any],
+        inbox: RawInbox[Any],
         kind: str,
         current: Callable[[Any], bool],
         expected: set[int],

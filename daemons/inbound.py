@@ -22,7 +22,7 @@ from typing import Generic, Protocol, TypeVar
 import zenoh
 
 from brnes.daemons import protocol as p
-from brnes.daemons.counters import MALFORMED, OVERFLOW, SPOOFED, WRONG_RUN, Counters
+from brnes.daemons.counters import FUTURE, MALFORMED, OVERFLOW, SPOOFED, STALE, WRONG_RUN, Counters
 
 log = logging.getLogger(__name__)
 
@@ -174,3 +174,47 @@ class RawInbox(Generic[M]):
                 return msg
             if time.monotonic() >= deadline:  # a sender that keeps its slot full of bad ones cannot hold the caller
                 raise queue.Empty
+
+
+class StepActs:
+    """The acts of the one step the environment waits for: the first per sender; any other act is dropped on arrival.
+
+    Acts are small and capped before decoding, so the subscriber decodes them (through :class:`Inbound`) and
+    hands them here. Only an act for the awaited (episode, step) from a sender not yet heard is kept: a late
+    one is stale, one ahead is from the future, a second one (a replay) is stale, so what is held is bounded by
+    the run's ids whatever a flooder sends, and a replay of old acts can never crowd out a current one.
+    """
+
+    def __init__(self, counters: Counters) -> None:
+        self.counters = counters
+        self._cv = threading.Condition()
+        self._at: tuple[int, int] | None = None
+        self._got: dict[int, int] = {}
+
+    def expect(self, episode: int, step: int) -> None:
+        """From now on, keep the acts of ``(episode, step)`` only (call it before publishing that step's tick)."""
+        with self._cv:
+            self._at, self._got = (episode, step), {}
+
+    def put(self, act: p.Act) -> None:
+        """The subscriber's sink: keep ``act`` if it is the awaited step's first from its sender, else count it."""
+        with self._cv:
+            at = self._at
+            keep = at is not None and (act.episode, act.step) == at and act.agent not in self._got
+            if keep:
+                self._got[act.agent] = act.action
+                self._cv.notify_all()
+        if not keep:
+            ahead = at is not None and (act.episode, act.step) > at
+            self.counters.drop(FUTURE if ahead else STALE, "act")
+
+    def wait(self, expected: set[int], deadline: float, alive: Callable[[], set[int]]) -> dict[int, int]:
+        """The awaited step's actions of ``expected``, once all came or at ``deadline`` (not for agents that died)."""
+        with self._cv:
+            while not expected <= self._got.keys():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                if not self._cv.wait(min(left, 0.25)):
+                    expected = expected & (alive() | self._got.keys())  # stop waiting for agents that died
+            return {agent: action for agent, action in self._got.items() if agent in expected}

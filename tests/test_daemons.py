@@ -17,7 +17,7 @@ from swarmkit import BRNES, Swarm
 
 from brnes.daemons import protocol as p
 from brnes.daemons.counters import Counters
-from brnes.daemons.inbound import Inbound
+from brnes.daemons.inbound import Inbound, StepActs
 from brnes.daemons.monitor import SwarmMonitor
 from brnes.daemons.zconf import NetOptions, open_session
 from brnes.records import events as ev
@@ -125,6 +125,32 @@ def test_counters_shared_by_two_inbound_checks_and_the_run_set_later():
 def guest_command(sw: Swarm, *args: str) -> list[str]:
     """``brnes <args>`` joining ``sw`` from loopback."""
     return [*BRNES, *args, "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0"]
+
+
+def test_the_environment_keeps_only_the_awaited_steps_first_act_per_sender():
+    counters = Counters()
+    acts = StepActs(counters)
+    act = lambda agent, episode, step, action=1: p.Act(RUN, agent, episode, step, action)  # noqa: E731
+    acts.put(act(0, 0, 0))  # before any step is awaited: nobody waits for it
+    acts.expect(3, 5)
+    for step in range(5):  # replays of the past, thousands of them: each dropped on arrival, none kept
+        for _ in range(200):
+            acts.put(act(0, 3, step, 2))
+    for _ in range(50):
+        acts.put(act(1, 3, 6))  # from the future
+        acts.put(act(1, 4, 0))
+    acts.put(act(0, 3, 5, action=3))  # agent 0's real act ...
+    acts.put(act(0, 3, 5, action=0))  # ... then a replay of another: the first one counts
+    acts.put(act(2, 3, 5, action=1))
+    assert acts.wait({0, 2}, time.monotonic() + 5, alive=lambda: {0, 2}) == {0: 3, 2: 1}
+    assert (counters.stale, counters.future) == (1 + 1000 + 1, 100)
+    assert len(acts._got) == 2  # held: one per sender of the awaited step, whatever came
+    # An agent that died is not waited for until the deadline; one that is alive and silent is.
+    t0 = time.monotonic()
+    assert acts.wait({0, 1, 2}, t0 + 30, alive=lambda: {0, 2}) == {0: 3, 2: 1}
+    assert time.monotonic() - t0 < 29  # it stopped at the first check of who is alive, not at the deadline
+    acts.expect(3, 6)  # the next step: nothing of the last one is kept
+    assert acts.wait({0}, time.monotonic() + 0.3, alive=lambda: {0}) == {}
 
 
 @pytest.fixture(scope="module")
