@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -139,18 +140,27 @@ def test_unwritable_out_fails_at_start(tmp_path):
     assert r.returncode == 1 and "cannot write" in r.stderr and "Traceback" not in r.stderr
 
 
-def test_ctrl_c_keeps_what_was_learned(tmp_path):
-    proc = subprocess.Popen(
+def _long_large_sim(tmp_path: Path, **popen: Any) -> subprocess.Popen[str]:
+    """``brnes sim`` at the large scale for far more episodes than a test waits for, into ``tmp_path/run``."""
+    return subprocess.Popen(
         [*BRNES, "sim", "--scale", "large", "--episodes", "100000", "--seed", "3", "--out", "run"],
         cwd=tmp_path,
-        stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        **popen,
     )
-    csv_path = tmp_path / "run" / "episodes.csv"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and (not csv_path.exists() or csv_path.read_text().count("\n") < 3 * 20):
+
+
+def _wait_for_episodes(csv_path: Path, episodes: int, timeout: float) -> None:
+    """Until ``episodes.csv`` holds ``episodes`` whole episodes of the large scale's 20 agents (or ``timeout``)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and (not csv_path.exists() or csv_path.read_text().count("\n") < episodes * 20):
         time.sleep(0.1)
+
+
+def test_ctrl_c_keeps_what_was_learned(tmp_path):
+    proc = _long_large_sim(tmp_path, stdout=subprocess.PIPE)
+    _wait_for_episodes(tmp_path / "run" / "episodes.csv", 3, timeout=60)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
@@ -169,18 +179,10 @@ def test_ctrl_c_keeps_what_was_learned(tmp_path):
 def test_a_sim_started_in_the_background_still_stops_on_a_signal(tmp_path, signum):
     # `brnes sim ... &` in a script starts it with SIGINT ignored (a shell does that for background jobs); it used
     # to run on through `kill -INT`, and SIGTERM killed it with nothing saved. Both now stop it as Ctrl-C does.
-    proc = subprocess.Popen(
-        [*BRNES, "sim", "--scale", "large", "--episodes", "100000", "--seed", "3", "--out", "run"],
-        cwd=tmp_path,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    proc = _long_large_sim(
+        tmp_path, stdout=subprocess.DEVNULL, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)
     )
-    csv_path = tmp_path / "run" / "episodes.csv"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and (not csv_path.exists() or csv_path.read_text().count("\n") < 3 * 20):
-        time.sleep(0.1)
+    _wait_for_episodes(tmp_path / "run" / "episodes.csv", 3, timeout=120)
     proc.send_signal(signum)
     try:
         _, err = proc.communicate(timeout=60)
