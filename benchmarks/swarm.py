@@ -25,7 +25,7 @@ How each figure is measured:
   the agents and the busiest one. The floor's processes read their own (``os.times``) over the
   timed steps.
 - **the floor's messages per step** come from the swarm run it follows: the mean size of the
-  swarm's step ticks (as received here), N positions to N subscribers (``agent/*/pos``), as many
+  swarm's step ticks (as received here), N positions to the environment (``agent/*/pos``), as many
   acting agents as the run's agent-steps per env step, each sending gets at the run's asking rate
   (``advice_asked`` per agent-step of its ``episodes.csv``), answered by the peer's queryable, and
   one act each; pos, ask, advice and act sizes as ``brnes.daemons.protocol`` encodes them for the
@@ -260,7 +260,7 @@ def floor_rates(spec: Swarm, r: dict[str, Any]) -> dict[str, float | int]:
         "ask_rate": ask_rate,
         "gets_per_step": ask_rate * acts,
         "positions_per_step": n,
-        "deliveries_per_step": n * n,
+        "deliveries_per_step": n,  # protocol 3: the environment receives them (agents only with --trust-positions)
         "pos_bytes": len(p.Position(run_id, n - 1, episode, step, cell, False).encode()),
         "ask_bytes": len(p.Ask(run_id, n - 1, episode, step, cell, 100).encode()),
         "advice_bytes": len(p.Advice(run_id, n - 1, episode, step, row).encode()),
@@ -512,7 +512,7 @@ def targets(results: dict[str, dict[str, Any]]) -> list[str]:
 def message_lines(name: str, rates: dict[str, float | int]) -> str:
     return (
         f"{name} floor, per env step: 1 tick of {rates['tick_bytes']} B; {rates['positions_per_step']} positions of "
-        f"{rates['pos_bytes']} B to {rates['positions_per_step']} subscribers ({rates['deliveries_per_step']} "
+        f"{rates['pos_bytes']} B to the environment ({rates['deliveries_per_step']} "
         f"deliveries); {rates['acts_per_step']:.2f} acting agents, each {rates['ask_rate']:.2f} gets "
         f"({rates['gets_per_step']:.2f} per step: asks of {rates['ask_bytes']} B, answers of "
         f"{rates['advice_bytes']} B) "

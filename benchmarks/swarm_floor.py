@@ -9,8 +9,9 @@ records:
 - the environment publishes a ``tick`` (``env/tick``) padded to the swarm's tick size; it names
   which agents act this step (as the swarm's ``done`` flags do: done agents still publish their
   position but neither ask nor act);
-- every agent, on the tick, publishes a position (``agent/<id>/pos``), to which every agent
-  subscribes (``agent/*/pos``: N x N deliveries per step, as the swarm does today);
+- every agent, on the tick, publishes a position (``agent/<id>/pos``), which the environment
+  receives (``agent/*/pos``: N deliveries per step, as protocol version 3 has it; ``--pos-to all``
+  has every agent receive them too, N x N, as version 2 did);
 - every acting agent sends ``k`` gets at once to peers (round robin) on ``agent/<peer>/advice/<id>``,
   ``k`` drawn so that its mean is the swarm's asking rate (advice asked per agent-step); each peer's
   queryable answers with a payload of the advice's size; the asker waits for every reply;
@@ -124,6 +125,13 @@ def run_env(a: argparse.Namespace) -> dict[str, Any]:
     with open_session(net(a, env=True)) as session:
         tick_pub = session.declare_publisher(keys.tick, congestion_control=block)
         acts = session.declare_subscriber(keys.action())  # a channel, read on this thread
+        positions = {"n": 0}
+
+        def on_pos(sample: zenoh.Sample) -> None:
+            sample.payload.to_bytes()
+            positions["n"] += 1
+
+        pos_sub = session.declare_subscriber(keys.position(), on_pos)
 
         def tick(phase: str, step: int, acting: list[int]) -> None:
             tick_pub.put(padded(a.tick_bytes, t="tick", phase=phase, step=step, acting=acting))
@@ -156,7 +164,14 @@ def run_env(a: argparse.Namespace) -> dict[str, Any]:
         wall, cpu = time.perf_counter() - t0, cpu_s() - c0
         tick("stop", a.steps, [])
         time.sleep(0.3)  # the stop tick out before the session closes
-    return {"steps": a.steps, "agent_steps": agent_steps, "wall_s": wall, "cpu_s": cpu}
+        del pos_sub
+    return {
+        "steps": a.steps,
+        "agent_steps": agent_steps,
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "positions_received": positions["n"],
+    }
 
 
 # -- an agent ------------------------------------------------------------------------------------
@@ -179,10 +194,9 @@ def run_agent(a: argparse.Namespace) -> dict[str, Any]:
 
     with open_session(net(a, env=False)) as session:
         ticks = session.declare_subscriber(keys.tick)  # a channel, read on this thread
-        handles = [
-            session.declare_subscriber(keys.position(), on_pos),
-            session.declare_queryable(keys.advice(me), on_query),
-        ]
+        handles = [session.declare_queryable(keys.advice(me), on_query)]
+        if a.pos_to == "all":
+            handles.append(session.declare_subscriber(keys.position(), on_pos))
         pos_pub = session.declare_publisher(keys.position(me), congestion_control=block)
         act_pub = session.declare_publisher(keys.action(me), congestion_control=block)
         token = session.liveliness().declare_token(keys.agent_alive(me))
@@ -258,6 +272,7 @@ def main() -> int:
     ap.add_argument("--id", type=int, default=0, help="agent: its id")
     ap.add_argument("--ask-rate", type=float, default=0.0, help="agent: gets per step it acts (mean)")
     ap.add_argument("--pos-bytes", type=int, default=60)
+    ap.add_argument("--pos-to", choices=("env", "all"), default="env", help="who receives the positions")
     ap.add_argument("--ask-bytes", type=int, default=70)
     ap.add_argument("--advice-bytes", type=int, default=90)
     ap.add_argument("--act-bytes", type=int, default=60)

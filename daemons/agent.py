@@ -4,7 +4,8 @@
 then start (learn the run's config from the environment, settle the id, declare every
 publisher, subscriber, queryable and token in one place), run (follow the ticks), stop
 (undeclare, close). Each step the agent observes its cell, publishes its position, and, when
-its EHC says so, asks the agents in its neighbour zone (their published positions) for
+its EHC says so, asks the agents in its neighbour zone (their cells in the tick, or with
+``trust_positions`` their published positions; never a peer the tick names a liar) for
 advice, all at once with a deadline; it merges what comes back, acts, and publishes its
 action. Its queryable answers other agents' requests with its LDP-noised row, applying the
 EGC and its budget itself, without ever waiting in Zenoh's callback: an ask for the step after
@@ -314,7 +315,13 @@ class AgentDaemon:
         self._report_pub = declare(session.declare_publisher(keys.report(me), congestion_control=block))
         self._final_pub = declare(session.declare_publisher(keys.final(me), congestion_control=block))
         declare(session.declare_subscriber(keys.tick, self._on_tick))
-        declare(session.declare_subscriber(keys.position(), self._on_position))
+        # Positions are published for everyone, but received only by who needs them: every peer's for the paper's
+        # rule (zones from claims), the shadow's for a spoofer. The environment checks every claim against the truth
+        # and names the liars in its next tick, so no agent needs N - 1 callbacks a step to catch one.
+        if learner.params.trust_positions:
+            declare(session.declare_subscriber(keys.position(), self._on_position))
+        elif role.shadow >= 0:
+            declare(session.declare_subscriber(keys.position(role.shadow), self._on_position))
         declare(session.declare_queryable(keys.advice(me), self._on_query))
         declare(session.liveliness().declare_subscriber(keys.env_alive, self._on_env_alive))
         self._say_hello()  # a guest says what it is just before its token appears
@@ -386,25 +393,22 @@ class AgentDaemon:
                 self.counters.drop(FUTURE, "pos", f"for (episode, step) {at} at {self._at}")
             else:
                 self._positions.setdefault(at, {})[pos.agent] = pos.cell
-                if at == self._at:
-                    self._check_claim(pos.agent, pos.cell)
                 self._cv.notify_all()
 
-    def _check_claim(self, peer: int, cell: int) -> None:
-        """Compare a peer's published cell with the environment's tick for the current step (under the lock)."""
-        tick = self._tick
-        if tick is None or peer == self.me or peer >= len(tick.cells) or tick.cells[peer] == cell:
-            return
-        self.peers.setdefault(peer, PeerTally()).lies += 1
-        if peer not in self._liars:
-            self._liars.add(peer)
-            log.warning(
-                "agent %d: peer %d claims cell %d, the tick has %d; ignoring it this episode",
-                self.me,
-                peer,
-                cell,
-                tick.cells[peer],
-            )
+    def _note_liars(self, tick: p.Tick) -> None:
+        """Under the lock: the peers the tick says published a false position for the last step, tallied and avoided."""
+        for peer in tick.liars:
+            if peer == self.me:
+                continue
+            self.peers.setdefault(peer, PeerTally()).lies += 1
+            if peer not in self._liars:
+                self._liars.add(peer)
+                log.warning(
+                    "agent %d: peer %d published a cell that is not its own (the environment says); "
+                    "ignoring it this episode",
+                    self.me,
+                    peer,
+                )
 
     def _on_query(self, query: zenoh.Query) -> None:
         """Answer, refuse or park a request at once: never wait here (a blocked callback thread stalls Zenoh)."""
@@ -547,6 +551,7 @@ class AgentDaemon:
                 continue  # a tick of an episode this agent did not start (it joined mid-episode)
             with self._cv:
                 self._learn_from(tick)
+                self._note_liars(tick)
             if tick.phase == p.PHASE_END:
                 self._end_episode(tick)
                 continue
@@ -583,8 +588,6 @@ class AgentDaemon:
             self._at = (tick.episode, tick.step)
             self._tick = tick
             self._positions = {k: v for k, v in self._positions.items() if k >= self._at}
-            for peer, cell in self._positions.get(self._at, {}).items():  # claims that came before the tick
-                self._check_claim(peer, cell)
             released = self._release_parked()  # from the tables as they stand when the step begins, as if asked now
             self._cv.notify_all()
         self._send_parked(released)

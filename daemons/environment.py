@@ -125,6 +125,39 @@ def main(settings: EnvSettings, on_event: Callable[[dict[str, Any]], None] | Non
     return {STATUS_COMPLETE: 0, STATUS_INTERRUPTED: 130}.get(status, 1)
 
 
+class ClaimCheck:
+    """Every member's published position for the current step, checked against where its body truly is.
+
+    The positions are the members' own claims (the paper's rule builds zones from them); the
+    environment alone knows the truth, so it checks each claim once, for everyone, and names the
+    liars in its next tick. Claims for any other step are late (or early) and not checked.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._at: tuple[int, int] | None = None
+        self._cells: list[int] = []
+        self._caught: set[int] = set()
+        self.lies: dict[int, int] = {}
+        """False positions caught over the run, per id."""
+
+    def next_step(self, at: tuple[int, int] | None, cells: list[int]) -> list[int]:
+        """Check claims for ``at`` against ``cells`` from now on (``None``: none); returns the liars caught since."""
+        with self._lock:
+            caught, self._caught = self._caught, set()
+            self._at, self._cells = at, cells
+        return sorted(caught)
+
+    def claim(self, pos: p.Position) -> None:
+        """A subscriber's sink: a false claim for the current step is caught (it never blocks)."""
+        with self._lock:
+            if (pos.episode, pos.step) != self._at or not 0 <= pos.agent < len(self._cells):
+                return
+            if self._cells[pos.agent] != pos.cell and pos.agent not in self._caught:
+                self._caught.add(pos.agent)
+                self.lies[pos.agent] = self.lies.get(pos.agent, 0) + 1
+
+
 class EnvironmentDaemon:
     """A run's environment: :meth:`open_record`; :meth:`start`, :meth:`run`, :meth:`stop` on a session; then finish."""
 
@@ -155,6 +188,7 @@ class EnvironmentDaemon:
         # Acts are small (2 KiB cap, checked before decoding) and decoded here in the callback. Not per-sender slots
         # as the reports: unsecured, anyone may put on any act key, and replays there would crowd out the real one.
         self._acts = StepActs(self.counters)  # the awaited step's acts only: bounded by the run's ids
+        self._claims = ClaimCheck()
         # Decoded on the run's thread, never on a receive thread; over the run's report size, refused unread.
         self._reports = RawInbox(self.inbound, "report", p.Report.decode, self.lim.report_bytes)
         self._finals = RawInbox(self.inbound, "report", p.Report.decode, self.lim.report_bytes)  # the last episode's
@@ -283,6 +317,11 @@ class EnvironmentDaemon:
         declare(session.declare_queryable(keys.config, self._on_config_query))
         declare(session.declare_queryable(keys.join(), self._on_join_query))
         declare(session.declare_subscriber(keys.action(), inbound.subscriber("act", p.Act.decode, self._acts.put)))
+        declare(
+            session.declare_subscriber(
+                keys.position(), inbound.subscriber("pos", p.Position.decode, self._claims.claim)
+            )
+        )
         declare(session.declare_subscriber(keys.report(), self._reports.callback))
         declare(session.declare_subscriber(keys.final(), self._finals.callback))
         declare(session.declare_subscriber(keys.hello(), inbound.subscriber("hello", p.Hello.decode, self._on_hello)))
@@ -411,6 +450,7 @@ class EnvironmentDaemon:
 
         # Start: every member answers "ready" once it can reach every other member.
         self._acts.expect(episode, -1)
+        self._claims.next_step(None, [])
         self._publish(self._tick(episode, 0, p.PHASE_START, members, None))
         ready = self._acts.wait(set(members), time.monotonic() + self.s.ready_timeout, self._alive_ids)
         for agent in sorted(playing - set(ready)):
@@ -425,7 +465,9 @@ class EnvironmentDaemon:
         while not world.episode_over:
             step = world.steps
             self._acts.expect(episode, step)
-            self._publish(self._tick(episode, step, p.PHASE_STEP, sorted(playing), last))
+            cells = self.world.body_positions.tolist()
+            liars = self._claims.next_step((episode, step), cells)  # of the step before: the claims this one checks
+            self._publish(self._tick(episode, step, p.PHASE_STEP, sorted(playing), last, liars=liars))
             done = self._done()
             acting = {i for i in playing if not done[i]}
             acts = self._acts.wait(acting, time.monotonic() + self.s.step_timeout, self._alive_ids)
@@ -446,7 +488,8 @@ class EnvironmentDaemon:
                 self._drop(agent, episode, world.steps, ev.LEFT)
                 playing.discard(agent)
         final = episode == self.cfg.episodes - 1
-        self._publish(self._tick(episode, world.steps, p.PHASE_END, sorted(playing), last, final=final))
+        liars = self._claims.next_step(None, [])
+        self._publish(self._tick(episode, world.steps, p.PHASE_END, sorted(playing), last, final=final, liars=liars))
         reports = self._collect_reports(episode, set(playing), time.monotonic() + self.s.report_timeout, final=final)
 
         # A row for everyone who started the episode: one that left keeps what was measured of it.
@@ -512,7 +555,15 @@ class EnvironmentDaemon:
         return got
 
     def _tick(
-        self, episode: int, step: int, phase: str, members: list[int], last: p.Outcome | None, *, final: bool = False
+        self,
+        episode: int,
+        step: int,
+        phase: str,
+        members: list[int],
+        last: p.Outcome | None,
+        *,
+        final: bool = False,
+        liars: list[int] | None = None,
     ) -> p.Tick:
         st = self.world.state
         return p.Tick(
@@ -529,6 +580,7 @@ class EnvironmentDaemon:
             final=final,
             deadline_ms=int(self.s.step_timeout * 1000),
             epoch=self.epoch,
+            liars=liars or [],
         )
 
     def _publish(self, tick: p.Tick) -> None:
@@ -569,6 +621,7 @@ class EnvironmentDaemon:
                     "environment": self.counters.stale,
                     "by_agents": {str(k): v for k, v in sorted(self._agent_stale.items())},
                 },
+                "false_positions": {str(k): v for k, v in sorted(self._claims.lies.items())},  # caught, per id
                 "tables_from": sorted(final),
                 "peers": {
                     str(i): {str(j): dict(zip(PEER_TALLY_FIELDS, v, strict=True)) for j, v in sorted(t.items())}

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import msgpack
@@ -19,7 +19,7 @@ import numpy as np
 from brnes.errors import SettingsError
 from brnes.metrics import AGENT_FLOAT_FIELDS, AGENT_INT_FIELDS, PEER_TALLY_FIELDS
 
-PROTOCOL_VERSION = 2
+PROTOCOL_VERSION = 3
 MAX_MESSAGE_BYTES = 64 * 1024
 """Largest message accepted, except reports that carry final tables."""
 MAX_REPORT_BYTES = 16 * 1024 * 1024
@@ -244,14 +244,14 @@ class Limits:
     def message_bytes(self, kind: str) -> int:
         """Largest message of ``kind`` this run needs (refused unread above it): what its fields can take, with room.
 
-        A tick carries a few values per body and at most every cell in its obstacle and freeway
+        A tick carries a few values per body (its liars among them) and at most every cell in its obstacle and freeway
         lists; a report, the final tables; the small kinds, a few ids and numbers. Other kinds
         (the config) get the general limit.
         """
         if kind == "report":
             return self.report_bytes
         if kind == "tick":
-            return min(MAX_MESSAGE_BYTES, 32 * self.agents + 16 * self.cells + SMALL_MESSAGE_BYTES)
+            return min(MAX_MESSAGE_BYTES, 40 * self.agents + 16 * self.cells + SMALL_MESSAGE_BYTES)
         if kind in SMALL_KINDS:
             return SMALL_MESSAGE_BYTES
         return MAX_MESSAGE_BYTES
@@ -292,6 +292,9 @@ class Tick:
     deadline_ms: int
     epoch: int = 0
     """How often the environment has been restarted on this run (it resumes from its last complete episode)."""
+    liars: list[int] = field(default_factory=list)
+    """Ids whose published position for the step before this one was not their cell (the environment checks every
+    claim against the truth, so no agent needs every peer's position): each agent tallies and avoids them."""
 
     @property
     def order(self) -> tuple[int, int, int, int]:
@@ -323,6 +326,7 @@ class Tick:
             final=self.final,
             deadline_ms=self.deadline_ms,
             epoch=self.epoch,
+            liars=self.liars,
         )
 
     @classmethod
@@ -347,6 +351,9 @@ class Tick:
         members = _int_list(m, "members", None, 0, lim.max_id)
         if len(set(members)) != len(members) or len(members) > n:
             raise ProtocolError("tick: members must be distinct agent ids")
+        liars = _int_list(m, "liars", None, 0, lim.max_id)
+        if len(set(liars)) != len(liars) or len(liars) > n:
+            raise ProtocolError("tick: liars must be distinct agent ids")
         return cls(
             run=_str(m, "run"),
             episode=_int(m, "episode", 0, lim.episodes),
@@ -361,6 +368,7 @@ class Tick:
             final=_bool(m, "final"),
             deadline_ms=_int(m, "deadline_ms", 1, 3_600_000),
             epoch=_int(m, "epoch", 0, 1_000_000) if "epoch" in m else 0,
+            liars=liars,
         )
 
 

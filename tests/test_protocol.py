@@ -29,6 +29,7 @@ def tick(**kw: object) -> p.Tick:
         last=p.Outcome([0.0, -0.5, 10.0, 0.5, -1.5], [False, False, True, False, False], [True] * 5),
         final=False,
         deadline_ms=2000,
+        liars=[3],
     )
     base.update(kw)
     return p.Tick(**base)  # type: ignore[arg-type]
@@ -111,6 +112,8 @@ def test_bad_ticks_are_refused():
         tick(cells=[0, 1, 2]),
         tick(members=[0, 0]),
         tick(members=[9]),
+        tick(liars=[1, 1]),
+        tick(liars=[9]),
         tick(obstacles=[25]),
         tick(last=p.Outcome([0.0] * 4, [False] * 5, [True] * 5)),
         tick(deadline_ms=0),
@@ -159,6 +162,7 @@ def _largest_tick(lim: p.Limits) -> p.Tick:
         False,
         3_600_000,
         epoch=1_000_000,
+        liars=list(range(n)),
     )
 
 
