@@ -300,6 +300,10 @@ class AgentDaemon:
         self._tick_gate = TickGate()  # which ticks to take: forward, within bounds, recovering from a forged one
         self._env_gone_at: float | None = None  # when the environment's token vanished (it crashed or was cut off)
         self._liars: set[int] = set()  # peers caught lying about their position this episode: not asked again in it
+        # (episode, members) that need no mesh ping: the next episode's, when the last one ended with every member it
+        # began with (anyone dropped, late, restarted or new changes the set, and the newcomer pings everyone itself).
+        self._linked: tuple[int, list[int]] = (-1, [])
+        self._started_with: list[int] = []
         self._resume()
 
         # Every handle of the daemon, declared here and only here (undeclared in reverse by stop()); the token last.
@@ -537,6 +541,7 @@ class AgentDaemon:
                     self._say_hello()  # an episode without it: the environment may have missed its hello
                 continue  # not playing this episode (joined late): wait for the next one
             if tick.phase == p.PHASE_START:
+                self._started_with = list(tick.members)
                 with self._cv:
                     learner.begin_episode(tick.episode)
                     self._at = (tick.episode, -1)
@@ -544,7 +549,8 @@ class AgentDaemon:
                     self._liars.clear()
                     released = self._release_parked()
                 self._send_parked(released)
-                self._wait_for_mesh(tick)
+                if (tick.episode, tick.members) != self._linked:
+                    self._wait_for_mesh(tick)
                 self._act_pub.put(p.Act(self.run_id, self.me, tick.episode, -1, -1).encode())
                 continue
             if tick.episode != learner.episode:
@@ -683,6 +689,8 @@ class AgentDaemon:
             log.warning("agent %d cannot reach agents %s; it will not get their advice", self.me, sorted(others))
 
     def _end_episode(self, tick: p.Tick) -> None:
+        if tick.members == self._started_with:
+            self._linked = (tick.episode + 1, list(tick.members))
         learner = self.learner
         with self._cv:
             learner.settle()
