@@ -42,7 +42,7 @@ import zenoh
 from brnes.byzantine import choose_byzantine, roles_of
 from brnes.config import RunConfig
 from brnes.daemons import protocol as p
-from brnes.daemons.counters import SPOOFED, STALE, Counters
+from brnes.daemons.counters import FUTURE, SPOOFED, STALE, Counters
 from brnes.daemons.inbound import Inbound, RawInbox, StepActs
 from brnes.daemons.lifecycle import StopRequest, stop_signals
 from brnes.daemons.zconf import NetError, NetOptions, check_can_listen, open_session
@@ -133,7 +133,8 @@ class ClaimCheck:
     liars in its next tick. Claims for any other step are late (or early) and not checked.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, counters: Counters) -> None:
+        self.counters = counters
         self._lock = threading.Lock()
         self._at: tuple[int, int] | None = None
         self._cells: list[int] = []
@@ -151,11 +152,14 @@ class ClaimCheck:
     def claim(self, pos: p.Position) -> None:
         """A subscriber's sink: a false claim for the current step is caught (it never blocks)."""
         with self._lock:
-            if (pos.episode, pos.step) != self._at or not 0 <= pos.agent < len(self._cells):
-                return
-            if self._cells[pos.agent] != pos.cell and pos.agent not in self._caught:
+            at = self._at
+            current = (pos.episode, pos.step) == at and 0 <= pos.agent < len(self._cells)
+            if current and self._cells[pos.agent] != pos.cell and pos.agent not in self._caught:
                 self._caught.add(pos.agent)
                 self.lies[pos.agent] = self.lies.get(pos.agent, 0) + 1
+        if not current:  # late (normal: a done agent's, after the step), or claimed for a step to come (nobody honest)
+            ahead = at is not None and (pos.episode, pos.step) > at
+            self.counters.drop(FUTURE if ahead else STALE, "pos")
 
 
 class EnvironmentDaemon:
@@ -188,7 +192,7 @@ class EnvironmentDaemon:
         # Acts are small (2 KiB cap, checked before decoding) and decoded here in the callback. Not per-sender slots
         # as the reports: unsecured, anyone may put on any act key, and replays there would crowd out the real one.
         self._acts = StepActs(self.counters)  # the awaited step's acts only: bounded by the run's ids
-        self._claims = ClaimCheck()
+        self._claims = ClaimCheck(self.counters)
         # Decoded on the run's thread, never on a receive thread; over the run's report size, refused unread.
         self._reports = RawInbox(self.inbound, "report", p.Report.decode, self.lim.report_bytes)
         self._finals = RawInbox(self.inbound, "report", p.Report.decode, self.lim.report_bytes)  # the last episode's

@@ -289,7 +289,8 @@ def test_hostile_traffic_does_not_break_honest_peers(tmp_path, capsys):
     assert run.complete and alive == [0] * 5  # every honest daemon finished its run normally
     assert episode_rows(sw.out) == simulated(cfg).rows  # the metrics are intact: exactly the simulator's
     assert dropped["malformed"] > 1000 and run.summary["stale_messages"]["environment"] + dropped["spoofed"] > 0
-    assert all(int(v) > 1000 for v in dropped["by_agents"].values()) and len(dropped["by_agents"]) == 5
+    # Each agent counted the junk that reached it (ticks and asks; positions go to the environment, protocol 3).
+    assert all(int(v) > 100 for v in dropped["by_agents"].values()) and len(dropped["by_agents"]) == 5
 
 
 def test_zone_share_hand_values():

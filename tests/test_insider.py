@@ -65,8 +65,12 @@ def _assert_unharmed(sw: Swarm, asker: Insider, ended: str, kind: str = "ask") -
     assert asker.sent > 1000, asker
     summary = json.loads((sw.out / "summary.json").read_text())
     by_agents = summary["dropped_messages"]["by_agents"]
-    # Every advisor counted the asks it refused (reported with its last episode, so a few may come after it).
     assert sorted(by_agents) == [str(k) for k in range(AGENTS)]
+    if kind == "pos":  # positions go to the environment (protocol 3), which counted and logged the claims ahead
+        assert summary["dropped_messages"]["future"] > asker.sent // 2
+        assert "dropped a future pos message" in sw.launcher.log("env").read_text(errors="replace")
+        return
+    # Every advisor counted the asks it refused (reported with its last episode, so a few may come after it).
     assert sum(by_agents.values()) > asker.sent // 2
     logs = "".join(sw.launcher.log(f"agent-{k}").read_text(errors="replace") for k in range(AGENTS))
     assert f"dropped a future {kind} message" in logs  # ... and logged them

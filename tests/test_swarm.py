@@ -134,7 +134,8 @@ def test_swarm_up_tells_all_that_sim_tells_of_the_same_run_and_what_only_a_swarm
     # Nothing was wrong with any message of a clean run; late positions are counted apart, not as drops.
     summary = read_run(swarm_up_run.folder).summary
     rejected, late = summary["dropped_messages"]["by_agents"], summary["stale_messages"]["by_agents"]
-    assert rejected == {str(k): 0 for k in range(5)} and sum(late.values()) > 0 and len(late) == 5
+    assert rejected == {str(k): 0 for k in range(5)} and len(late) == 5
+    assert summary["stale_messages"]["environment"] + sum(late.values()) > 0  # late positions: at the environment
     assert swarm["messages rejected / late"] == f"0 / {sum(late.values()) + summary['stale_messages']['environment']:,}"
     with capsys.disabled():
         print(f"\nclean swarm run: rejected by agent {rejected}, late (stale) by agent {late}")
