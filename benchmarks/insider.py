@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import sys
 import time
@@ -240,4 +241,10 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    # The table and results.json are written. Leave without interpreter finalization: Zenoh's runtime threads can
+    # still be tearing down the attackers' sessions, and one of them caught by finalization aborts the process
+    # (SIGABRT, "FATAL: exception not rethrown"), which turned a finished run into a failure now and then.
+    os._exit(code)

@@ -465,7 +465,7 @@ class AgentDaemon:
     def _may_park(self, asker: int) -> bool:
         """Under the lock: room for one more ask of ``asker`` ahead of this agent (:data:`PARK_STEPS` per asker)."""
         mine = sum(1 for _, ask in self._parked if ask.advisee == asker)
-        return mine < self._park_max // 2 and len(self._parked) < self._park_max
+        return mine < PARK_STEPS and len(self._parked) < self._park_max
 
     def _advice(self, ask: p.Ask, *, row: bool = True) -> bytes:
         """The ``advice`` reply to ``ask``: from the learner (under the lock, at the ask's step) or ``row = nil``."""

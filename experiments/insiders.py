@@ -106,10 +106,12 @@ class Insider:
         return self
 
     def finish(self, timeout: float = 30.0) -> None:
-        """Stop and wait for the thread (bounded)."""
+        """Stop and wait for the thread (bounded); one still running is reported in :attr:`error`."""
         self.stop.set()
         if self._thread is not None:
             self._thread.join(timeout=timeout)
+            if self._thread.is_alive() and not self.error:
+                self.error = f"its thread was still running {timeout:.0f} s after the stop"
 
 
 @dataclass
