@@ -509,6 +509,25 @@ def targets(results: dict[str, dict[str, Any]]) -> list[str]:
     return lines
 
 
+def cpu_bounds(name: str, agents: int, swarm: dict[str, float], floor: dict[str, float]) -> str:
+    """What bounds a swarm on this machine's cores: the CPU one env step costs all its processes, and the rate that
+    allows if every core were busy all the time, beside the floor's (the best figures of each)."""
+    cores = os.cpu_count() or 1
+
+    def budget(f: dict[str, float]) -> tuple[float, float]:
+        total = f["env_cpu_ms"] + agents * f["agent_cpu_ms"]
+        return total, (cores * 1000 / total if total == total and total > 0 else float("nan"))
+
+    (st, sb), (ft, fb) = budget(swarm), budget(floor)
+    used = swarm["env_steps_s"] / sb if sb == sb and sb else float("nan")
+    return (
+        f"{name}: CPU per env step: environment {_cell(swarm['env_cpu_ms'], '{:.2f}')} ms + {agents} agents x "
+        f"{_cell(swarm['agent_cpu_ms'], '{:.2f}')} ms = {_cell(st, '{:.2f}')} ms on {cores} cores: at most "
+        f"{_cell(sb, '{:.0f}')} env steps/s with every core busy (reached {_cell(used, '{:.0%}')}); the floor's "
+        f"{_cell(ft, '{:.2f}')} ms allows {_cell(fb, '{:.0f}')}"
+    )
+
+
 def message_lines(name: str, rates: dict[str, float | int]) -> str:
     return (
         f"{name} floor, per env step: 1 tick of {rates['tick_bytes']} B; {rates['positions_per_step']} positions of "
@@ -629,6 +648,10 @@ def main() -> int:
         for r in raw[n]["swarm"] + raw[n]["floor"]:
             if r["ended"] != "completed":
                 print(f"{n}: a run ended {r['ended']}")
+    print()
+    for n in names:
+        if results[n]["figures"] and results[n]["floor_figures"]:
+            print(cpu_bounds(n, specs[n].agents, results[n]["best"], results[n]["floor_best"]))
     print()
     for line in targets({n: r for n, r in results.items() if r["figures"]}):
         print(line)
