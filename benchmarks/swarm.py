@@ -34,11 +34,16 @@ How each figure is measured:
 Each figure is the best of ``--repeat`` runs (3; the floor's of its own runs); ratios are the
 swarm's best over the floor's best. Targets (issue 14): the medium swarm at least 300 env steps/s
 and at least 60 % of its floor, a per-episode overhead under 20 ms (median), the large swarm at
-least 100 env steps/s. ``--quick``: 2 medium episodes, 2 large ones on a 10 x 10 grid (the step cap
+least 100 env steps/s. ``--quick``: 6 medium episodes, 2 large ones on a 10 x 10 grid (the step cap
 is 100 x the width: 1000 steps instead of 3000), floors of 500 steps, one repeat; a few minutes.
+Mind the asking rate printed with each floor: BRNES agents barely ask in their first episodes (a
+peer's advice is asked for only in states it has visited enough), so figures of the first two or
+three episodes alone are those of a swarm that hardly queries, two to three times the rate of a
+whole run (on the medium grid the agents ask 4 to 6 times per agent-step from the fifth episode).
+``--puts-floor`` adds a what-if floor whose asks and answers are publications rather than queries.
 Results (every repeat) go to ``results.json`` in ``--out``, the swarms' folders and every log beside it.
 
-    python benchmarks/swarm.py [--repeat 3] [--medium-episodes 30] [--large-episodes 20] [--quick]
+    python benchmarks/swarm.py [--repeat 3] [--medium-episodes 30] [--large-episodes 20] [--quick] [--puts-floor]
 """
 
 from __future__ import annotations
@@ -325,8 +330,11 @@ class Children:
         return proc
 
 
-def floor_run(spec: Swarm, rates: dict[str, float | int], folder: Path, steps: int) -> dict[str, Any]:
-    """The floor of ``spec`` at ``rates`` for ``steps`` steps; its figures (from its processes' JSON lines)."""
+def floor_run(
+    spec: Swarm, rates: dict[str, float | int], folder: Path, steps: int, asks: str = "gets"
+) -> dict[str, Any]:
+    """The floor of ``spec`` at ``rates`` for ``steps`` steps, asks sent as ``asks`` (``gets``, the protocol's, or
+    ``puts``, a what-if); its figures (from its processes' JSON lines)."""
     if folder.exists():
         shutil.rmtree(folder)
     n = spec.agents
@@ -348,7 +356,10 @@ def floor_run(spec: Swarm, rates: dict[str, float | int], folder: Path, steps: i
             ],
         )
         agents = [
-            kids.spawn(f"agent-{k}", ["agent", *common, f"--id={k}", f"--ask-rate={rates['ask_rate']}", *sizes])
+            kids.spawn(
+                f"agent-{k}",
+                ["agent", *common, f"--id={k}", f"--ask-rate={rates['ask_rate']}", f"--asks-as={asks}", *sizes],
+            )
             for k in range(n)
         ]
         try:
@@ -556,7 +567,7 @@ def plain(obj: Any) -> Any:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=None, help="runs of each swarm and floor; best of them (3; 1 quick)")
-    ap.add_argument("--medium-episodes", type=int, default=None, help="the medium swarm's episodes (30; 2 quick)")
+    ap.add_argument("--medium-episodes", type=int, default=None, help="the medium swarm's episodes (30; 6 quick)")
     ap.add_argument("--large-episodes", type=int, default=None, help="the large swarm's episodes (20; 2 quick)")
     ap.add_argument("--medium-size", type=int, default=None, help="the medium grid's side (10, the scale's)")
     ap.add_argument("--large-size", type=int, default=None, help="the large grid's side (30, the scale's; 10 quick)")
@@ -566,6 +577,11 @@ def main() -> int:
     ap.add_argument("--step-timeout", type=float, default=5.0, help="the swarms' step deadline (s)")
     ap.add_argument("--out", type=Path, default=None, help="results folder (runs/swarm-bench; runs/swarm-bench-quick)")
     ap.add_argument("--quick", action="store_true", help="a few episodes, a small large grid, one repeat")
+    ap.add_argument(
+        "--puts-floor",
+        action="store_true",
+        help="also a floor with the asks and answers as puts, not gets (a what-if for the protocol, not a target)",
+    )
     a = ap.parse_args()
     q = a.quick
     repeat = a.repeat or (1 if q else 3)
@@ -574,7 +590,7 @@ def main() -> int:
         "medium": Swarm(
             "medium",
             "medium",
-            a.medium_episodes or (2 if q else 30),
+            a.medium_episodes or (6 if q else 30),
             size=None if a.medium_size in (None, 10) else a.medium_size,
         ),
         "large": Swarm(
@@ -582,7 +598,7 @@ def main() -> int:
             "large",
             a.large_episodes or (2 if q else 20),
             size=None if large_size in (None, 30) else large_size,
-            rate=35.0,
+            rate=80.0,
         ),
     }
     names = [n for n in a.only.split(",") if n] or list(specs)
@@ -601,11 +617,14 @@ def main() -> int:
         f"floors of {floor_steps} steps; best of {repeat}; expected about {duration(expected)}",
         flush=True,
     )
-    raw: dict[str, dict[str, list[dict[str, Any]]]] = {n: {"swarm": [], "floor": [], "rates": []} for n in names}
+    raw: dict[str, dict[str, list[dict[str, Any]]]] = {
+        n: {"swarm": [], "floor": [], "rates": [], "puts": []} for n in names
+    }
+    per_repeat = 3 if a.puts_floor else 2
     code = 0
     with stop_signals():
         try:
-            with JobProgress("swarm bench", repeat * len(names) * 2, unit="runs") as progress:
+            with JobProgress("swarm bench", repeat * len(names) * per_repeat, unit="runs") as progress:
                 for k in range(repeat):
                     for n in names:
                         spec = specs[n]
@@ -617,6 +636,10 @@ def main() -> int:
                         f = floor_run(spec, rates, out / n / f"floor-{k + 1}", floor_steps)
                         raw[n]["floor"].append(f)
                         progress.advance(f"{n} floor {k + 1}: {f['ended']}")
+                        if a.puts_floor:
+                            fp = floor_run(spec, rates, out / n / f"floor-puts-{k + 1}", floor_steps, asks="puts")
+                            raw[n]["puts"].append(fp)
+                            progress.advance(f"{n} floor, asks as puts {k + 1}: {fp['ended']}")
         except KeyboardInterrupt:
             print("interrupted: the table has the runs that finished", file=sys.stderr, flush=True)
             code = 130
@@ -629,6 +652,9 @@ def main() -> int:
         results[n] = {"best": b, "floor_best": fb, "runs": raw[n], "figures": swarms, "floor_figures": floors}
         rows += [(f"{specs[n].label()} swarm", b, False), (f"{n} floor", fb, False)]
         rows.append((f"{n} swarm / floor", ratio(b, fb), True))
+        if raw[n]["puts"]:
+            results[n]["puts_floor_best"] = pb = best([floor_figures(r) for r in raw[n]["puts"]])
+            rows.append((f"{n} floor, asks as puts (what-if)", pb, False))
         if any(r["ended"] != "completed" for r in raw[n]["swarm"] + raw[n]["floor"]):
             code = code or 1
     out.mkdir(parents=True, exist_ok=True)

@@ -18,6 +18,10 @@ records:
 - then it publishes its ``act`` (``agent/<id>/act``); the environment waits for every acting
   agent's act, then sends the next tick.
 
+``--asks-as puts`` is a what-if, not the protocol: the same asks and answers as publications (an
+ask put on a key of the target's, the answer put back on a key of the asker's, each received by a
+subscriber callback), to measure what a protocol without round-trip queries would allow.
+
 Before the first step, a start round as the swarm's: each agent pings every peer's queryable until
 all answer, then sends a ``ready`` act. The environment times the steps (from just before the first
 step's tick to the last step's last act) and every process its own CPU over them (``os.times``),
@@ -32,6 +36,7 @@ import json
 import os
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 from types import FrameType
@@ -192,9 +197,41 @@ def run_agent(a: argparse.Namespace) -> dict[str, Any]:
             query.reply(query.key_expr, advice)
         seen["asked"] += 1
 
+    # --asks-as puts: asks and answers as publications on keys of their own (not the protocol's).
+    ask_key = f"brnes-floor/{a.swarm}/ask/{{target}}/{{asker}}"
+    answered_n = [0]
+    got_answer = threading.Condition()
+    answer_pubs: dict[str, Any] = {}
+
     with open_session(net(a, env=False)) as session:
+
+        def on_ask(sample: zenoh.Sample) -> None:
+            sample.payload.to_bytes()
+            asker = str(sample.key_expr).rsplit("/", 1)[1]
+            if asker not in answer_pubs:
+                answer_pubs[asker] = session.declare_publisher(
+                    f"brnes-floor/{a.swarm}/answer/{asker}/{me}", congestion_control=block
+                )
+            answer_pubs[asker].put(advice)
+            seen["asked"] += 1
+
+        def on_answer(sample: zenoh.Sample) -> None:
+            sample.payload.to_bytes()
+            with got_answer:
+                answered_n[0] += 1
+                got_answer.notify()
+
         ticks = session.declare_subscriber(keys.tick)  # a channel, read on this thread
         handles = [session.declare_queryable(keys.advice(me), on_query)]
+        ask_pubs: dict[int, Any] = {}
+        if a.asks_as == "puts":
+            handles.append(session.declare_subscriber(ask_key.format(target=me, asker="*"), on_ask))
+            handles.append(session.declare_subscriber(f"brnes-floor/{a.swarm}/answer/{me}/*", on_answer))
+            ask_pubs = {
+                j: session.declare_publisher(ask_key.format(target=j, asker=me), congestion_control=block)
+                for j in range(n)
+                if j != me
+            }
         if a.pos_to == "all":
             handles.append(session.declare_subscriber(keys.position(), on_pos))
         pos_pub = session.declare_publisher(keys.position(me), congestion_control=block)
@@ -227,12 +264,20 @@ def run_agent(a: argparse.Namespace) -> dict[str, Any]:
                 ask = padded(a.ask_bytes, t="ask", id=me, step=step)
                 targets = [peers[(turn + i) % len(peers)] for i in range(k)]
                 turn += k
-                pending = [session.get(keys.advice(j, me), payload=ask, timeout=GET_S) for j in targets]
                 gets += k
-                answered += sum(1 for replies in pending for r in replies if r.ok is not None)
+                if a.asks_as == "puts":
+                    for j in targets:
+                        ask_pubs[j].put(ask)
+                    with got_answer:  # every answer of this step (none can be late: each step waits for all)
+                        got_answer.wait_for(lambda want=gets: answered_n[0] >= want, timeout=GET_S)
+                        answered = answered_n[0]
+                else:
+                    pending = [session.get(keys.advice(j, me), payload=ask, timeout=GET_S) for j in targets]
+                    answered += sum(1 for replies in pending for r in replies if r.ok is not None)
             act_pub.put(padded(a.act_bytes, t="act", id=me, step=step))
             acts += 1
-        del handles, token  # undeclared before the session closes
+        del handles, token, ask_pubs  # undeclared before the session closes
+        answer_pubs.clear()
     return {
         "id": me,
         "steps": steps,
@@ -276,6 +321,9 @@ def main() -> int:
     ap.add_argument("--ask-bytes", type=int, default=70)
     ap.add_argument("--advice-bytes", type=int, default=90)
     ap.add_argument("--act-bytes", type=int, default=60)
+    ap.add_argument(
+        "--asks-as", choices=("gets", "puts"), default="gets", help="agent: asks as gets (the protocol) or as puts"
+    )
     a = ap.parse_args()
     return bounded(a.time_limit, (lambda: run_env(a)) if a.role == "env" else (lambda: run_agent(a)))
 

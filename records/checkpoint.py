@@ -72,8 +72,11 @@ def save_checkpoint(path: Path, checkpoint: dict[str, Any], run_id: str) -> None
         "bit_generator": stream["bit_generator"],
         "guest_noise": checkpoint["guest_noise"],
     }
+    # Uncompressed: every agent writes one per episode between two episodes, and the bulk (the pending noise
+    # uniforms) is random floats that zlib cannot shrink: compressing cost ~4 ms of CPU each for ~0 % smaller files.
     atomic_savez(
         path,
+        compressed=False,
         q=checkpoint["q"],
         visits=checkpoint["visits"],
         version=checkpoint["version"],
@@ -218,9 +221,8 @@ ENV_STATE = "env-state.npz"
 
 def save_env_state(folder: Path, state: dict[str, Any], pending: np.ndarray) -> None:
     """The environment's state after a complete episode (run id, epoch, counts, generator states), atomically."""
-    atomic_savez(
-        folder / ENV_STATE, pending=pending, meta=np.array(json.dumps({"format": CHECKPOINT_VERSION, **state}))
-    )
+    meta = np.array(json.dumps({"format": CHECKPOINT_VERSION, **state}))
+    atomic_savez(folder / ENV_STATE, compressed=False, pending=pending, meta=meta)  # after every episode: as above
 
 
 def load_env_state(folder: Path) -> tuple[dict[str, Any], np.ndarray]:

@@ -68,12 +68,12 @@ def atomic_write_json(path: Path, obj: Any) -> None:
     atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
 
 
-def atomic_savez(path: Path, **arrays: np.ndarray) -> None:
-    """``numpy.savez_compressed`` to ``path``, atomically."""
+def atomic_savez(path: Path, *, compressed: bool = True, **arrays: np.ndarray) -> None:
+    """``numpy.savez_compressed`` (or, not ``compressed``, ``numpy.savez``) to ``path``, atomically."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".npz", dir=path.parent)
     os.close(fd)
     try:
-        np.savez_compressed(tmp, **arrays)  # type: ignore[arg-type]
+        (np.savez_compressed if compressed else np.savez)(tmp, **arrays)  # type: ignore[operator]
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

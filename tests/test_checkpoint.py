@@ -63,6 +63,7 @@ def test_a_crash_mid_write_leaves_the_previous_checkpoint_whole(tmp_path, monkey
         raise KeyboardInterrupt  # the process is stopped in the middle of writing
 
     monkeypatch.setattr(np, "savez_compressed", crash)
+    monkeypatch.setattr(np, "savez", crash)  # checkpoints are written uncompressed
     with pytest.raises(KeyboardInterrupt):
         save_checkpoint(path, learner.checkpoint(), "run1")
     assert path.read_bytes() == before and [p.name for p in tmp_path.iterdir()] == ["agent-1.npz"]

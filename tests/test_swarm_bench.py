@@ -17,7 +17,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_the_swarm_benchmark_prints_every_row_and_target(tmp_path: Path) -> None:
     # The quick form on smaller grids (step caps of 500 and 600): both swarms, both floors, one repeat.
     out = tmp_path / "bench"
-    args = ["--quick", "--medium-size", "5", "--large-size", "6", "--floor-steps", "200", "--out", str(out)]
+    args = ["--quick", "--medium-episodes", "2", "--medium-size", "5", "--large-size", "6", "--floor-steps", "200"]
+    args += ["--out", str(out)]
     done = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "swarm.py"), *args],
         cwd=ROOT,
