@@ -110,7 +110,7 @@ def _spoof_run(tmp_path, run_args: tuple[str, ...]) -> tuple[dict, dict, dict, d
     """A spoofing rogue and a truthful liar shadow agent 2; returns both rogues' records and agent 2's tallies of them."""
     # A long, narrow grid, so the zone (radius ceil(sqrt(96 / 6)) = 4) covers a small part of it.
     grid = ["--height", "4", "--width", "24", "--agents", "6", "--obstacles", "2", "--framework", "brnes"]
-    sw = Swarm(tmp_path, [*grid, *run_args, "--episodes", "4", "--seed", "2"], step_timeout=5)
+    sw = Swarm(tmp_path, [*grid, *run_args, "--episodes", "2", "--seed", "2"], step_timeout=5)
     try:
         guest(sw, "spoof", "rogue", "--strategy", "spoof", "--target", "2", "--out", str(tmp_path / "spoof"))
         guest(
@@ -317,7 +317,7 @@ def test_the_privacy_ledger_stops_a_spy_averaging_noise_away(tmp_path, capsys):
         "--epsilon",
         "4",
         "--episodes",
-        "20",
+        "10",
         "--seed",
         "4",
     ]

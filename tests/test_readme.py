@@ -10,7 +10,8 @@ by these mechanical rules, and by nothing else:
   without ``--episodes`` get ``--episodes EPISODES`` (``--scale`` is kept);
 - ``brnes bench paper [--quick]`` gets ``--episodes EPISODES --seeds 1`` (its inference swarms
   play no more episodes than that);
-- ``python benchmarks/X.py`` gets ``--quick``;
+- ``python benchmarks/X.py`` gets ``--quick``, and ``--episodes EPISODES`` where the script has
+  that option;
 - addresses: ``10.0.0.1:7447``, ``0.0.0.0:7447`` and ``127.0.0.1:7447`` become
   ``127.0.0.1:<a free port of the block>``, ``10.0.0.N:0`` becomes ``127.0.0.1:0``;
 - an ``--id 0`` line in a block with a ``brnes env`` stands for every agent (its comment says
@@ -169,9 +170,18 @@ def shrink(command: str, port: int, *, background: bool = False) -> str:
             command += f" --episodes {episodes}"
     if sub == "bench paper" and "--seeds" not in words(command):
         command += " --seeds 1"
-    if re.match(r"^(\.venv/bin/)?python3? benchmarks/\w+\.py\b", command) and "--quick" not in command:
+    bench = re.match(r"^(\.venv/bin/)?python3? (benchmarks/\w+\.py)\b", command)
+    if bench and "--quick" not in command:
         command += " --quick"
+    if bench and "--episodes" not in words(command) and takes_episodes(bench.group(2)):
+        command += f" --episodes {EPISODES}"
     return command
+
+
+def takes_episodes(script: str) -> bool:
+    """Whether the benchmark ``script`` has an ``--episodes`` option (its own argument parser says so)."""
+    path = ROOT / script
+    return path.exists() and 'add_argument("--episodes"' in path.read_text()
 
 
 def for_every_agent(command: str, agents: int) -> list[str]:
@@ -557,7 +567,8 @@ def test_the_shrink_rules_do_what_the_docstring_says():
     assert shrink("brnes sim --episodes 300 --seed 1", 1) == f"brnes sim --episodes {EPISODES} --seed 1"
     assert shrink("brnes sim", 1) == f"brnes sim --episodes {EPISODES}"
     assert shrink("brnes bench paper --quick", 1) == f"brnes bench paper --quick --episodes {EPISODES} --seeds 1"
-    assert shrink("python benchmarks/ledger.py", 1) == "python benchmarks/ledger.py --quick"
+    assert shrink("python benchmarks/ledger.py", 1) == f"python benchmarks/ledger.py --quick --episodes {EPISODES}"
+    assert shrink("python benchmarks/soak.py", 1) == "python benchmarks/soak.py --quick"  # it has no --episodes
     assert shrink("brnes watch --connect tcp/10.0.0.1:7447 --listen tcp/10.0.0.2:0", 99) == (
         "brnes watch --connect tcp/127.0.0.1:99 --listen tcp/127.0.0.1:0"
     )

@@ -41,6 +41,11 @@ def test_the_swarm_benchmark_prints_every_row_and_target(tmp_path: Path) -> None
         assert head in text
     assert "medium floor, per env step: 1 tick of" in text
     assert "large floor, per env step: 1 tick of" in text
+    for name in ("medium", "large"):  # what bounds each: its CPU per step on these cores, beside the floor's
+        assert any(
+            line.startswith(f"{name}: CPU per env step: environment ") and " allows " in line
+            for line in text.splitlines()
+        )
     for target in ("env steps/s:", "of its floor:", "medium per-episode overhead", "large per-episode overhead"):
         assert sum(target in line and ("met" in line) for line in text.splitlines()) >= 1, (target, text)
     results = json.loads((out / "results.json").read_text())
