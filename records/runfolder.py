@@ -73,7 +73,10 @@ def atomic_savez(path: Path, *, compressed: bool = True, **arrays: np.ndarray) -
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".npz", dir=path.parent)
     os.close(fd)
     try:
-        (np.savez_compressed if compressed else np.savez)(tmp, **arrays)  # type: ignore[operator]
+        if compressed:
+            np.savez_compressed(tmp, **arrays)  # type: ignore[arg-type]
+        else:
+            np.savez(tmp, **arrays)  # type: ignore[arg-type]
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

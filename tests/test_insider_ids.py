@@ -19,6 +19,7 @@ import json
 import subprocess
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -60,13 +61,15 @@ def _guest_creds(tmp: Path, authority: Path, agent: int) -> security.Credentials
     return security.load(out, f"agent-{agent}")
 
 
-def _secured_swarm(tmp: Path, make: Callable[[NetOptions], Insider]) -> tuple[Swarm, Path, Insider]:
-    """A secured 5-agent swarm's environment, and the attacker (certificate agent-5) connected to it, started."""
+def _secured_swarm(
+    tmp: Path, make: Callable[[NetOptions], Insider], run: list[str] = RUN
+) -> tuple[Swarm, Path, Insider]:
+    """A secured 5-agent swarm's environment (``run``'s options), and the attacker (agent-5) connected to it, started."""
     authority = tmp / "creds"
     security.issue_swarm(authority, AGENTS)
     creds = _guest_creds(tmp, authority, ME)
     sw = Swarm(
-        tmp, RUN, step_timeout=5, env_args=("--creds", str(authority)), endpoint=f"tls/127.0.0.1:{free_tcp_port()}"
+        tmp, run, step_timeout=5, env_args=("--creds", str(authority)), endpoint=f"tls/127.0.0.1:{free_tcp_port()}"
     )
     sw.wait_log("env", "waiting for", timeout=60)
     opts = NetOptions(swarm=sw.name, mode="client", connect=(sw.endpoint,), extra=security.tls_settings(creds))
@@ -124,7 +127,11 @@ def test_one_certificate_asks_as_one_id_only(tmp_path: Path, capsys: pytest.Capt
 
 @pytest.mark.slow
 def test_one_certificate_reserves_its_own_id_only(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    sw, authority, squatter = _secured_swarm(tmp_path, lambda opts: Squatter(opts, me=ME, victim=4, next_guest=6))
+    # 60 episodes: the guest joins after two, and 18 small episodes (~6 s) once went by before it was up.
+    run = [*RUN[: RUN.index("--episodes")], "--episodes", "60", *RUN[RUN.index("--episodes") + 2 :]]
+    sw, authority, squatter = _secured_swarm(
+        tmp_path, lambda opts: Squatter(opts, me=ME, victim=4, next_guest=6), run=run
+    )
     guest = _guest_creds(tmp_path, authority, 6)
     try:
         for k in range(AGENTS):
@@ -158,6 +165,6 @@ def test_one_certificate_reserves_its_own_id_only(tmp_path: Path, capsys: pytest
         assert sw.agents[k].wait(timeout=30) == 0
         assert "already in the swarm" not in sw.launcher.log(f"agent-{k}").read_text(errors="replace")
     # Until the rogue joined (it answers falsely, by design), the run was the simulator's.
-    rows, sim = episode_rows(sw.out), simulated(CFG).rows
+    rows, sim = episode_rows(sw.out), simulated(replace(CFG, episodes=60)).rows
     before = [r for r in rows if int(r["episode"]) < 2]
     assert len(before) == 2 * AGENTS and before == sim[: len(before)]
