@@ -471,7 +471,7 @@ class EnvironmentDaemon:
             self._acts.expect(episode, step)
             cells = self.world.body_positions.tolist()
             liars = self._claims.next_step((episode, step), cells)  # of the step before: the claims this one checks
-            self._publish(self._tick(episode, step, p.PHASE_STEP, sorted(playing), last, liars=liars))
+            self._publish(self._tick(episode, step, p.PHASE_STEP, sorted(playing), last, liars=liars, cells=cells))
             done = self._done()
             acting = {i for i in playing if not done[i]}
             acts = self._acts.wait(acting, time.monotonic() + self.s.step_timeout, self._alive_ids)
@@ -568,7 +568,9 @@ class EnvironmentDaemon:
         *,
         final: bool = False,
         liars: list[int] | None = None,
+        cells: list[int] | None = None,
     ) -> p.Tick:
+        """The tick of this phase; ``cells``: the bodies' cells if the caller already has them as a list."""
         st = self.world.state
         return p.Tick(
             run=self.run_id,
@@ -576,7 +578,7 @@ class EnvironmentDaemon:
             step=step,
             phase=phase,
             members=members,
-            cells=self.world.body_positions.tolist(),
+            cells=cells if cells is not None else self.world.body_positions.tolist(),
             done=self._done(),
             obstacles=np.flatnonzero(st.obstacle_mask).tolist(),
             freeways=st.freeway_cells.tolist(),
