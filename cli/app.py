@@ -8,9 +8,12 @@ else is a bug, reported as one "internal error" line with the file its traceback
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import os
 import sys
 import tempfile
+import threading
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
@@ -526,5 +529,33 @@ for _typer in (app, swarm_app, bench_app):
         if _info.cls is TyperCommand:  # Typer's default: every command's help as _Command renders it
             _info.cls = _Command
 
+
+def run() -> NoReturn:
+    """The ``brnes`` process: :func:`main`, then an exit without the interpreter's teardown.
+
+    Freeing numba's and LLVM's objects at exit costs a process 0.3 to 0.8 s of CPU after its work is
+    done (measured: an agent's last 0.8 s, with no system call, came after its session closed), and a
+    swarm starts many processes. Everything the interpreter would still do that matters is done
+    first, in its order: non-daemon threads joined (and what they registered, e.g. process pools'
+    shutdown), ``atexit`` handlers (logging's flush, temporary folders), the standard streams flushed.
+    In-process callers (tests, ``CliRunner``) call :func:`main`, which never does this.
+    """
+    try:
+        main()
+        code: int | str | None = 0
+    except SystemExit as e:
+        code = e.code
+    if isinstance(code, str):  # sys.exit("message"): printed, exit code 1, as the interpreter does
+        print(code, file=sys.stderr)
+        code = 1
+    status = 0 if code is None else code if isinstance(code, int) else 1
+    threading._shutdown()  # type: ignore[attr-defined]  # the interpreter's first finalization step
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):  # a closed pipe (``brnes ... | head``) is no error here
+            stream.flush()
+    os._exit(status)
+
+
 if __name__ == "__main__":
-    main()
+    run()

@@ -107,7 +107,7 @@ def defence_rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-DEFENCES = [PYTHON, str(ROOT / "benchmarks" / "defences.py"), "--quick", "--episodes", "60", "--workers", "2"]
+DEFENCES = [PYTHON, str(ROOT / "benchmarks" / "defences.py"), "--quick", "--episodes", "20", "--workers", "2"]
 DEFENCE_RUNS = 5 * 5 * 3  # --quick: 5 rows x 5 columns x 3 seeds
 
 

@@ -514,7 +514,9 @@ def run_machines(clone: Path, block: Block) -> None:
 
 def run_python(clone: Path, block: Block) -> None:
     code = re.sub(r"episodes=\d+", f"episodes={EPISODES}", "\n".join(line.command for line in block.lines))
-    run(clone, f"python -c {shlex.quote(code)}")
+    # -P: the installed package, not the clone's copy of the same files, whose new paths would
+    # miss the kernel cache and compile every kernel again (~10 s) for a two-episode example.
+    run(clone, f"python -P -c {shlex.quote(code)}")
 
 
 # -- the tests -------------------------------------------------------------------------------
