@@ -549,8 +549,11 @@ def run() -> NoReturn:
         print(code, file=sys.stderr)
         code = 1
     status = 0 if code is None else code if isinstance(code, int) else 1
-    threading._shutdown()  # type: ignore[attr-defined]  # the interpreter's first finalization step
-    atexit._run_exitfuncs()
+    try:
+        threading._shutdown()  # type: ignore[attr-defined]  # the interpreter's first finalization step
+        atexit._run_exitfuncs()
+    except KeyboardInterrupt:  # a Ctrl-C while waiting for them: stop now, as stopped
+        status = 130
     for stream in (sys.stdout, sys.stderr):
         with contextlib.suppress(Exception):  # a closed pipe (``brnes ... | head``) is no error here
             stream.flush()

@@ -6,12 +6,16 @@
 #   docker compose -f docker/compose.yaml up
 #
 # The run folder appears in ./runs/demo on the host. Scale up by adding agent services
-# (ids 0..N-1) and passing --scale/--agents to the environment to match.
+# (ids 0..N-1) and passing --scale/--agents to the environment to match. Two variables, for
+# a short run elsewhere (docker/ci.sh sets both):
+#   BRNES_EPISODES (default 200)  the run's episodes
+#   BRNES_RUNS (default ../runs)  the host folder mounted at /runs, where demo/ is written
+# A secured variant (mutual TLS, the environment as router): compose.secure.yaml.
 x-agent: &agent
   image: brnes
   depends_on: [env]
   restart: on-failure
-  volumes: ["../runs:/runs"]
+  volumes: ["${BRNES_RUNS:-../runs}:/runs"]
 
 services:
   router:
@@ -21,9 +25,9 @@ services:
   env:
     image: brnes
     depends_on: [router]
-    volumes: ["../runs:/runs"]
+    volumes: ["${BRNES_RUNS:-../runs}:/runs"]
     command: ["env", "--swarm", "demo", "--connect", "tcp/router:7447", "--listen", "tcp/0.0.0.0:7448",
-              "--scale", "small", "--framework", "brnes", "--attackers", "0.4", "--episodes", "200",
+              "--scale", "small", "--framework", "brnes", "--attackers", "0.4", "--episodes", "${BRNES_EPISODES:-200}",
               "--seed", "1", "--out", "/runs/demo", "--step-timeout", "5"]
 
   agent-0:
