@@ -10,6 +10,7 @@ FROM ${BASE}
 ENV PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_BREAK_SYSTEM_PACKAGES=1 \
+    PIP_ROOT_USER_ACTION=ignore \
     NUMBA_CACHE_DIR=/var/cache/brnes-numba
 
 WORKDIR /opt/brnes

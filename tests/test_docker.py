@@ -1,7 +1,8 @@
-"""No Docker engine runs here: check that what the image and the compose file run are valid brnes command lines."""
+"""What the image and the compose files run are valid brnes command lines (``docker/ci.sh`` runs them for real)."""
 
 from __future__ import annotations
 
+import re
 import subprocess
 from pathlib import Path
 
@@ -16,8 +17,17 @@ from brnes.cli.options import RunOptions  # noqa: E402
 from brnes.daemons.zconf import check_endpoint  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-COMPOSE = yaml.safe_load((ROOT / "docker" / "compose.yaml").read_text())
 RUN_FIELDS = set(RunOptions.__dataclass_fields__) - {"seed"}
+
+
+def compose(name: str) -> dict:  # type: ignore[type-arg]
+    """A compose file with its ``${VAR:-default}`` variables at their defaults, as compose reads it with none set."""
+    text = re.sub(r"\$\{\w+:-([^}]*)\}", r"\1", (ROOT / "docker" / name).read_text())
+    return yaml.safe_load(text)  # type: ignore[no-any-return]
+
+
+COMPOSE = compose("compose.yaml")
+SECURE = compose("compose.secure.yaml")
 
 
 def parse(args: list[str]) -> tuple[str, dict[str, object]]:
@@ -42,6 +52,25 @@ def test_every_compose_command_is_a_valid_brnes_command_line(service):
         RunOptions(**{k: v for k, v in params.items() if k in RUN_FIELDS}).to_config()  # the run options are valid
     if name in ("env", "agent"):
         assert params["swarm"] == "demo"
+
+
+@pytest.mark.parametrize("service", sorted(SECURE["services"]))
+def test_every_secured_compose_command_is_a_valid_brnes_command_line_over_tls_with_its_own_creds(service):
+    args = SECURE["services"][service]["command"]
+    name, params = parse(args)
+    assert name in ("env", "agent") and params["swarm"] == "demo"
+    endpoints = [*(params.get("connect") or []), *(params.get("listen") or [])]
+    assert endpoints and all(check_endpoint(e, "--connect/--listen").startswith("tls/") for e in endpoints)
+    # each container mounts one credentials volume, its own, where --creds points
+    (own,) = [v for v in SECURE["services"][service]["volumes"] if v.endswith(":/own:ro")]
+    assert own == ("brnes-env:/own:ro" if name == "env" else f"brnes-agent-{params['agent_id']}:/own:ro")
+    assert str(params["creds"]) == "/own/creds"
+
+
+def test_the_compose_variables_default_to_the_documented_run():
+    text = (ROOT / "docker" / "compose.yaml").read_text()
+    assert "${BRNES_EPISODES:-200}" in text and "${BRNES_RUNS:-../runs}:/runs" in text
+    assert parse(COMPOSE["services"]["env"]["command"])[1]["episodes"] == 200
 
 
 def test_the_compose_file_has_a_router_an_environment_and_distinct_agents():

@@ -22,7 +22,8 @@ by these mechanical rules, and by nothing else:
   requirement of SPEC (dependencies and extras, from ``pyproject.toml``) is installed;
 - ``.ci/run`` (it deletes this venv and runs the whole suite, this test included) is checked by
   ``bash -n`` and by its install line being the README's;
-- ``docker ...`` lines are skipped with the reason: no container engine here.
+- ``docker ...`` lines are skipped here: ``docker/ci.sh`` (run by ``.ci/run``) builds that
+  Dockerfile and runs that compose file with podman, and checks the run folder.
 
 Swarms: a block whose lines join a running swarm (``rogue``, ``spy``, ``watch``) gets one: the
 block's own ``brnes swarm up`` if it has one, else a ``brnes swarm up`` the test starts (the
@@ -549,7 +550,7 @@ def test_the_readme_has_shell_examples_and_the_test_knows_every_one():
 def test_a_readme_shell_block_runs_as_written(block: Block, tmp_path: Path):
     how = kind(block)
     if how == "docker":
-        pytest.skip("needs a container engine (docker), which this machine has not; the containers issue runs it")
+        pytest.skip("a container engine's job: docker/ci.sh (in .ci/run) builds this image and runs this compose file")
     clone = make_clone(tmp_path / "clone")
     if how == "guests":
         run_guests(clone, block)
