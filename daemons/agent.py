@@ -64,6 +64,9 @@ PARK_STEPS = 8
 An honest asker is ahead when this agent is late: it saw the tick first, or this agent is done (nobody waits
 for its action) and a busy machine has it a few ticks behind. An honest advisee sends one ask per step, so
 at most this many per asker wait; beyond, an ask is refused as from the future."""
+ENV_GONE_GRACE_S = 1.0
+"""How long the environment's token may be gone, with no tick, before an agent says so (a normal end's
+stop tick can follow its token's end by milliseconds)."""
 
 
 @dataclass(frozen=True)
@@ -299,6 +302,7 @@ class AgentDaemon:
         self._tick: p.Tick | None = None
         self._tick_gate = TickGate()  # which ticks to take: forward, within bounds, recovering from a forged one
         self._env_gone_at: float | None = None  # when the environment's token vanished (it crashed or was cut off)
+        self._env_gone_said = False  # whether that was logged (a second later, with no tick since)
         self._liars: set[int] = set()  # peers caught lying about their position this episode: not asked again in it
         # (episode, members) that need no mesh ping: the next episode's, when the last one ended with every member it
         # began with (anyone dropped, late, restarted or new changes the set, and the newcomer pings everyone itself).
@@ -371,17 +375,15 @@ class AgentDaemon:
         self._ticks.put(tick)
 
     def _on_env_alive(self, sample: zenoh.Sample) -> None:
+        # Only noted here: the main thread says it once no tick came for a second after (at a normal
+        # end the environment's token may vanish a moment before its stop tick is taken off the queue).
         if sample.kind == zenoh.SampleKind.DELETE:
             self._env_gone_at = time.monotonic()
-            log.warning(
-                "agent %d: the environment of swarm %r is gone; waiting for it to come back (up to %g s)",
-                self.me,
-                self.keys.swarm,
-                self.idle_timeout,
-            )
         elif self._env_gone_at is not None:
-            log.info("agent %d: the environment is back after %.1f s", self.me, time.monotonic() - self._env_gone_at)
-            self._env_gone_at = None
+            if self._env_gone_said:
+                away = time.monotonic() - self._env_gone_at
+                log.info("agent %d: the environment is back after %.1f s", self.me, away)
+            self._env_gone_at, self._env_gone_said = None, False
 
     def _on_position(self, sample: zenoh.Sample) -> None:
         pos = self.inbound.sample("pos", p.Position.decode, sample)
@@ -565,17 +567,30 @@ class AgentDaemon:
 
     def _next_tick(self) -> p.Tick:
         """The next tick; while the environment is away, a status line every 10 s, an error after the idle timeout."""
-        quiet_since = time.monotonic()
+        quiet_since = said_at = time.monotonic()
         while True:
             try:
-                return self._ticks.get(timeout=10.0)
+                return self._ticks.get(timeout=1.0)
             except queue.Empty:
-                waited = time.monotonic() - quiet_since
+                now = time.monotonic()
+                waited = now - quiet_since
                 if waited >= self.idle_timeout:
                     raise NetError(
                         f"the environment of swarm {self.keys.swarm!r} sent nothing for {self.idle_timeout:g} s"
                     ) from None
-                if self._env_gone_at is not None:
+                gone_at = self._env_gone_at
+                if gone_at is None or now - gone_at < ENV_GONE_GRACE_S:
+                    continue
+                if not self._env_gone_said:
+                    self._env_gone_said, said_at = True, now
+                    log.warning(
+                        "agent %d: the environment of swarm %r is gone; waiting for it to come back (up to %g s)",
+                        self.me,
+                        self.keys.swarm,
+                        self.idle_timeout,
+                    )
+                elif now - said_at >= 10.0:
+                    said_at = now
                     log.warning(
                         "agent %d: still waiting for the environment (%.0f s of %g)", self.me, waited, self.idle_timeout
                     )
