@@ -390,7 +390,7 @@ class AgentDaemon:
         with self._cv:
             at, episode = (pos.episode, pos.step), self._at[0]
             if at < self._at:
-                self.counters.drop(STALE, "pos")
+                self.counters.drop(STALE, "pos", f"agent {pos.agent}'s for {at}, at {self._at}")
             elif episode >= 0 and at != self._at and not _soon(at, self._at):
                 # Keep the current step's claims and those up to PARK_STEPS ahead (a peer saw its tick first, or
                 # this agent lags, done): a member claiming steps far ahead must not grow this table without bound.
@@ -434,7 +434,7 @@ class AgentDaemon:
             return None, False
         try:
             head = p.decode(data, "ping")
-            return (p.encode("pong", run=self.run_id, id=self.me) if head else None), False
+            return (p.Pong(self.run_id, self.me).encode() if head else None), False
         except p.ProtocolError:
             pass
         ask = self.inbound.read("ask", p.Ask.decode, data)
@@ -456,7 +456,7 @@ class AgentDaemon:
                 self._parked.append((query, ask))
                 return None, True
         if want < at:
-            self.counters.drop(STALE, "ask")
+            self.counters.drop(STALE, "ask", f"agent {ask.advisee}'s for {want}, at {at}")
             return self._advice(ask, row=False), False
         # Beyond the next step (or more of them than bodies could send): nobody honest asks that. Refused, no reply.
         self.counters.drop(FUTURE, "ask", f"for (episode, step) {want} at {at}")
@@ -486,7 +486,7 @@ class AgentDaemon:
             if want == self._at:
                 out.append((query, self._advice(ask)))
             elif want < self._at:  # the step it waited for never came to this agent (a new episode, a miss): too late
-                self.counters.drop(STALE, "ask")
+                self.counters.drop(STALE, "ask", f"agent {ask.advisee}'s parked for {want}, at {self._at}")
                 out.append((query, self._advice(ask, row=False)))
             else:  # still ahead: it waits on
                 self._parked.append((query, ask))
@@ -681,7 +681,10 @@ class AgentDaemon:
                 (j, self.session.get(self.keys.advice(j, self.me), payload=ping, timeout=0.5)) for j in sorted(others)
             ]
             for j, replies in pending:
-                if any(r.ok is not None for r in replies):
+                # Only a valid pong of this run from the peer pinged (the key's id) proves the link: a reply of another
+                # release or run is dropped, counted and logged like any bad message, and the peer is pinged again.
+                oks = [r.ok for r in replies if r.ok is not None]
+                if any(self.inbound.read("pong", p.Pong.decode, ok.payload.to_bytes(), str(ok.key_expr)) for ok in oks):
                     others.discard(j)
             if others:
                 time.sleep(0.05)

@@ -68,7 +68,9 @@ class Counters:
     def drop(self, reason: str, kind: str, why: str = "") -> None:
         """Count one dropped ``kind`` message for ``reason`` (one of :data:`REASONS`); log the first few of each.
 
-        Late messages are normal under load, so stale ones are logged only at debug level.
+        Late messages are normal under load, so stale ones are logged at info level rather than as warnings, but
+        logged all the same (bounded like the rest): their ``why`` names the sender, so a peer that keeps sending
+        messages for steps that are over shows in the log, where the count alone cannot say who it was.
         """
         setattr(self, reason, getattr(self, reason) + 1)
         if reason == MALFORMED:
@@ -76,7 +78,7 @@ class Counters:
         n = self._seen.get((reason, kind), 0) + 1
         self._seen[(reason, kind)] = n
         if n <= _LOG_FIRST or n % 1000 == 0:
-            level = logging.DEBUG if reason == STALE else logging.WARNING
+            level = logging.INFO if reason == STALE else logging.WARNING
             log.log(
                 level,
                 "dropped a %s %s message (%d so far)%s",

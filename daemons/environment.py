@@ -158,8 +158,10 @@ class ClaimCheck:
                 self._caught.add(pos.agent)
                 self.lies[pos.agent] = self.lies.get(pos.agent, 0) + 1
         if not current:  # late (normal: a done agent's, after the step), or claimed for a step to come (nobody honest)
-            ahead = at is not None and (pos.episode, pos.step) > at
-            self.counters.drop(FUTURE if ahead else STALE, "pos")
+            claimed = (pos.episode, pos.step)
+            ahead = at is not None and claimed > at
+            # Who and which step: a peer that keeps claiming steps that are over is told apart from the usual late one.
+            self.counters.drop(FUTURE if ahead else STALE, "pos", f"agent {pos.agent}'s for {claimed}, at {at}")
 
 
 class EnvironmentDaemon:
@@ -555,7 +557,7 @@ class EnvironmentDaemon:
             if current(msg) and msg.agent in expected:
                 got[msg.agent] = msg
             else:
-                self.counters.drop(STALE, kind)
+                self.counters.drop(STALE, kind, f"agent {msg.agent}'s of episode {msg.episode}")
         return got
 
     def _tick(

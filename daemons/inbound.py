@@ -45,7 +45,7 @@ def sender_of(msg: RunMessage) -> int | None:
         return msg.advisee
     if isinstance(msg, p.Advice):
         return msg.advisor
-    if isinstance(msg, p.Position | p.Act | p.Report | p.Hello):
+    if isinstance(msg, p.Position | p.Act | p.Report | p.Hello | p.Pong):
         return msg.agent
     return None
 
@@ -205,8 +205,12 @@ class StepActs:
                 self._got[act.agent] = act.action
                 self._cv.notify_all()
         if not keep:
-            ahead = at is not None and (act.episode, act.step) > at
-            self.counters.drop(FUTURE if ahead else STALE, "act")
+            sent = (act.episode, act.step)
+            ahead = at is not None and sent > at
+            # The id it names and the step: unsecured, anyone may put on any act key, so a second or a late act in a
+            # member's name is the trace a forger leaves (the member's own arrives once, for the step awaited).
+            what = "a second act" if sent == at else f"an act for {sent}"
+            self.counters.drop(FUTURE if ahead else STALE, "act", f"{what} of agent {act.agent}, awaiting {at}")
 
     def wait(self, expected: set[int], deadline: float, alive: Callable[[], set[int]]) -> dict[int, int]:
         """The awaited step's actions of ``expected``, once all came or at ``deadline`` (not for agents that died)."""

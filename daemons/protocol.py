@@ -599,6 +599,28 @@ def _peer_tallies(raw: Any, lim: Limits) -> dict[int, list[int]] | None:
     return out
 
 
+@dataclass(frozen=True)
+class Pong:
+    """Advisor -> pinger (query reply): it is reachable. Checked like every other message, the version first.
+
+    An agent counts a peer as linked only on a valid ``pong`` of this run from the id in the key it pinged: a
+    reply of another release (version) or run proves nothing about this swarm's link.
+    """
+
+    run: str
+    agent: int
+
+    def encode(self) -> bytes:
+        """Wire form."""
+        return encode("pong", run=self.run, id=self.agent)
+
+    @classmethod
+    def decode(cls, data: bytes, lim: Limits) -> Pong:
+        """Checked wire form."""
+        m = decode(data, "pong")
+        return cls(_str(m, "run"), _int(m, "id", 0, lim.max_id))
+
+
 GUEST_KINDS = ("rogue", "spy")
 JOIN_KINDS = ("agent", *GUEST_KINDS)
 
