@@ -103,3 +103,13 @@ def test_the_dockerfile_installs_brnes_and_its_warm_up_runs(tmp_path):
     args[args.index("--out") + 1] = str(tmp_path / "warm-up")
     r = subprocess.run([*BRNES, *args], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
+
+
+def test_ci_runs_the_container_script_and_it_parses():
+    assert "\ndocker/ci.sh\n" in (ROOT / ".ci" / "run").read_text()  # the image built and both swarms run, in CI
+    script = ROOT / "docker" / "ci.sh"
+    r = subprocess.run(["bash", "-n", str(script)], capture_output=True, text=True, timeout=30)
+    assert r.returncode == 0, r.stderr
+    text = script.read_text()
+    for name in ("compose.yaml", "compose.secure.yaml", "check_run.py"):
+        assert name in text and (ROOT / "docker" / name).exists()
