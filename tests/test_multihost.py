@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ from conftest import run_config, simulated
 from netns import NetBed, namespaces_left, netns_unavailable
 from swarmkit import Swarm, episode_rows
 
+from brnes.records.events import read_events
 from brnes.records.runfolder import read_run
 
 WHY_NOT = netns_unavailable()
@@ -112,7 +114,6 @@ def test_three_hosts_over_tcp_equal_the_simulator(tmp_path):
 @pytest.mark.skipif(WHY_NOT is not None, reason=f"network namespaces unusable here: {WHY_NOT}")
 def test_a_host_cut_off_for_seconds_rejoins_without_a_restart(tmp_path, capsys):
     import json
-    import time
 
     # A 10x10 grid with 5 agents: episodes long enough that the run is still going when the link comes back.
     episodes = 30
@@ -138,8 +139,13 @@ def test_a_host_cut_off_for_seconds_rejoins_without_a_restart(tmp_path, capsys):
             sw.wait_episodes(2, timeout=180)
             bed.link(2, up=False)
             cut_at = sw.episodes_done()
-            time.sleep(6)  # past the 3 s liveliness lease
+            cut_for = time.monotonic()
+            # Cut off until the environment has noticed (the 3 s liveliness lease) and then played two whole
+            # episodes without it: on a busy machine one episode can outlast any fixed outage.
+            _wait_for_event_of(sw, 3, ("gone", "left", "missed"), timeout=120)
+            sw.wait_episodes(sw.episodes_done() + 2, timeout=300)
             bed.link(2, up=True)
+            cut_for = time.monotonic() - cut_for
             assert sw.wait(timeout=600) == 0, sw.log_tail()
             for k in range(5):
                 assert sw.agents[k].wait(timeout=30) == 0, sw.log_tail()  # nobody was restarted, nobody failed
@@ -155,10 +161,18 @@ def test_a_host_cut_off_for_seconds_rejoins_without_a_restart(tmp_path, capsys):
     missed = sorted(set(range(episodes)) - set(played))
     with capsys.disabled():
         print(
-            f"\npartition: host 2 cut after {cut_at} episodes for 6 s; agent 3: {len(gone)} gone/left/missed events, "
+            f"\npartition: host 2 cut after {cut_at} episodes for {cut_for:.1f} s; agent 3: {len(gone)} gone/left/missed events, "
             f"{len(back)} alive events, away for episodes {missed}, played {len(played)} of {episodes}"
         )
     assert run.complete
     assert gone and len(back) >= 2  # recorded: it went, and it came back
     assert missed and played[-1] == episodes - 1  # it missed some episodes, then played to the end
     assert all(int(r["agent"]) != 3 or int(r["episode"]) not in missed for r in run.episodes)
+
+
+def _wait_for_event_of(sw: Swarm, agent: int, kinds: tuple[str, ...], timeout: float) -> None:
+    """Wait until ``events.jsonl`` has an event of one of ``kinds`` for ``agent``."""
+    deadline = time.monotonic() + timeout
+    while not any(e.get("event") in kinds and e.get("agent") == agent for e in read_events(sw.out / "events.jsonl")):
+        assert time.monotonic() < deadline, f"no {kinds} event for agent {agent} within {timeout:g} s: {sw.log_tail()}"
+        time.sleep(0.1)
