@@ -5,12 +5,14 @@ from __future__ import annotations
 import sys
 import time
 from contextlib import ExitStack
+from dataclasses import replace
 from pathlib import Path
 
 from brnes._jit import CompileLog
 from brnes.cli import display
 from brnes.cli.options import RunOptions
 from brnes.daemons.lifecycle import stop_signals
+from brnes.experiments.launcher import signals_deferred
 from brnes.metrics import EpisodeMetrics
 from brnes.records.runfolder import STATUS_COMPLETE, STATUS_FAILED, STATUS_INTERRUPTED, RunFolder
 from brnes.seeding import draw_seed
@@ -35,14 +37,20 @@ def run_sim(options: RunOptions, seed: int | None, out: Path | None) -> int:
         folder = RunFolder.create(out or default_out("sim", seed), config, command=sys.argv)
         sim = Simulator(config)
         history: list[EpisodeMetrics] = []
+        recorded = replace(sim.totals)  # the totals of the episodes episodes.csv holds
         status = STATUS_FAILED
         g = config.grid
         title = f"{config.sharing.framework} {g.height}x{g.width}"
         try:
             with display.EpisodeProgress(config.episodes, title) as progress:
                 for m in sim.episodes(config.episodes):
-                    folder.append([m])
-                    history.append(m)
+                    # A Ctrl-C is held while an episode is recorded, so the summary counts exactly the episodes
+                    # episodes.csv holds: one can land after the simulator counted an episode and before its rows
+                    # were written (seen under load: the summary said 4 episodes, the rows held 3).
+                    with signals_deferred():
+                        folder.append([m])
+                        history.append(m)
+                        recorded = replace(sim.totals)
                     progress.update(m)
                     if stop.seen:  # its KeyboardInterrupt was lost (raised inside a __del__): stop all the same
                         raise KeyboardInterrupt
@@ -50,7 +58,7 @@ def run_sim(options: RunOptions, seed: int | None, out: Path | None) -> int:
         except KeyboardInterrupt:
             status = STATUS_INTERRUPTED
         finally:
-            folder.finish_simulation(status, sim, extra=compile_record(compiled))
+            folder.finish_simulation(status, sim, extra=compile_record(compiled), totals=recorded)
     rows = summary_rows(sim, history, folder.path)
     if compiled.kernels:
         rows.insert(4, ("kernels compiled (s)", f"{compiled.seconds:.1f}, not in TG"))

@@ -256,13 +256,19 @@ class RunFolder:
             self._writer.writerows(m.rows())
         self._csv_file.flush()
 
-    def finish_simulation(self, status: str, sim: Simulator, extra: dict[str, Any] | None = None) -> None:
-        """:meth:`finish` with what an in-process simulator learned and measured (``extra``: more summary fields)."""
+    def finish_simulation(
+        self, status: str, sim: Simulator, extra: dict[str, Any] | None = None, totals: RunTotals | None = None
+    ) -> None:
+        """:meth:`finish` with what an in-process simulator learned and measured (``extra``: more summary fields).
+
+        ``totals``: the totals of the episodes this folder recorded, if they are not the simulator's own
+        (an interrupted run's last episode can be counted by the simulator and never recorded).
+        """
         st, g = sim.state, sim.config.grid
         self.finish(
             extra=extra,
             status=status,
-            totals=sim.totals,
+            totals=sim.totals if totals is None else totals,
             q=st.q,
             visits=st.visits,
             ask_budget=st.ask_budget,
