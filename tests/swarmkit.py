@@ -108,11 +108,14 @@ class Swarm:
             raise AssertionError(f"{e}; logs: {self.log_tail()}") from None
 
     def wait_event(self, timeout: float, **match: object) -> dict[str, object]:
-        """The first event of ``events.jsonl`` with every field of ``match`` (e.g. ``event="guest", kind="spy"``)."""
+        """The first event of ``events.jsonl`` with every field of ``match`` (e.g. ``event="guest", kind="spy"``).
+
+        A tuple in ``match`` is the values allowed (``event=("gone", "left")``).
+        """
         deadline = time.monotonic() + timeout
         while True:
             for e in read_events(self.out / "events.jsonl"):
-                if all(e.get(k) == v for k, v in match.items()):
+                if all(e.get(k) in v if isinstance(v, tuple) else e.get(k) == v for k, v in match.items()):
                     return e
             if time.monotonic() > deadline or self.env.poll() is not None:
                 raise AssertionError(f"no event {match} after {timeout} s; logs: {self.log_tail()}")

@@ -12,7 +12,6 @@ from conftest import run_config, simulated
 from netns import NetBed, namespaces_left, netns_unavailable
 from swarmkit import Swarm, episode_rows
 
-from brnes.records.events import read_events
 from brnes.records.runfolder import read_run
 
 WHY_NOT = netns_unavailable()
@@ -142,7 +141,7 @@ def test_a_host_cut_off_for_seconds_rejoins_without_a_restart(tmp_path, capsys):
             cut_for = time.monotonic()
             # Cut off until the environment has noticed (the 3 s liveliness lease) and then played two whole
             # episodes without it: on a busy machine one episode can outlast any fixed outage.
-            _wait_for_event_of(sw, 3, ("gone", "left", "missed"), timeout=120)
+            sw.wait_event(120, event=("gone", "left", "missed"), agent=3)
             sw.wait_episodes(sw.episodes_done() + 2, timeout=300)
             bed.link(2, up=True)
             cut_for = time.monotonic() - cut_for
@@ -168,11 +167,3 @@ def test_a_host_cut_off_for_seconds_rejoins_without_a_restart(tmp_path, capsys):
     assert gone and len(back) >= 2  # recorded: it went, and it came back
     assert missed and played[-1] == episodes - 1  # it missed some episodes, then played to the end
     assert all(int(r["agent"]) != 3 or int(r["episode"]) not in missed for r in run.episodes)
-
-
-def _wait_for_event_of(sw: Swarm, agent: int, kinds: tuple[str, ...], timeout: float) -> None:
-    """Wait until ``events.jsonl`` has an event of one of ``kinds`` for ``agent``."""
-    deadline = time.monotonic() + timeout
-    while not any(e.get("event") in kinds and e.get("agent") == agent for e in read_events(sw.out / "events.jsonl")):
-        assert time.monotonic() < deadline, f"no {kinds} event for agent {agent} within {timeout:g} s: {sw.log_tail()}"
-        time.sleep(0.1)

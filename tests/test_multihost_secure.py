@@ -60,9 +60,9 @@ prefix = f"brnes/{a['swarm']}"
 heard = {}
 with zenoh.open(zenoh_config(opts)) as s:
     def on_sample(sample):
-        key = str(sample.key_expr)
         kind = "mark" if sample.payload.to_bytes() == a["mark"].encode() else "real"
-        heard[f"{kind} {key.removeprefix(prefix + '/')}"] = heard.get(f"{kind} {key.removeprefix(prefix + '/')}", 0) + 1
+        label = f"{kind} {str(sample.key_expr).removeprefix(prefix + '/')}"
+        heard[label] = heard.get(label, 0) + 1
     sub = s.declare_subscriber(f"{prefix}/**", on_sample)
     end = time.monotonic() + a["window"]
     while time.monotonic() < end:
