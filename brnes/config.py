@@ -220,6 +220,8 @@ class SharingConfig:
     trust_positions: bool = False
     """Draw neighbour zones from the positions peers claim (the paper's rule, open to spoofing) instead of
     checking every claim against the environment's authoritative state and ignoring peers that lie."""
+    ask_all: bool = False
+    """Ask every other agent, not only those in BRNES's neighbour zone (AdhocTD and DA-RL ask everyone anyway)."""
     ask_rule: AskRule = "paper"
     """When an advisee asks (docs/sharing.md): the paper's EHC (``tau <= n_v``, ``0 < EHC < kappa``); ``adhoc``,
     Da Silva et al.'s probability ``(1 + v_a)^(-sqrt(n_v))``; ``novice``, every visit while ``n_v <= novice_visits``."""
@@ -274,6 +276,7 @@ class SharingConfig:
         _check_real(self.clip_radius, "clip_radius", 0.0, 1e6)
         _check(isinstance(self.ledger, bool), "ledger", "must be true or false")
         _check(isinstance(self.trust_positions, bool), "trust_positions", "must be true or false")
+        _check(isinstance(self.ask_all, bool), "ask_all", "must be true or false")
         if self.privacy_cap is not None:
             _check_real(self.privacy_cap, "privacy_cap", 0.0, math.inf, low_open=True)
             _check(self.ledger, "privacy_cap", "needs the privacy ledger (ledger = true)")

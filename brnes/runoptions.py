@@ -49,6 +49,9 @@ class RunOptions:
     ledger: bool = False
     privacy_cap: float | None = None
     trust_positions: bool = False
+    ask_all: bool = False
+    ask_budget: int = 100_000
+    give_budget: int = 10_000
     weight: float = 0.85
     ask_rule: AskRule = "paper"
     give_rule: GiveRule = "paper"
@@ -79,9 +82,12 @@ class RunOptions:
                 args.append(
                     flag
                     if value
-                    else {"ledger": "--no-ledger", "trust_positions": "--check-positions", "trust": "--no-trust"}[
-                        f.name
-                    ]
+                    else {
+                        "ledger": "--no-ledger",
+                        "trust_positions": "--check-positions",
+                        "ask_all": "--ask-zone",
+                        "trust": "--no-trust",
+                    }[f.name]
                 )
             else:
                 args += [flag, repr(value) if isinstance(value, float) else str(value)]
@@ -105,6 +111,9 @@ class RunOptions:
                 ledger=self.ledger or self.privacy_cap is not None,
                 privacy_cap=self.privacy_cap,
                 trust_positions=self.trust_positions,
+                ask_all=self.ask_all,
+                ask_budget=self.ask_budget,
+                give_budget=self.give_budget,
                 ask_rule=self.ask_rule,
                 give_rule=self.give_rule,
                 ask_param=self.ask_param,
@@ -145,6 +154,9 @@ OPTION_KINDS: dict[str, type] = {
     "ledger": bool,
     "privacy_cap": float,
     "trust_positions": bool,
+    "ask_all": bool,
+    "ask_budget": int,
+    "give_budget": int,
     "weight": float,
     "ask_rule": str,
     "give_rule": str,

@@ -195,7 +195,7 @@ class SharingParams(NamedTuple):
         return cls(
             rules=RuleParams(
                 shares=rules.shares,
-                zone=rules.zone,
+                zone=rules.zone and not s.ask_all,
                 radius=zone_radius(g.height, g.width, g.agents),
                 width=g.width,
                 trust_positions=bool(s.trust_positions),

@@ -105,6 +105,23 @@ TrustPositions = Annotated[
         rich_help_panel=RUN,
     ),
 ]
+AskAll = Annotated[
+    bool,
+    typer.Option(
+        "--ask-all/--ask-zone",
+        help="Ask every other agent, or only those in BRNES's neighbour zone (AdhocTD and DA-RL ask everyone).",
+        rich_help_panel=RUN,
+    ),
+]
+AskBudget = Annotated[
+    int,
+    typer.Option(
+        "--ask-budget", help="Asking steps of an advisee over the run (B_tot of the EHC).", rich_help_panel=RUN
+    ),
+]
+GiveBudget = Annotated[
+    int, typer.Option("--give-budget", help="Answers of an advisor over the run.", rich_help_panel=RUN)
+]
 Weight = Annotated[float, typer.Option("--weight", help="BRNES aggregation weight w, in [0, 1].", rich_help_panel=RUN)]
 AskRuleOpt = Annotated[
     str,
@@ -221,6 +238,9 @@ FLAG_OF_FIELD: dict[str, str] = {
     "ledger": "--ledger",
     "privacy_cap": "--privacy-cap",
     "trust_positions": "--trust-positions",
+    "ask_all": "--ask-all",
+    "ask_budget": "--ask-budget",
+    "give_budget": "--give-budget",
     "weight": "--weight",
     "ask_rule": "--ask-rule",
     "give_rule": "--give-rule",
@@ -326,6 +346,9 @@ _RUN_PARAMETERS: list[tuple[str, Any]] = [
     ("ledger", Ledger),
     ("privacy_cap", PrivacyCap),
     ("trust_positions", TrustPositions),
+    ("ask_all", AskAll),
+    ("ask_budget", AskBudget),
+    ("give_budget", GiveBudget),
     ("weight", Weight),
     ("ask_rule", AskRuleOpt),
     ("give_rule", GiveRuleOpt),

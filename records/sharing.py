@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from brnes.config import LDP_MECHANISMS, RunConfig
+from brnes.config import LDP_MECHANISMS, RunConfig, SharingConfig
 from brnes.records.defences import column_key, compare
 from brnes.records.report import mean_ci
 from brnes.records.runfolder import read_run
@@ -33,18 +33,29 @@ ZERO = "0 %"
 def row_of(config: RunConfig) -> str:
     """The row of a run: ``independent``, ``brnes (paper)``, or its rules, mechanism, epsilon and trust.
 
-    ``novice none``, ``novice laplace e=4 trust``, ``adhoc+adhoc-visit piecewise e=1`` ...
+    ``novice none``, ``novice laplace e=4 trust``, ``adhoc+adhoc-visit piecewise e=1`` ...; a
+    ``--novice-visits`` other than the default follows the rule (``novice100``), ``--ask-all`` adds
+    ``-all``, and a ``--trust-scale`` other than the default follows ``trust`` (``trust/2.5``).
     """
     s = config.sharing
     if s.framework == CONTROL:
         return CONTROL
     if s.ask_rule == "paper" and s.give_rule == "paper" and not s.trust:
         return f"{s.framework} (paper)"
-    rules = s.ask_rule if s.give_rule == "paper" else f"{s.ask_rule}+{s.give_rule}"
+    defaults = SharingConfig()
+    ask: str = s.ask_rule
+    if ask == "novice" and s.novice_visits != defaults.novice_visits:
+        ask += str(s.novice_visits)
+    if s.ask_all and s.framework == "brnes":  # the other frameworks ask everyone anyway
+        ask += "-all"
+    rules = ask if s.give_rule == "paper" else f"{ask}+{s.give_rule}"
     private = s.framework != "adhoctd" and s.ldp != "none"
     privacy = f"{s.ldp} e={shown(s.epsilon)}" if private else "none"
     head = rules if s.framework == "brnes" else f"{s.framework} {rules}"
-    return f"{head} {privacy}" + (" trust" if s.trust else "")
+    trust = ""
+    if s.trust:
+        trust = " trust" if s.trust_scale == defaults.trust_scale else f" trust/{shown(s.trust_scale)}"
+    return f"{head} {privacy}{trust}"
 
 
 def column_of(config: RunConfig) -> str:
@@ -71,7 +82,7 @@ def _row_key(label: str) -> tuple[int, str, int, float, int]:
         return (1, label, 0, 0.0, 0)
     words = label.split(" ")
     mechanism = next((w for w in words if w in LDP_MECHANISMS), "none")
-    return (2, words[0], LDP_MECHANISMS.index(mechanism), _epsilon(label), int(words[-1] == "trust"))
+    return (2, words[0], LDP_MECHANISMS.index(mechanism), _epsilon(label), int(words[-1].startswith("trust")))
 
 
 def verdict(cell: tuple[float, float], control: tuple[float, float]) -> str:
@@ -247,7 +258,7 @@ def draw_privacy_utility(t: Table, path: Path) -> Path | None:
             capsize=3,
             label=series,
             color=others[k % len(others)],  # red is the control's
-            linestyle="--" if series.endswith("trust") else "-",
+            linestyle="--" if "trust" in series else "-",
         )
     ax.set_xscale("log")
     ax.set_yscale("log")

@@ -99,6 +99,16 @@ def test_learners_equal_the_simulator_with_sound_ldp_robust_aggregation_and_the_
         ("brnes", {"ask_rule": "novice", "trust": True, "trust_visits": 25, "ldp": "piecewise"}, "turncoat"),
         ("darl", {"ask_rule": "adhoc", "give_rule": "adhoc-visit", "trust": True, "trust_visits": 10}, "mimic"),
         ("brnes", {"ldp": "none", "ask_rule": "novice", "trust": True, "trust_by": "td", "trust_prior": 0.0}, "paper"),
+        (
+            "brnes",
+            {"ldp": "none", "ask_rule": "novice", "novice_visits": 10**6, "ask_all": True, "give_budget": 10**6},
+            "liar",
+        ),
+        (
+            "brnes",
+            {"ask_rule": "novice", "trust": True, "ask_all": True, "give_budget": 400, "ask_budget": 300},
+            "mimic",
+        ),
     ],
 )
 def test_learners_equal_the_simulator_with_the_new_ask_give_and_trust_rules(framework, sharing, strategy):

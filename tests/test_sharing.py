@@ -73,6 +73,14 @@ def test_sharing_params_are_grouped_by_concern():
     assert not params("adhoctd", ledger=True).ledger.on  # no LDP: nothing to account for
 
 
+def test_ask_all_widens_brnes_zone_to_every_agent_and_changes_nothing_else():
+    assert params("brnes").rules.zone and not params("brnes", ask_all=True).rules.zone
+    assert params("brnes", ask_all=True).rules._replace(zone=True) == params("brnes").rules
+    assert not params("adhoctd").rules.zone and params("adhoctd", ask_all=True).rules == params("adhoctd").rules
+    budgets = params("brnes", ask_budget=7, give_budget=9).rules
+    assert (budgets.ask_total, budgets.give_total) == (7.0, 9.0)
+
+
 def test_harvest_confidence_hand_values():
     p = params()
     assert harvest_confidence(99, 100_000, 100, 100_000, 100_000.0) == 0.0  # below tau
