@@ -13,16 +13,12 @@ from swarmkit import BRNES, Swarm, episode_rows
 
 from brnes.runoptions import RunOptions
 
-# The medium table's best configuration (docs/sharing.md), at the small scale so that a swarm runs in seconds.
-BEST = [
-    "--framework",
-    "brnes",
-    "--ldp",
-    "none",
-    "--ask-rule",
-    "novice",
-    "--trust",
-]
+# The medium table's best configurations (docs/sharing.md), at the small scale so that a swarm runs in seconds:
+# the novice rule in BRNES's zone with trust, and the novice rule for 100 visits asking everyone (--ask-all),
+# unrationed answers and a stricter TD judgement.
+BEST = ["--framework", "brnes", "--ldp", "none", "--ask-rule", "novice", "--trust"]
+ALL = [*BEST, "--novice-visits", "100", "--ask-all", "--give-budget", "1000000", "--trust-scale", "2.5"]
+ALL_OPTIONS = {"novice_visits": 100, "ask_all": True, "give_budget": 1_000_000, "trust_scale": 2.5}
 
 
 def guest(sw: Swarm, label: str, *args: str) -> subprocess.Popen[bytes]:
@@ -39,27 +35,21 @@ def events(run: Path) -> list[dict[str, object]]:
 
 
 @pytest.mark.slow
-def test_a_swarm_with_the_new_ask_give_and_trust_rules_equals_the_simulator(tmp_path):
-    """Coins (AdHocVisit's give rule), the novice ask rule, reputations and a turncoat: processes == simulator."""
-    args = [
-        "--scale",
-        "small",
-        *BEST,
-        "--give-rule",
-        "adhoc-visit",
-        "--give-param",
-        "0.4",
-        "--attackers",
-        "0.4",
-        "--attack",
-        "turncoat",
-        "--turn-episode",
-        "8",
-        "--episodes",
-        "20",
-        "--seed",
-        "5",
-    ]
+@pytest.mark.parametrize(
+    ("rules", "options"),
+    [
+        (
+            [*BEST, "--give-rule", "adhoc-visit", "--give-param", "0.4", "--attack", "turncoat"],
+            {"give_rule": "adhoc-visit", "give_param": 0.4, "attack": "turncoat"},
+        ),
+        ([*ALL, "--attack", "liar"], {**ALL_OPTIONS, "attack": "liar"}),
+    ],
+    ids=["adhoc-visit-turncoat", "ask-all-liar"],
+)
+def test_a_swarm_with_the_new_ask_give_and_trust_rules_equals_the_simulator(tmp_path, rules, options):
+    """Coins (AdHocVisit's give rule), the novice ask rule, asking everyone, reputations, a turncoat or liars:
+    processes == simulator."""
+    args = ["--scale", "small", *rules, "--attackers", "0.4", "--turn-episode", "8", "--episodes", "20", "--seed", "5"]
     sw = Swarm(tmp_path, args, step_timeout=10)
     try:
         for k in range(5):
@@ -73,13 +63,11 @@ def test_a_swarm_with_the_new_ask_give_and_trust_rules_equals_the_simulator(tmp_
         ldp="none",
         ask_rule="novice",
         trust=True,
-        give_rule="adhoc-visit",
-        give_param=0.4,
         attackers=0.4,
-        attack="turncoat",
         turn_episode=8,
         episodes=20,
         seed=5,
+        **options,
     ).to_config()
     rows = episode_rows(sw.out)
     assert sum(int(r["deadline_misses"]) for r in rows) == 0
@@ -90,10 +78,16 @@ def test_a_swarm_with_the_new_ask_give_and_trust_rules_equals_the_simulator(tmp_
 
 
 @pytest.mark.slow
-def test_a_live_liar_rogues_reputation_falls_in_the_run_record(tmp_path, capsys):
-    """A `brnes rogue --strategy liar` joins first; every honest agent's reputation of it falls below the threshold."""
+@pytest.mark.parametrize(("rules", "strict"), [(BEST, False), (ALL, True)], ids=["novice-zone", "novice-all"])
+def test_a_live_liar_rogues_reputation_falls_in_the_run_record(tmp_path, capsys, rules, strict):
+    """A `brnes rogue --strategy liar` joins first; every honest agent's reputation of it falls below the threshold.
+
+    With the default TD scale the honest peers stay trusted on average. The stricter ``--trust-scale 2.5`` of the
+    ask-all configuration drops some honest peers too (docs/sharing.md: mean 0.66 at the end of this run), so
+    there the honest peers' mean reputation is only checked to stay far above the liar's.
+    """
     episodes = 30
-    sw = Swarm(tmp_path, ["--scale", "small", *BEST, "--episodes", str(episodes), "--seed", "4"], step_timeout=10)
+    sw = Swarm(tmp_path, ["--scale", "small", *rules, "--episodes", str(episodes), "--seed", "4"], step_timeout=10)
     try:
         guest(sw, "rogue", "rogue", "--strategy", "liar")
         sw.wait_event(60, event="guest", kind="rogue", strategy="liar")
@@ -125,4 +119,7 @@ def test_a_live_liar_rogues_reputation_falls_in_the_run_record(tmp_path, capsys)
     threshold, prior = RunOptions().trust_threshold, RunOptions().trust_prior
     assert max(by_episode[last]) < threshold  # every honest agent has dropped it
     assert rogue_curve[last] < prior  # ... its reputation fallen from the prior it started at
-    assert np.mean(honest_by_episode[last]) > threshold  # ... and still trusts its honest peers
+    if strict:
+        assert np.mean(honest_by_episode[last]) > 3 * rogue_curve[last]  # ... far below its honest peers'
+    else:
+        assert np.mean(honest_by_episode[last]) > threshold  # ... and still trusts its honest peers
