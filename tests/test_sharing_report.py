@@ -26,6 +26,13 @@ def test_rows_name_the_rules_the_mechanism_and_trust():
     assert row_of(novice) == "novice none trust"
     private = RunOptions(framework="brnes", ldp="laplace", epsilon=4.0, ask_rule="adhoc", give_rule="adhoc-visit")
     assert row_of(private.to_config()) == "adhoc+adhoc-visit laplace e=4"
+    wide = RunOptions(framework="brnes", ldp="none", ask_rule="novice", novice_visits=100, ask_all=True, trust=True)
+    assert row_of(wide.to_config()) == "novice100-all none trust"
+    strict = RunOptions(framework="brnes", ldp="piecewise", epsilon=4.0, ask_rule="novice", ask_all=True, trust=True)
+    assert (
+        row_of(RunOptions(**{**vars(strict), "trust_scale": 2.5}).to_config()) == "novice-all piecewise e=4 trust/2.5"
+    )
+    assert row_of(RunOptions(framework="adhoctd", ask_rule="novice", ask_all=True).to_config()) == "adhoctd novice none"
 
 
 def test_verdicts_need_the_intervals_apart():
@@ -66,12 +73,15 @@ def test_the_large_stage_spec_runs_the_control_the_paper_and_the_best_rows(tmp_p
         RunOptions(
             framework="brnes", ldp="laplace", epsilon=16.0, ask_rule="adhoc", give_rule="adhoc-visit"
         ).to_config(),
+        RunOptions(
+            framework="brnes", ldp="none", ask_rule="novice", ask_all=True, give_budget=10**6, trust_scale=2.5
+        ).to_config(),
     ]
     path = tmp_path / "sharing-large.toml"
     path.write_text(bench.large_spec(best, 5, 1000, "sharing-large"))
     spec = read_spec(path)
     cells = spec.cells()
-    assert len(cells) == (4 + 2) * 5
+    assert len(cells) == (4 + 3) * 5
     configs = {row_of(c.config) for c in cells}
     assert configs == {
         CONTROL,
@@ -80,5 +90,8 @@ def test_the_large_stage_spec_runs_the_control_the_paper_and_the_best_rows(tmp_p
         "brnes (paper)",
         "novice none trust",
         "adhoc+adhoc-visit laplace e=16",
+        "novice-all none",
     }
     assert all(c.config.grid.width == 30 and c.config.attack.fraction == 0 for c in cells)
+    wide = [c.config.sharing for c in cells if row_of(c.config) == "novice-all none"]
+    assert all(s.ask_all and s.give_budget == 10**6 and s.trust_scale == 2.5 for s in wide) and len(wide) == 5
