@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from os import environ
 from pathlib import Path
 from types import FrameType, TracebackType
-from typing import Any
+from typing import Any, TypeVar
 
 from brnes.config import RunConfig
 from brnes.daemons.zconf import NetOptions, free_tcp_port
@@ -55,6 +55,7 @@ READY_TIMEOUT_S = 120.0
 """How long a process may take to be up (a child imports and compiles the kernels first, on a busy machine too)."""
 POLL_S = 0.05
 GUEST_KINDS = ("rogue", "spy")
+_Proc = TypeVar("_Proc", bound="subprocess.Popen[Any]")
 
 
 class LaunchError(BrnesError):
@@ -119,7 +120,7 @@ class Child:
 
     label: str
     """Its name in messages and its log's name (``env``, ``agent-3``, ``spy``)."""
-    proc: subprocess.Popen[bytes]
+    proc: subprocess.Popen[Any]
     log: Path
     events_before: int
     """Events in ``events.jsonl`` when it started: only later ones speak of it."""
@@ -262,6 +263,11 @@ class LocalSwarm:
             # would give each child the CPU share of a whole session, and a swarm would crowd out everything else.)
             proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, process_group=0, env=child_env)
             self._children.append(Child(label, proc, log, before, start))
+        return proc
+
+    def adopt(self, label: str, proc: _Proc) -> _Proc:
+        """Stop ``proc``, started by the caller (a ``brnes watch`` whose output it reads), with the rest."""
+        self._children.append(Child(label, proc, self.log(label), len(read_events(self.layout.events))))
         return proc
 
     def agent(

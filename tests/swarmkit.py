@@ -137,6 +137,10 @@ class Swarm:
             out.append(f"--- {log.name}\n" + "\n".join(text))
         return "\n".join(out)
 
+    def adopt(self, label: str, proc: subprocess.Popen[bytes]) -> subprocess.Popen[bytes]:
+        """``proc`` (started by the test) is stopped with the swarm."""
+        return self.launcher.adopt(label, proc)
+
     def close(self) -> None:
         self.launcher.stop()
 
@@ -145,9 +149,7 @@ def guest(sw: Swarm, label: str, *args: str) -> subprocess.Popen[bytes]:
     """Start ``brnes rogue|spy|watch ...`` against ``sw``, logging to its log folder; it is stopped with the swarm."""
     log = (sw.logs / f"{label}.log").open("ab")
     cmd = [*BRNES, *args, "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0"]
-    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
-    sw.agents[1000 + len(sw.agents)] = proc  # closed with the swarm
-    return proc
+    return sw.adopt(label, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT))
 
 
 def run_with_insider(

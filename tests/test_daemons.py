@@ -218,7 +218,7 @@ def test_sigterm_stops_a_spy_cleanly_with_its_record(tmp_path: Path):
             spy = subprocess.Popen(
                 guest_command(sw, "spy", "--target", "0", "--out", str(spy_out)), stdout=log, stderr=subprocess.STDOUT
             )
-        sw.agents[1000] = spy  # closed with the swarm
+        sw.adopt("spy", spy)
         hello = sw.wait_event(60, event=ev.GUEST, kind="spy")
         for k in range(2):
             sw.agent(k)
@@ -262,7 +262,7 @@ def test_a_rogue_answers_by_its_own_strategy_in_a_mimic_run(tmp_path: Path, stra
             rogue = subprocess.Popen(
                 guest_command(sw, "rogue", "--strategy", strategy), stdout=log, stderr=subprocess.STDOUT
             )
-        sw.agents[1000] = rogue  # closed with the swarm
+        sw.adopt("rogue", rogue)
         me = int(str(sw.wait_event(60, event=ev.GUEST, kind="rogue", strategy=strategy)["agent"]))
         for k in range(5):
             sw.agent(k)

@@ -222,7 +222,7 @@ def test_watch_and_spy_on_a_real_swarm(tmp_path):
     net = ["--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0"]
     try:
         watch = subprocess.Popen([*BRNES, "watch", *net], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        sw.agents[1000] = watch  # stopped with the swarm
+        sw.adopt("watch", watch)
         assert watch.stdout is not None
         first = watch.stdout.readline()  # joined: it has the config, so it sees every tick from the first
         assert first.startswith("swarm: 0/3 episodes"), first
@@ -232,11 +232,11 @@ def test_watch_and_spy_on_a_real_swarm(tmp_path):
             stderr=subprocess.STDOUT,
             text=True,
         )
-        sw.agents[1001] = spy
+        sw.adopt("spy", spy)
         sw.wait_event(60, event="guest", kind="spy")
         rogue_log = tmp_path / "rogue.log"
         with rogue_log.open("wb") as log:  # a rogue without --target: it has none, and says so
-            sw.agents[1002] = subprocess.Popen([*BRNES, "rogue", "--strategy", "liar", *net], stdout=log, stderr=log)
+            sw.adopt("rogue", subprocess.Popen([*BRNES, "rogue", "--strategy", "liar", *net], stdout=log, stderr=log))
         sw.wait_event(60, event="guest", kind="rogue")
         sw.wait_log("env", "(no target)", 30)
         for k in range(5):
@@ -269,7 +269,7 @@ def test_watch_ends_when_the_environment_is_killed(tmp_path):
     net = ["--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0"]
     try:
         watch = subprocess.Popen([*BRNES, "watch", *net], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        sw.agents[1000] = watch
+        sw.adopt("watch", watch)
         assert watch.stdout is not None
         assert watch.stdout.readline().startswith("swarm: 0/500 episodes")
         for k in range(5):

@@ -25,9 +25,7 @@ def guest(sw: Swarm, label: str, *args: str) -> subprocess.Popen[bytes]:
     """Start ``brnes rogue ...`` against ``sw``, logging to its log folder (closed with the swarm)."""
     log = (sw.logs / f"{label}.log").open("ab")
     cmd = [*BRNES, *args, "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0"]
-    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
-    sw.agents[1000 + len(sw.agents)] = proc
-    return proc
+    return sw.adopt(label, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT))
 
 
 def events(run: Path) -> list[dict[str, object]]:
