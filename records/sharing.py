@@ -163,6 +163,17 @@ def best_rows(t: Table, count: int = 3) -> list[str]:
     return sorted(candidates, key=key)[:count]
 
 
+def best_without_ldp(t: Table) -> str | None:
+    """The row without LDP with the lowest mean without attackers: the one the first target names.
+
+    Rows without LDP are those without an epsilon (the paper's GRR rows, ``brnes (paper)`` and ``darl (paper)``,
+    have LDP); ``None`` when ``t`` has none run without attackers.
+    """
+    plain = [r for r in t.rows if r not in (CONTROL, "brnes (paper)", "darl (paper)") and "e=" not in r]
+    plain = [r for r in plain if (r, ZERO) in t.stats]
+    return min(plain, key=lambda r: t.stats[(r, ZERO)][0]) if plain else None
+
+
 def _pct(x: float) -> str:
     return f"{x * 100:.1f} %"
 
@@ -173,11 +184,8 @@ def target_lines(ts: list[Table]) -> list[str]:
     for t in ts:
         if ZERO not in t.columns or (CONTROL, ZERO) not in t.stats:
             continue
-        # No LDP: the rows without an epsilon (the paper's GRR rows, `brnes (paper)` and `darl (paper)`, have LDP).
-        plain = [r for r in t.rows if r not in (CONTROL, "brnes (paper)", "darl (paper)") and "e=" not in r]
-        plain = [r for r in plain if (r, ZERO) in t.stats]
-        if plain:
-            best = min(plain, key=lambda r: t.stats[(r, ZERO)][0])
+        best = best_without_ldp(t)
+        if best is not None:
             ok = t.beats(best, ZERO, 0.2)
             m, h = t.stats[(best, ZERO)]
             c, hc = t.stats[(CONTROL, ZERO)]
@@ -353,11 +361,18 @@ def write_sharing_report(root: Path, out: Path, extra: list[Path] | None = None)
 
 
 def best_configurations(root: Path, count: int = 3) -> list[RunConfig]:
-    """The ``count`` best configurations of the sweep in ``root`` (its largest table), as one config each (seed 0)."""
+    """The ``count`` best configurations of the sweep in ``root`` (its largest table), as one config each (seed 0).
+
+    Then, when it is not among them, the best row without LDP and without attackers (:func:`best_without_ldp`),
+    so that the large scale measures the first target's configuration too.
+    """
     runs = sweep_runs(root)
     ts = tables(runs)
     if not ts:
         return []
     t = max(ts, key=lambda x: len(x.rows))
     picked = best_rows(t, count)
-    return [t.runs[(row, t.columns[0])][0].config for row in picked]
+    plain = best_without_ldp(t)
+    if plain is not None and plain not in picked:
+        picked.append(plain)
+    return [t.runs[(row, ZERO if (row, ZERO) in t.runs else t.columns[0])][0].config for row in picked]
