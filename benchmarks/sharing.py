@@ -10,7 +10,8 @@ Ray cluster with ``--ray``):
    columns: no attackers, and 40 % attackers of each strategy (``paper``, ``liar``, ``mimic``,
    ``turncoat``: honest for 20 episodes, then a liar);
 2. the large scale into ``<out>-large``, no attackers: the control, the paper's frameworks and
-   the three best rows of the first table (by their worst reduction across its columns); its
+   the three best rows of the first table (by their worst reduction across its columns), and
+   its best row without LDP and attackers when those three leave it out (the first target's); its
    spec is written beside it as ``<out>-large.toml`` (``brnes sweep <out>-large.toml`` resumes it).
 
 Then ``sharing.md`` and its figures in ``--out`` (``records/sharing.py``; ``brnes report <out>``
@@ -61,7 +62,7 @@ def _toml(value: object) -> str:
 def large_spec(best: list[RunConfig], seeds: int, episodes: int, name: str) -> str:
     """The large stage's spec: the control and the paper's frameworks, then each of ``best``, without attackers."""
     lines = [
-        "# Written by benchmarks/sharing.py from the medium table's three best rows: the large scale, no attackers.",
+        "# Written by benchmarks/sharing.py from the medium table's best rows: the large scale, no attackers.",
         f'name = "{name}"',
         "description = \"the large scale: the control, the paper's frameworks and the medium table's best rows\"",
         'report = "sharing"',
