@@ -255,17 +255,21 @@ def draw_privacy_utility(t: Table, path: Path) -> Path | None:
     c, hc = t.stats[(CONTROL, ZERO)]
     ax.axhline(c, color="tab:red", lw=2, label="independent (no sharing)")
     ax.axhspan(c - hc, c + hc, color="tab:red", alpha=0.15)
-    others = [f"tab:{c}" for c in ("blue", "orange", "green", "purple", "brown", "pink", "gray", "olive", "cyan")]
+    from matplotlib import colormaps
+
+    tab20 = colormaps["tab20"].colors  # type: ignore[attr-defined]
+    others = [c for k, c in enumerate(tab20) if k not in (6, 7)]  # red is the control's
+    markers: dict[str, str] = {}  # one marker per rule, one colour per series: 15 series stay apart
     for k, (series, pts) in enumerate(sorted(points.items())):
         pts.sort()
         ax.errorbar(
             [p[0] for p in pts],
             [p[1] for p in pts],
             yerr=[p[2] for p in pts],
-            marker="o",
+            marker=markers.setdefault(series.split(" ")[0], "osD^v"[len(markers) % 5]),
             capsize=3,
             label=series,
-            color=others[k % len(others)],  # red is the control's
+            color=others[k % len(others)],
             linestyle="--" if "trust" in series else "-",
         )
     ax.set_xscale("log")
