@@ -282,8 +282,8 @@ def draw_privacy_utility(t: Table, path: Path) -> Path | None:
     return path
 
 
-def _curve(runs: list[SweepRun], root: Path) -> np.ndarray:
-    curves = [RunFigures.of(read_run(root / "runs" / r.name)).honest_sg for r in runs]
+def _curve(runs: list[SweepRun], roots: dict[str, Path]) -> np.ndarray:
+    curves = [RunFigures.of(read_run(roots[r.name] / "runs" / r.name)).honest_sg for r in runs]
     n = min(len(c) for c in curves)
     return np.asarray(np.mean(np.array([c[:n] for c in curves]), axis=0), dtype=float)
 
@@ -293,18 +293,24 @@ def _smooth(x: np.ndarray, window: int) -> np.ndarray:
     return np.array([(c[i + 1] - c[max(0, i - window + 1)]) / (i + 1 - max(0, i - window + 1)) for i in range(x.size)])
 
 
-def draw_learning_curve(t: Table, best: str, root: Path, path: Path) -> Path | None:
-    """Honest SG per episode (moving average, mean over seeds) of ``best`` against ``independent``, per column."""
-    columns = [c for c in t.columns if (best, c) in t.runs and (CONTROL, c) in t.runs]
+def draw_learning_curve(t: Table, rows: list[str], roots: dict[str, Path], path: Path) -> Path | None:
+    """Honest SG per episode (moving average, mean over seeds) of each of ``rows`` against ``independent``, per column.
+
+    ``roots`` names the sweep folder of every run (the runs of one table may come from several sweeps).
+    """
+    columns = [c for c in t.columns if (rows[0], c) in t.runs and (CONTROL, c) in t.runs]
     if not columns:
         return None
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(4 * len(columns), 4), dpi=100, layout="constrained")
     axes = fig.subplots(1, len(columns), squeeze=False)[0]
+    colours = ("tab:green", "tab:blue", "tab:purple")
     for ax, column in zip(axes, columns, strict=True):
-        for label, colour in ((CONTROL, "tab:red"), (best, "tab:green")):
-            y = _curve(t.runs[(label, column)], root)
+        for label, colour in ((CONTROL, "tab:red"), *zip(rows, colours, strict=False)):
+            if (label, column) not in t.runs:
+                continue
+            y = _curve(t.runs[(label, column)], roots)
             ax.plot(np.arange(1, y.size + 1), _smooth(y, max(1, y.size // 50)), color=colour, label=label)
         ax.set_xscale("log")
         ax.set_yscale("log")
@@ -312,7 +318,9 @@ def draw_learning_curve(t: Table, best: str, root: Path, path: Path) -> Path | N
         ax.set_xlabel("episode")
     axes[0].set_ylabel("steps to goal (honest mean)")
     axes[0].legend(fontsize=7)
-    fig.suptitle(f"Learning curves, {t.scale}: {best} against independent (moving average, mean over seeds)")
+    fig.suptitle(
+        f"Learning curves, {t.scale}: the best configurations against independent (moving average, mean over seeds)"
+    )
     fig.savefig(path)
     return path
 
@@ -355,8 +363,12 @@ def write_sharing_report(root: Path, out: Path, extra: list[Path] | None = None)
         if figure is not None:
             lines += [f"![privacy and utility, {t.scale}]({figure.name})", ""]
         if picked:
-            best_root = runs_of[t.runs[(picked[0], t.columns[0])][0].name]
-            curve = draw_learning_curve(t, picked[0], best_root, out / f"sharing-curve-{slug}.png")
+            # The two best by their worst column, and the first target's row (the best without LDP and attackers).
+            shown = picked[:2]
+            plain = best_without_ldp(t)
+            if plain is not None and plain not in shown:
+                shown.append(plain)
+            curve = draw_learning_curve(t, shown, runs_of, out / f"sharing-curve-{slug}.png")
             if curve is not None:
                 lines += [f"![learning curves, {t.scale}]({curve.name})", ""]
     path = out / "sharing.md"
