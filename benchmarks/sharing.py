@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 
 from brnes.cli.sweep import sweep, write_reports
@@ -80,13 +80,79 @@ def large_spec(best: list[RunConfig], seeds: int, episodes: int, name: str) -> s
     return "\n".join(lines) + "\n"
 
 
+# The reputation figures of docs/sharing.md (target 2): the configuration asking everyone, with trust, under 40 %
+# liars and mimics, and the episodes after which the honest advisees' reputations are read.
+REPUTATION_RUN = RunOptions(
+    scale="medium",
+    framework="brnes",
+    ldp="none",
+    ask_rule="novice",
+    novice_visits=100,
+    ask_all=True,
+    give_budget=1_000_000,
+    trust=True,
+    trust_scale=2.5,
+    attackers=0.4,
+)
+REPUTATION_EPISODES = (5, 20, 100, 1000)
+
+
+def reputations(attack: str, seeds: range, episodes: tuple[int, ...] = REPUTATION_EPISODES) -> list[str]:
+    """Honest advisees' mean reputation of honest and of Byzantine advisors, and the share trusted, after each episode.
+
+    Simulator runs of :data:`REPUTATION_RUN` under ``attack``, averaged over ``seeds``.
+    """
+    import numpy as np
+
+    from brnes.simulator import Simulator
+
+    rows: dict[int, list[tuple[float, float, float, float]]] = {e: [] for e in episodes}
+    for seed in seeds:
+        sim = Simulator(replace(REPUTATION_RUN, attack=attack, seed=seed, episodes=max(episodes)).to_config())  # type: ignore[arg-type]
+        byzantine = np.asarray(sim.byzantine, dtype=bool)
+        honest = ~byzantine
+        threshold = sim.config.sharing.trust_threshold
+        for episode in range(1, max(episodes) + 1):
+            sim.run_episode()
+            if episode in rows:
+                r = sim.state.trust.reputation
+                of_honest = r[np.ix_(honest, honest)][~np.eye(int(honest.sum()), dtype=bool)]
+                of_byzantine = r[np.ix_(honest, byzantine)].ravel()
+                rows[episode].append(
+                    (
+                        float(of_honest.mean()),
+                        float((of_honest >= threshold).mean()),
+                        float(of_byzantine.mean()),
+                        float((of_byzantine >= threshold).mean()),
+                    )
+                )
+    lines = [f"40 % {attack}: honest advisees' reputation of honest | {attack} advisors (mean, share trusted)"]
+    for episode, values in rows.items():
+        h, ht, b, bt = np.mean(np.array(values), axis=0)
+        lines.append(f"  after episode {episode:4d}: {h:.2f} ({ht:.0%} trusted) | {b:.2f} ({bt:.0%} trusted)")
+    return lines
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--workers", type=int, default=None, help="worker processes (every core)")
     ap.add_argument("--ray", default=None, help="run on the Ray cluster at this address (as brnes sweep --ray)")
     ap.add_argument("--out", type=Path, default=None, help="sweep folder (runs/sharing; runs/sharing-quick)")
     ap.add_argument("--quick", action="store_true", help="a minute or two: the quick grid, 30 episodes, 3 seeds")
+    ap.add_argument(
+        "--reputations",
+        action="store_true",
+        help="only the reputation figures (docs/sharing.md, target 2): simulator runs, about a minute; "
+        "with --quick 30 episodes, 1 seed",
+    )
     args = ap.parse_args()
+    if args.reputations:
+        for attack in ("liar", "mimic"):
+            if args.quick:
+                print("\n".join(reputations(attack, range(1, 2), (5, 30))))
+            else:
+                print("\n".join(reputations(attack, range(1, 6))))
+        return 0
     preset = "sharing-quick" if args.quick else "sharing"
     out: Path = args.out or Path("runs") / preset
     seeds, episodes = (2, 10) if args.quick else (5, 1000)

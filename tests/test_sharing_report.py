@@ -61,13 +61,25 @@ def test_the_table_and_its_targets_say_met_or_not_with_the_figures():
     assert "not met: `adhoc none`" in target2 and "10.0 % fewer steps" in target2
 
 
-def test_the_large_stage_spec_runs_the_control_the_paper_and_the_best_rows(tmp_path):
+def sharing_benchmark():  # type: ignore[no-untyped-def]
     spec_path = ROOT / "benchmarks" / "sharing.py"
     module_spec = importlib.util.spec_from_file_location("sharing_benchmark", spec_path)
     assert module_spec is not None and module_spec.loader is not None
     bench = importlib.util.module_from_spec(module_spec)
     sys.modules["sharing_benchmark"] = bench
     module_spec.loader.exec_module(bench)
+    return bench
+
+
+def test_the_reputation_figures_tell_liars_from_honest_advisors_after_five_episodes():
+    [head, after] = sharing_benchmark().reputations("liar", range(1, 2), (5,))
+    assert head.startswith("40 % liar: honest advisees' reputation of honest | liar advisors")
+    honest, liars = after.split(": ", 1)[1].split(" | ")
+    assert liars.endswith("(0% trusted)") and float(liars.split()[0]) < 0.5 < float(honest.split()[0])
+
+
+def test_the_large_stage_spec_runs_the_control_the_paper_and_the_best_rows(tmp_path):
+    bench = sharing_benchmark()
     best = [
         RunOptions(framework="brnes", ldp="none", ask_rule="novice", trust=True).to_config(),
         RunOptions(
