@@ -12,6 +12,7 @@ issue's targets, measured; a privacy-utility figure and the best configuration's
 
 from __future__ import annotations
 
+import textwrap
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -318,9 +319,9 @@ def draw_learning_curve(t: Table, rows: list[str], roots: dict[str, Path], path:
         ax.set_xlabel("episode")
     axes[0].set_ylabel("steps to goal (honest mean)")
     axes[0].legend(fontsize=7)
-    fig.suptitle(
-        f"Learning curves, {t.scale}: the best configurations against independent (moving average, mean over seeds)"
-    )
+    title = f"Learning curves, {t.scale}: the best configurations against independent (moving average, mean over seeds)"
+    narrow = len(columns) <= 2  # one or two panels: the title wrapped and smaller, or it is cut at both ends
+    fig.suptitle(textwrap.fill(title, 50 * len(columns)) if narrow else title, fontsize=9 if narrow else 12)
     fig.savefig(path)
     return path
 
