@@ -108,7 +108,7 @@ def reputations(attack: str, seeds: range, episodes: tuple[int, ...] = REPUTATIO
 
     rows: dict[int, list[tuple[float, float, float, float]]] = {e: [] for e in episodes}
     for seed in seeds:
-        sim = Simulator(replace(REPUTATION_RUN, attack=attack, seed=seed, episodes=max(episodes)).to_config())  # type: ignore[arg-type]
+        sim = Simulator(replace(REPUTATION_RUN, attack=attack, seed=seed, episodes=max(episodes)).to_config())
         byzantine = np.asarray(sim.byzantine, dtype=bool)
         honest = ~byzantine
         threshold = sim.config.sharing.trust_threshold

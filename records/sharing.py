@@ -175,6 +175,12 @@ def best_without_ldp(t: Table) -> str | None:
     return min(plain, key=lambda r: t.stats[(r, ZERO)][0]) if plain else None
 
 
+def with_first_target(t: Table, rows: list[str]) -> list[str]:
+    """``rows``, then the first target's row (:func:`best_without_ldp`) when it is not among them."""
+    plain = best_without_ldp(t)
+    return [*rows, plain] if plain is not None and plain not in rows else list(rows)
+
+
 def _pct(x: float) -> str:
     return f"{x * 100:.1f} %"
 
@@ -365,11 +371,7 @@ def write_sharing_report(root: Path, out: Path, extra: list[Path] | None = None)
             lines += [f"![privacy and utility, {t.scale}]({figure.name})", ""]
         if picked:
             # The two best by their worst column, and the first target's row (the best without LDP and attackers).
-            shown = picked[:2]
-            plain = best_without_ldp(t)
-            if plain is not None and plain not in shown:
-                shown.append(plain)
-            curve = draw_learning_curve(t, shown, runs_of, out / f"sharing-curve-{slug}.png")
+            curve = draw_learning_curve(t, with_first_target(t, picked[:2]), runs_of, out / f"sharing-curve-{slug}.png")
             if curve is not None:
                 lines += [f"![learning curves, {t.scale}]({curve.name})", ""]
     path = out / "sharing.md"
@@ -388,8 +390,5 @@ def best_configurations(root: Path, count: int = 3) -> list[RunConfig]:
     if not ts:
         return []
     t = max(ts, key=lambda x: len(x.rows))
-    picked = best_rows(t, count)
-    plain = best_without_ldp(t)
-    if plain is not None and plain not in picked:
-        picked.append(plain)
+    picked = with_first_target(t, best_rows(t, count))
     return [t.runs[(row, ZERO if (row, ZERO) in t.runs else t.columns[0])][0].config for row in picked]
