@@ -28,12 +28,15 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tomllib
 from dataclasses import fields, replace
 from pathlib import Path
 
 from brnes.cli.sweep import sweep, write_reports
 from brnes.config import RunConfig, SharingConfig
 from brnes.errors import BrnesError
+from brnes.experiments.spec import spec_from_dict
+from brnes.experiments.sweep import manifest_differences
 from brnes.runoptions import RunOptions, shown
 
 PAPER_FRAMEWORKS = ("independent", "adhoctd", "darl", "brnes")
@@ -133,6 +136,24 @@ def reputations(attack: str, seeds: range, episodes: tuple[int, ...] = REPUTATIO
     return lines
 
 
+def large_stage_mismatch(large: Path, text: str) -> str | None:
+    """Why ``large`` cannot take the large stage ``text`` describes, or None.
+
+    Its rows come from the medium table, so a medium sweep whose best rows changed (new rows, more
+    seeds) asks for another large sweep than the one in ``large``. ``brnes sweep`` would refuse it
+    too, but naming ``--out``, which the user of this script never gave for the large stage.
+    """
+    asked = spec_from_dict(tomllib.loads(text), large.name)
+    differences = manifest_differences(large, asked)
+    if not differences:
+        return None
+    said = ", ".join(f"{k} {old} (now {new})" for k, (old, new) in differences.items() if k != "axis_order")
+    return (
+        f"{large} holds the large stage of another medium table ({said or 'other rows'}): "
+        f"move it away (or delete it) to run the large stage of the table in {large.parent}"
+    )
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--workers", type=int, default=None, help="worker processes (every core)")
@@ -163,9 +184,15 @@ def main() -> int:
         from brnes.records.sharing import best_configurations
 
         best = best_configurations(out)
+        large = out.parent / f"{out.name}-large"
+        text = large_spec(best, seeds, episodes, large.name)
+        stale = large_stage_mismatch(large, text)
+        if stale:
+            print(f"error: {stale}", file=sys.stderr)
+            return 1
         spec = out.parent / f"{out.name}-large.toml"
-        spec.write_text(large_spec(best, seeds, episodes, f"{out.name}-large"))
-        code = sweep(spec, None, [], None, {}, out.parent / f"{out.name}-large", args.workers, args.ray, 0)
+        spec.write_text(text)
+        code = sweep(spec, None, [], None, {}, large, args.workers, args.ray, 0)
         if code != 0:
             return code
         write_reports(out, out, "sharing")  # now with the large sweep beside it

@@ -107,3 +107,24 @@ def test_the_large_stage_spec_runs_the_control_the_paper_and_the_best_rows(tmp_p
     assert all(c.config.grid.width == 30 and c.config.attack.fraction == 0 for c in cells)
     wide = [c.config.sharing for c in cells if row_of(c.config) == "novice-all none"]
     assert all(s.ask_all and s.give_budget == 10**6 and s.trust_scale == 2.5 for s in wide) and len(wide) == 5
+
+
+def test_a_large_folder_of_another_medium_table_is_refused_naming_it_not_out(tmp_path):
+    from brnes.experiments.sweep import prepare
+
+    bench = sharing_benchmark()
+    novice = RunOptions(framework="brnes", ldp="none", ask_rule="novice", trust=True).to_config()
+    adhoc = RunOptions(framework="brnes", ldp="none", ask_rule="adhoc", give_rule="adhoc-visit").to_config()
+    large = tmp_path / "sharing-large"
+    held = bench.large_spec([novice], 2, 10, large.name)
+    prepare(read_spec_text(tmp_path, held), large)  # a large stage of an earlier medium table
+    assert bench.large_stage_mismatch(large, held) is None  # the same rows: resumed
+    said = bench.large_stage_mismatch(large, bench.large_spec([adhoc], 2, 10, large.name))
+    assert said is not None and said.startswith(f"{large} holds the large stage of another medium table")
+    assert "--out" not in said and "move it away" in said
+
+
+def read_spec_text(folder: Path, text: str):  # type: ignore[no-untyped-def]
+    path = folder / "spec.toml"
+    path.write_text(text)
+    return read_spec(path)
