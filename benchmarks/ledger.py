@@ -27,8 +27,9 @@ from pathlib import Path
 from brnes.cli.display import CHANCE, FEW_PREDICTIONS, success_text, wilson_interval
 from brnes.cli.progress import JobProgress
 from brnes.daemons.lifecycle import stop_signals
-from brnes.experiments.inference import reconstruction, spy_done, spy_swarm
+from brnes.experiments.inference import spy_swarm
 from brnes.experiments.jobs import duration
+from brnes.records.inference import reconstruction, spy_done
 
 SETTINGS = {
     "no ledger": [],

@@ -221,7 +221,7 @@ def _inference_plan(spec: SweepSpec, out: Path) -> tuple[int, tuple[int, ...], l
     """For the paper's report: (episodes of each spy swarm, seeds, the (epsilon, seed) swarms still to run)."""
     if spec.report != "paper":
         return None
-    from brnes.experiments.inference import INFERENCE_EPSILONS, label_of, spy_done
+    from brnes.records.inference import INFERENCE_EPSILONS, label_of, spy_done
 
     episodes = min(int(spec.base.get("episodes", 1000)), spec.inference_episodes or 200)
     todo = [(e, k) for e in INFERENCE_EPSILONS for k in spec.seeds if not spy_done(out / "inference" / label_of(e, k))]

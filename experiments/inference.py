@@ -3,49 +3,28 @@
 For each privacy setting of BRNES (the privacy sweep's epsilons and the non-LDP baseline) and
 each seed it starts an environment, the agents and a spy on the first honest agent, on loopback,
 as separate processes, and keeps the spy's run folder (``inference/<setting>-s<seed>``). Resumable
-like the rest of the sweep: a setting and seed whose spy summary is complete is skipped.
+like the rest of the sweep: a setting and seed whose spy summary is complete is skipped. The
+folders' names and what a spy rebuilt are read by :mod:`brnes.records.inference`.
 """
 
 from __future__ import annotations
 
-import json
 import shutil
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
-
-from brnes.byzantine import choose_byzantine
-from brnes.config import AttackConfig, RunConfig, scale_grid
 from brnes.experiments.launcher import LocalSwarm
-from brnes.records.runfolder import STATUS_COMPLETE
+from brnes.records.inference import (
+    ATTACKERS,
+    INFERENCE_EPSILONS,
+    INFERENCE_SEEDS,
+    honest_target,
+    label_of,
+    spy_done,
+)
 
 SPY_EXIT_S = 60.0
 """How long the spy may take to write its record and end after the run."""
-INFERENCE_EPSILONS: tuple[float | None, ...] = (0.01, 0.1, 0.5, 1.0, None)  # the privacy sweep's; None: no LDP
-INFERENCE_SEEDS: tuple[int, ...] = (1, 2)
-"""Seeds per setting by default: more than one, so that Fig. 6b has a band and the report an interval."""
-ATTACKERS = 0.4
-
-
-def label_of(epsilon: float | None, seed: int | None = None) -> str:
-    """Folder name of a setting (and seed)."""
-    name = "noldp" if epsilon is None else f"eps{epsilon:g}"
-    return name if seed is None else f"{name}-s{seed}"
-
-
-def spy_done(folder: Path) -> bool:
-    """Whether a setting's spy finished."""
-    try:
-        return bool(json.loads((folder / "spy" / "summary.json").read_text()).get("status") == STATUS_COMPLETE)
-    except (OSError, ValueError):
-        return False
-
-
-def honest_target(scale: str, seed: int) -> int:
-    """The first honest agent of the swarm of ``seed``: a spy on a Byzantine agent would read its false answers."""
-    cfg = RunConfig(grid=scale_grid(scale), attack=AttackConfig(fraction=ATTACKERS), seed=seed)
-    return int(np.flatnonzero(~choose_byzantine(cfg))[0])
 
 
 def run_inference(
@@ -105,22 +84,3 @@ def spy_swarm(folder: Path, run_args: list[str], *, target: int = 0, timeout: fl
         swarm.wait(timeout)
         swarm.wait_exit("spy", SPY_EXIT_S)  # it ends by itself once the environment says stop, its record written
     return folder / "spy"
-
-
-def reconstruction(spy_folder: Path, run_folder: Path, target: int = 0) -> dict[str, float]:
-    """How well a spy rebuilt its target's table, scored against the target's final Q-table.
-
-    ``recovered``: share of all states where the spy's argmax is the target's greedy action
-    (a state the spy knows nothing of counts as not recovered); ``error``: mean absolute
-    error of the rebuilt values over the states it knows.
-    """
-    est = np.load(spy_folder / "rebuilt.npz")["q"]
-    true = np.load(run_folder / "qtables.npz")["q"][target]
-    known = ~np.isnan(est).any(axis=1)
-    hits = np.argmax(np.where(known[:, None], est, 0.0), axis=1) == np.argmax(true, axis=1)
-    return {
-        "states": float(true.shape[0]),
-        "known": float(known.sum()),
-        "recovered": float((hits & known).sum() / true.shape[0]),
-        "error": float(np.abs(est[known] - true[known]).mean()) if known.any() else float("nan"),
-    }

@@ -295,7 +295,8 @@ def test_zone_share_hand_values():
 def test_the_privacy_ledger_stops_a_spy_averaging_noise_away(tmp_path, capsys):
     """Real swarms with a `brnes spy`: without a ledger every answer is fresh noise to average; with it, repeats are
     identical, and past the cap there is nothing more to learn. Scored against the target's real final table."""
-    from brnes.experiments.inference import reconstruction, spy_swarm
+    from brnes.experiments.inference import spy_swarm
+    from brnes.records.inference import reconstruction
 
     base = [
         "--scale",

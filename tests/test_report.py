@@ -11,9 +11,9 @@ import pytest
 from conftest import run_config
 
 from brnes.byzantine import choose_byzantine
-from brnes.experiments.inference import INFERENCE_EPSILONS, honest_target
 from brnes.experiments.sweep import PRIVACY_EPSILONS, RunSpec, run_sweep
 from brnes.records.figures import CHANCE_PERCENT, SpyRecord, draw_all, draw_fig6b
+from brnes.records.inference import INFERENCE_EPSILONS, honest_target
 from brnes.records.report import (
     CONTRADICTED,
     INCONCLUSIVE,
