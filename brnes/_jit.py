@@ -6,20 +6,79 @@ of every rule. To debug them in plain Python, set numba's own ``NUMBA_DISABLE_JI
 (BRNES has no switch of its own). Kernels take their many arrays and constants in
 ``NamedTuple`` bundles (numba compiles tuples of arrays and of tuples), so no two
 arrays of one dtype can be swapped at a call unnoticed.
+
+Numba keys a cached kernel on its own source file only, and a kernel inlines the kernels it
+calls: edit ``aggregate`` in ``sharing.py`` and ``run_steps`` (in ``simulator.py``) would go on
+running the old ``aggregate`` from its cache, silently. So every kernel of the core is stamped
+with one digest of all the core's kernel files (:func:`kernels_stamp`): any edit to any of them
+recompiles them all, once.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, TypeVar, cast
 
 import numba
+from numba.core import caching as numba_caching
 from numba.core import event as numba_event
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+CORE = Path(__file__).resolve().parent
+"""The folder of the core's kernel files (``brnes/``, not its subpackages, which hold no kernels)."""
+
+
+@functools.cache
+def kernels_stamp(folder: Path = CORE) -> str:
+    """One digest of every ``.py`` file directly in ``folder`` that defines a kernel, and of this one.
+
+    Read once per process (a few milliseconds): kernel files change between runs, not during one.
+    """
+    digest = hashlib.sha256()
+    for path in sorted(folder.glob("*.py")):
+        text = path.read_bytes()
+        if b"@kernel" in text or path.name == "_jit.py":
+            digest.update(path.name.encode() + b"\0" + text + b"\0")
+    return digest.hexdigest()
+
+
+class _CoreStamp:
+    """A numba cache locator mixin: for a file of the core, the stamp of all the core's kernels, not of that file."""
+
+    def get_source_stamp(self) -> str:
+        return kernels_stamp()
+
+    @classmethod
+    def from_function(cls, py_func: Any, py_file: str) -> Any:
+        if Path(py_file).resolve().parent != CORE:
+            return None  # someone else's kernel: numba's own locators
+        return super().from_function(py_func, py_file)  # type: ignore[misc]
+
+
+def _stamped_locators() -> list[type]:
+    """Numba's file-backed locators (their names differ across numba versions), each with the core's stamp."""
+    out = []
+    for names in (
+        ("UserProvidedCacheLocator", "_UserProvidedCacheLocator"),
+        ("InTreeCacheLocator", "_InTreeCacheLocator"),
+        ("UserWideCacheLocator", "_UserWideCacheLocator"),
+    ):
+        base = next((getattr(numba_caching, n) for n in names if hasattr(numba_caching, n)), None)
+        if base is not None:
+            out.append(type(f"Core{names[0]}", (_CoreStamp, base), {}))
+    return out
+
+
+# Tried first, in numba's own order; a function outside the core falls through to numba's.
+_CACHE_IMPL: Any = getattr(numba_caching, "CacheImpl", None) or getattr(numba_caching, "_CacheImpl")  # noqa: B009
+_CACHE_IMPL._locator_classes[:0] = _stamped_locators()
 
 
 def kernel(fn: F) -> F:
