@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 from brnes.config import RunConfig
 from brnes.records.figures import finish
+from brnes.records.layout import RunLayout
 from brnes.records.report import mean_ci
 from brnes.records.runfolder import RunFolderError, read_run
 from brnes.records.runstats import RunFigures
@@ -74,9 +75,43 @@ def is_sweep(root: Path) -> bool:
     return True
 
 
+_READ: dict[Path, tuple[tuple[Any, ...], list[SweepRun]]] = {}
+"""The runs :func:`sweep_runs` read, per sweep folder, with the stamp of the files they came from."""
+
+
+def _stamp(root: Path, names: list[str]) -> tuple[Any, ...]:
+    """What a sweep folder's runs hold, cheaply: each run's summary and episodes' size and time of change."""
+    marks: list[Any] = []
+    for name in names:
+        layout = RunLayout(root / "runs" / name)
+        for path in (layout.summary, layout.episodes):
+            try:
+                st = path.stat()
+            except OSError:
+                marks.append(None)
+            else:
+                marks.append((st.st_size, st.st_mtime_ns))
+    return (tuple(names), tuple(marks))
+
+
 def sweep_runs(root: Path) -> list[SweepRun]:
-    """Every complete run of the sweep in ``root`` that has an episode, in the grid's order."""
-    order = {name: i for i, name in enumerate(read_manifest(root).get("runs", []))}
+    """Every complete run of the sweep in ``root`` that has an episode, in the grid's order.
+
+    Read once per process while the folder's runs are unchanged: the reports of one sweep (``sweep.md``
+    and the paper's, defences' or sharing's) each ask, and a run of 1000 episodes is a 10,000-row CSV.
+    """
+    names = [str(n) for n in read_manifest(root).get("runs", [])]
+    stamp = _stamp(root, names)
+    held = _READ.get(root.resolve())
+    if held is not None and held[0] == stamp:
+        return list(held[1])
+    runs = _read_sweep_runs(root, names)
+    _READ[root.resolve()] = (stamp, runs)
+    return list(runs)
+
+
+def _read_sweep_runs(root: Path, names: list[str]) -> list[SweepRun]:
+    order = {name: i for i, name in enumerate(names)}
     out = []
     for name in sorted(order, key=order.__getitem__):
         try:

@@ -228,6 +228,24 @@ def test_the_sweep_report_is_recomputed_from_the_run_folders(tiny, tmp_path):
     assert RunFigures.of(read_run(out / "runs" / "framework=adhoctd_epsilon=0.5_seed=1")).episodes == 8
 
 
+def test_a_sweeps_runs_are_read_once_per_process_until_a_run_changes(tiny, tmp_path, monkeypatch):
+    from brnes.records import sweepreport
+
+    cwd, _ = tiny
+    shutil.copytree(cwd / "runs" / "tiny", tmp_path / "tiny")  # a copy: this test changes it
+    root = tmp_path / "tiny"
+    reads: list[Path] = []
+    real = sweepreport.read_run
+    monkeypatch.setattr(sweepreport, "read_run", lambda path: reads.append(path) or real(path))
+    first = sweepreport.sweep_runs(root)
+    assert len(first) == 8 and len(reads) == 8
+    assert sweepreport.sweep_runs(root) == first and len(reads) == 8  # the same files: not read again
+    cut = root / "runs" / "framework=brnes_epsilon=0.5_seed=1" / "summary.json"
+    cut.write_text('{"status": "running"}')  # a run cut short (a resumed sweep reruns it)
+    again = sweepreport.sweep_runs(root)
+    assert len(reads) == 16 and [r.name for r in again] == [r.name for r in first if cut.parent.name != r.name]
+
+
 def test_a_command_line_sweep_takes_run_options_as_its_base(tmp_path):
     r = sweep(
         *("--grid", "attack=liar,mimic", "--attackers", "0.4", "--agents", "4", "--episodes", "3", "--seeds", "1"),
