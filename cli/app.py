@@ -27,6 +27,7 @@ from brnes.cli import display, net
 from brnes.cli import options as opt
 from brnes.cli import web as web_opt
 from brnes.cli.options import OFF, RunOptions
+from brnes.daemons.lifecycle import die_with_parent
 from brnes.daemons.zconf import NetOptions
 from brnes.errors import BrnesError, OptionError
 
@@ -629,6 +630,7 @@ def run() -> NoReturn:
     shutdown), ``atexit`` handlers (logging's flush, temporary folders), the standard streams flushed.
     In-process callers (tests, ``CliRunner``) call :func:`main`, which never does this.
     """
+    die_with_parent()  # a child of a launcher (swarm up, a test, a sweep) stops when it is SIGKILLed
     try:
         main()
         code: int | str | None = 0

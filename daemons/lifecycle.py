@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import ctypes
+import os
 import signal
+import sys
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -47,3 +50,31 @@ def stop_signals() -> Iterator[StopRequest]:
     finally:
         signal.signal(signal.SIGTERM, term if term is not None else signal.SIG_DFL)
         signal.signal(signal.SIGINT, intr if intr is not None else signal.SIG_DFL)
+
+
+PARENT_ENV = "BRNES_PARENT_PID"
+"""Set by :class:`~brnes.experiments.launcher.LocalSwarm` to its own pid in every child's environment."""
+
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def die_with_parent(environ: dict[str, str] | None = None) -> None:
+    """End this process with SIGTERM, its clean stop, when the launcher that started it dies (Linux).
+
+    A ``brnes swarm up`` (or a test, or a sweep's inference stage) stops its children itself on any
+    signal it can catch; this covers the one it cannot, SIGKILL (or a crash): without it the
+    children went on as orphans, an environment waiting for ever. Asked for by the launcher
+    through :data:`PARENT_ENV`; a process started by hand is left alone. If the launcher is
+    already gone by the time this runs, the process stops at once, the same way.
+    """
+    env = os.environ if environ is None else environ
+    value = env.pop(PARENT_ENV, None)  # for this process only: its own children have another parent
+    if not value or not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    except (OSError, AttributeError):  # no prctl here: the launcher's own stop is all there is
+        return
+    if str(os.getppid()) != value:
+        os.kill(os.getpid(), signal.SIGTERM)  # died between our fork and the prctl: the same clean stop

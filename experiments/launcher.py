@@ -29,12 +29,13 @@ import time
 import uuid
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
-from os import environ
+from os import environ, getpid
 from pathlib import Path
 from types import FrameType, TracebackType
 from typing import Any, TypeVar
 
 from brnes.config import RunConfig
+from brnes.daemons.lifecycle import PARENT_ENV
 from brnes.daemons.zconf import NetOptions, free_tcp_port
 from brnes.errors import BrnesError
 from brnes.records.events import ALIVE, ENV_UP, read_events
@@ -253,7 +254,7 @@ class LocalSwarm:
         if ns is not None:
             cmd = ["ip", "netns", "exec", ns, *cmd]
         before = len(read_events(self.layout.events))
-        child_env = {**environ, "PYTHONUNBUFFERED": "1"}
+        child_env = {**environ, "PYTHONUNBUFFERED": "1", PARENT_ENV: str(getpid())}
         if self.command is not None and args[:1] == ["env"]:
             child_env[RECORD_COMMAND_ENV] = json.dumps(list(self.command))
         with log.open("ab") as f, signals_deferred():

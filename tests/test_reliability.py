@@ -208,6 +208,30 @@ def test_swarm_up_stops_every_child_on_a_signal_and_can_resume(tmp_path, sig, ca
     assert "resumed from its checkpoint" in (out / "logs" / "agent-0.log").read_text()
 
 
+@pytest.mark.slow
+def test_a_swarm_up_killed_outright_takes_its_children_with_it(tmp_path):
+    """SIGKILL cannot be caught, so swarm up cannot stop its children: they stop themselves (PR_SET_PDEATHSIG)."""
+    out = tmp_path / "run"
+    up = swarm_up(out, "--episodes", "100000")  # left to themselves, its children would run for hours
+    wait_rows(out, 5 * 4, timeout=120)
+    children = processes_with(str(out))
+    assert len(children) >= 6, children  # the environment and the five agents (swarm up itself names --out too)
+    up.kill()
+    up.communicate(timeout=60)
+    assert up.returncode == -signal.SIGKILL
+    deadline = time.monotonic() + 60  # a bound on a hang, not the claim: the claim is that they go
+    while processes_with(str(out)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert processes_with(str(out)) == [], "orphans left behind"
+    run = read_run(out)
+    assert run.summary["status"] == "interrupted"  # each child's clean stop: the environment marked the folder
+    done = sorted({int(r["episode"]) for r in run.episodes})
+    assert done == list(range(len(done))) and len(done) >= 4  # what ran is on disk, whole
+    run_id = json.loads((out / "events.jsonl").read_text().splitlines()[0])["run"]
+    for k in range(5):  # and every agent left its checkpoint, for a --resume
+        assert load_checkpoint(out / "agents" / f"agent-{k}.npz", run_id=run_id, agent=k)["episode"] >= 0
+
+
 @pytest.mark.skipif(shutil.which("mount") is None, reason="needs mount (tmpfs) to make a full and a read-only folder")
 @pytest.mark.parametrize("fault", ["full", "read-only"])
 def test_a_full_or_read_only_output_folder_is_a_clear_error_at_start(tmp_path, fault):
