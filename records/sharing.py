@@ -154,7 +154,10 @@ def best_rows(t: Table, count: int = 3) -> list[str]:
 
     Ranked by the worst of their reductions against the control across the columns (so a
     configuration that fails under one attack ranks below one that holds under all), then by mean.
+    None without the control: "best" means best against it (an exploration sweep of a few rows has none).
     """
+    if not any((CONTROL, c) in t.stats for c in t.columns):
+        return []
     candidates = [r for r in t.rows if r != CONTROL and all((r, c) in t.stats for c in t.columns)]
 
     def key(row: str) -> tuple[float, float]:
@@ -355,6 +358,8 @@ def write_sharing_report(root: Path, out: Path, extra: list[Path] | None = None)
     ]
     for t in ts:
         lines += [f"## {t.scale}", "", *table_lines(t), ""]
+        if not any((CONTROL, c) in t.stats for c in t.columns):
+            lines += [f"No `{CONTROL}` runs at {t.scale}: no verdicts, targets or best rows (each is against it).", ""]
     lines += target_lines(ts)
     for t in ts:
         slug = t.scale.split(",")[0]

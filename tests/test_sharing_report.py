@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import importlib.util
+import subprocess
 import sys
 from pathlib import Path
 
+from swarmkit import BRNES
+
 from brnes.experiments.spec import read_spec
 from brnes.records.sharing import CONTROL, best_rows, row_of, table_lines, tables, target_lines, verdict
-from brnes.records.sweepreport import SweepRun
+from brnes.records.sweepreport import SweepRun, sweep_runs
 from brnes.runoptions import RunOptions
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -128,3 +131,20 @@ def read_spec_text(folder: Path, text: str):  # type: ignore[no-untyped-def]
     path = folder / "spec.toml"
     path.write_text(text)
     return read_spec(path)
+
+
+def test_a_sweep_without_the_control_gets_its_table_and_says_what_it_lacks(tmp_path):
+    """An exploration sweep of a few rows and no ``independent`` is reported (it was an internal error: min() of nothing)."""
+    (tmp_path / "spec.toml").write_text(
+        'name = "explore"\nreport = "sharing"\nseeds = 1\nepisodes = 2\n'
+        'base = { framework = "brnes", ldp = "none", agents = 3 }\naxes = { ask_rule = ["adhoc", "novice"] }\n'
+    )
+    r = subprocess.run(
+        [*BRNES, "sweep", "spec.toml", "--workers", "1"], cwd=tmp_path, capture_output=True, text=True, timeout=300
+    )
+    assert r.returncode == 0, r.stderr
+    report = (tmp_path / "runs" / "explore" / "sharing.md").read_text()
+    assert "| adhoc none | " in report and "| novice none | " in report
+    assert "No `independent` runs at 5x5, 3 agents: no verdicts, targets or best rows" in report
+    [t] = tables(sweep_runs(tmp_path / "runs" / "explore"))
+    assert best_rows(t) == []
