@@ -11,8 +11,9 @@ Ray cluster with ``--ray``):
    ``turncoat``: honest for 20 episodes, then a liar);
 2. the large scale into ``<out>-large``, no attackers: the control, the paper's frameworks and
    the three best rows of the first table (by their worst reduction across its columns), and
-   its best row without LDP and attackers when those three leave it out (the first target's); its
-   spec is written beside it as ``<out>-large.toml`` (``brnes sweep <out>-large.toml`` resumes it).
+   its best row without LDP and attackers when those three leave it out (the first target's), and
+   the rows designed for the large scale (``LARGE_ROWS``) when those leave them out; its spec is
+   written beside it as ``<out>-large.toml`` (``brnes sweep <out>-large.toml`` resumes it).
 
 Then ``sharing.md`` and its figures in ``--out`` (``records/sharing.py``; ``brnes report <out>``
 rebuilds them from the run folders, the large sweep's included): every cell's honest mean SG
@@ -40,6 +41,10 @@ from brnes.experiments.sweep import manifest_differences
 from brnes.runoptions import RunOptions, shown
 
 PAPER_FRAMEWORKS = ("independent", "adhoctd", "darl", "brnes")
+
+# Rows designed for the large scale, measured there whatever their rank in the medium table: asking everyone for
+# longer with Da Silva et al.'s rules (docs/sharing.md, "Asking longer, everyone"), with and without trust.
+LARGE_ROWS = ("adhoc0.2-all+adhoc-visit none", "adhoc0.2-all+adhoc-visit none trust/2.5")
 
 
 def options_of(config: RunConfig) -> dict[str, object]:
@@ -183,7 +188,7 @@ def main() -> int:
             return code
         from brnes.records.sharing import best_configurations
 
-        best = best_configurations(out)
+        best = best_configurations(out, also=LARGE_ROWS)
         large = out.parent / f"{out.name}-large"
         text = large_spec(best, seeds, episodes, large.name)
         stale = large_stage_mismatch(large, text)

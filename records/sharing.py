@@ -35,7 +35,8 @@ def row_of(config: RunConfig) -> str:
     """The row of a run: ``independent``, ``brnes (paper)``, or its rules, mechanism, epsilon and trust.
 
     ``novice none``, ``novice laplace e=4 trust``, ``adhoc+adhoc-visit piecewise e=1`` ...; a
-    ``--novice-visits`` other than the default follows the rule (``novice100``), ``--ask-all`` adds
+    ``--novice-visits`` or ``--ask-param`` other than the default follows the rule (``novice100``,
+    ``adhoc0.15``), ``--ask-all`` adds
     ``-all``, and a ``--trust-scale`` other than the default follows ``trust`` (``trust/2.5``).
     """
     s = config.sharing
@@ -47,6 +48,8 @@ def row_of(config: RunConfig) -> str:
     ask: str = s.ask_rule
     if ask == "novice" and s.novice_visits != defaults.novice_visits:
         ask += str(s.novice_visits)
+    if ask == "adhoc" and s.ask_param != defaults.ask_param:
+        ask += shown(s.ask_param)
     if s.ask_all and s.framework == "brnes":  # the other frameworks ask everyone anyway
         ask += "-all"
     rules = ask if s.give_rule == "paper" else f"{ask}+{s.give_rule}"
@@ -384,11 +387,12 @@ def write_sharing_report(root: Path, out: Path, extra: list[Path] | None = None)
     return path
 
 
-def best_configurations(root: Path, count: int = 3) -> list[RunConfig]:
+def best_configurations(root: Path, count: int = 3, also: tuple[str, ...] = ()) -> list[RunConfig]:
     """The ``count`` best configurations of the sweep in ``root`` (its largest table), as one config each (seed 0).
 
     Then, when it is not among them, the best row without LDP and without attackers (:func:`best_without_ldp`),
-    so that the large scale measures the first target's configuration too.
+    so that the large scale measures the first target's configuration too; then each row named in ``also``
+    that the table has and the rest left out (rows designed for another scale than the table's).
     """
     runs = sweep_runs(root)
     ts = tables(runs)
@@ -396,4 +400,5 @@ def best_configurations(root: Path, count: int = 3) -> list[RunConfig]:
         return []
     t = max(ts, key=lambda x: len(x.rows))
     picked = with_first_target(t, best_rows(t, count))
+    picked += [row for row in also if row in t.rows and row not in picked]
     return [t.runs[(row, ZERO if (row, ZERO) in t.runs else t.columns[0])][0].config for row in picked]

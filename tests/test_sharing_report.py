@@ -36,6 +36,8 @@ def test_rows_name_the_rules_the_mechanism_and_trust():
         row_of(RunOptions(**{**vars(strict), "trust_scale": 2.5}).to_config()) == "novice-all piecewise e=4 trust/2.5"
     )
     assert row_of(RunOptions(framework="adhoctd", ask_rule="novice", ask_all=True).to_config()) == "adhoctd novice none"
+    eager = RunOptions(framework="brnes", ldp="none", ask_rule="adhoc", ask_param=0.15, give_rule="adhoc-visit")
+    assert row_of(RunOptions(**{**vars(eager), "ask_all": True}).to_config()) == "adhoc0.15-all+adhoc-visit none"
 
 
 def test_verdicts_need_the_intervals_apart():
@@ -148,3 +150,26 @@ def test_a_sweep_without_the_control_gets_its_table_and_says_what_it_lacks(tmp_p
     assert "No `independent` runs at 5x5, 3 agents: no verdicts, targets or best rows" in report
     [t] = tables(sweep_runs(tmp_path / "runs" / "explore"))
     assert best_rows(t) == []
+
+
+def test_the_large_stage_takes_the_rows_named_for_it_once_whatever_their_rank(tmp_path):
+    """``best_configurations(also=...)``: the medium table's best, then the rows designed for the large scale."""
+    from brnes.records.sharing import best_configurations
+
+    (tmp_path / "spec.toml").write_text(
+        'name = "pick"\nreport = "sharing"\nseeds = 1\nepisodes = 2\nbase = { agents = 3, ldp = "none" }\n'
+        '[[grid]]\nlabel = "c"\nbase = { framework = "independent" }\n'
+        '[[grid]]\nlabel = "r"\nbase = { framework = "brnes" }\naxes = { ask_rule = ["adhoc", "novice"] }\n'
+        '[[grid]]\nlabel = "x"\nbase = { framework = "brnes", ask_rule = "adhoc", ask_param = 0.2, ask_all = true }\n'
+    )
+    r = subprocess.run(
+        [*BRNES, "sweep", "spec.toml", "--workers", "1"], cwd=tmp_path, capture_output=True, text=True, timeout=300
+    )
+    assert r.returncode == 0, r.stderr
+    root = tmp_path / "runs" / "pick"
+    [t] = tables(sweep_runs(root))
+    named = "adhoc0.2-all none"
+    best = [row_of(c) for c in best_configurations(root, 1)]
+    assert best[0] == best_rows(t, 1)[0] and len(best) == len(set(best)) <= 2 and named not in best
+    wider = [row_of(c) for c in best_configurations(root, 1, also=(named, best[0], "no such row"))]
+    assert wider == [*best, named]  # once, after the best, and a row the table lacks is skipped
