@@ -19,6 +19,23 @@ from brnes.runoptions import RunOptions
 BEST = ["--framework", "brnes", "--ldp", "none", "--ask-rule", "novice", "--trust"]
 ALL = [*BEST, "--novice-visits", "100", "--ask-all", "--give-budget", "1000000", "--trust-scale", "2.5"]
 ALL_OPTIONS = {"novice_visits": 100, "ask_all": True, "give_budget": 1_000_000, "trust_scale": 2.5}
+# The configuration that met issue 17's targets (docs/sharing.md): Da Silva et al.'s rules, asking longer
+# (v_a = 0.2), everyone asked, neither asks nor answers rationed, trust with the stricter TD judgement.
+ADHOC_ALL = [
+    *("--framework", "brnes", "--ldp", "none", "--ask-rule", "adhoc", "--ask-param", "0.2", "--give-rule"),
+    *("adhoc-visit", "--give-param", "0.4", "--ask-all", "--give-budget", "1000000", "--ask-budget", "10000000"),
+    *("--trust", "--trust-scale", "2.5"),
+]
+ADHOC_ALL_OPTIONS = {
+    "ask_rule": "adhoc",
+    "ask_param": 0.2,
+    "give_rule": "adhoc-visit",
+    "give_param": 0.4,
+    "ask_all": True,
+    "give_budget": 1_000_000,
+    "ask_budget": 10_000_000,
+    "trust_scale": 2.5,
+}
 
 
 def guest(sw: Swarm, label: str, *args: str) -> subprocess.Popen[bytes]:
@@ -41,8 +58,9 @@ def events(run: Path) -> list[dict[str, object]]:
             {"give_rule": "adhoc-visit", "give_param": 0.4, "attack": "turncoat"},
         ),
         ([*ALL, "--attack", "liar"], {**ALL_OPTIONS, "attack": "liar"}),
+        ([*ADHOC_ALL, "--attack", "mimic"], {**ADHOC_ALL_OPTIONS, "attack": "mimic"}),
     ],
-    ids=["adhoc-visit-turncoat", "ask-all-liar"],
+    ids=["adhoc-visit-turncoat", "ask-all-liar", "adhoc-all-mimic"],
 )
 def test_a_swarm_with_the_new_ask_give_and_trust_rules_equals_the_simulator(tmp_path, rules, options):
     """Coins (AdHocVisit's give rule), the novice ask rule, asking everyone, reputations, a turncoat or liars:
@@ -55,18 +73,9 @@ def test_a_swarm_with_the_new_ask_give_and_trust_rules_equals_the_simulator(tmp_
         assert sw.wait(timeout=600) == 0, sw.log_tail()
     finally:
         sw.close()
-    cfg = RunOptions(
-        scale="small",
-        framework="brnes",
-        ldp="none",
-        ask_rule="novice",
-        trust=True,
-        attackers=0.4,
-        turn_episode=8,
-        episodes=20,
-        seed=5,
-        **options,
-    ).to_config()
+    fixed: dict[str, object] = {"framework": "brnes", "ldp": "none", "ask_rule": "novice", "trust": True}
+    run = {**fixed, "attackers": 0.4, "turn_episode": 8, "episodes": 20, "seed": 5, **options}
+    cfg = RunOptions(scale="small", **run).to_config()  # type: ignore[arg-type]
     rows = episode_rows(sw.out)
     assert sum(int(r["deadline_misses"]) for r in rows) == 0
     assert sum(int(r["advice_received"]) for r in rows) > 0
@@ -76,12 +85,14 @@ def test_a_swarm_with_the_new_ask_give_and_trust_rules_equals_the_simulator(tmp_
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("rules", "strict"), [(BEST, False), (ALL, True)], ids=["novice-zone", "novice-all"])
+@pytest.mark.parametrize(
+    ("rules", "strict"), [(BEST, False), (ALL, True), (ADHOC_ALL, False)], ids=["novice-zone", "novice-all", "adhoc-all"]
+)
 def test_a_live_liar_rogues_reputation_falls_in_the_run_record(tmp_path, capsys, rules, strict):
     """A `brnes rogue --strategy liar` joins first; every honest agent's reputation of it falls below the threshold.
 
     With the default TD scale the honest peers stay trusted on average. The stricter ``--trust-scale 2.5`` of the
-    ask-all configuration drops some honest peers too (docs/sharing.md: mean 0.66 at the end of this run), so
+    novice-all configuration drops some honest peers too (docs/sharing.md: mean 0.66 at the end of this run), so
     there the honest peers' mean reputation is only checked to stay far above the liar's.
     """
     episodes = 30
