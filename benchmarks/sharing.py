@@ -44,7 +44,8 @@ PAPER_FRAMEWORKS = ("independent", "adhoctd", "darl", "brnes")
 
 # Rows designed for the large scale, measured there whatever their rank in the medium table: asking everyone for
 # longer with Da Silva et al.'s rules (docs/sharing.md, "Asking longer, everyone"), with and without trust.
-LARGE_ROWS = ("adhoc0.2-all+adhoc-visit none", "adhoc0.2-all+adhoc-visit none trust/2.5")
+ADHOC_ALL_LABEL = "adhoc0.2-all+adhoc-visit none trust/2.5"
+LARGE_ROWS = ("adhoc0.2-all+adhoc-visit none", ADHOC_ALL_LABEL)
 
 
 def options_of(config: RunConfig) -> dict[str, object]:
@@ -102,13 +103,24 @@ REPUTATION_RUN = RunOptions(
     trust_scale=2.5,
     attackers=0.4,
 )
+# ... and the configuration that met targets 1 and 2: Da Silva et al.'s rules asking longer (v_a = 0.2), unrationed.
+ADHOC_ALL_RUN = replace(
+    REPUTATION_RUN,
+    ask_rule="adhoc",
+    ask_param=0.2,
+    give_rule="adhoc-visit",
+    give_param=0.4,
+    ask_budget=10_000_000,
+)
 REPUTATION_EPISODES = (5, 20, 100, 1000)
 
 
-def reputations(attack: str, seeds: range, episodes: tuple[int, ...] = REPUTATION_EPISODES) -> list[str]:
+def reputations(
+    attack: str, seeds: range, episodes: tuple[int, ...] = REPUTATION_EPISODES, run: RunOptions = REPUTATION_RUN
+) -> list[str]:
     """Honest advisees' mean reputation of honest and of Byzantine advisors, and the share trusted, after each episode.
 
-    Simulator runs of :data:`REPUTATION_RUN` under ``attack``, averaged over ``seeds``.
+    Simulator runs of ``run`` (:data:`REPUTATION_RUN`) under ``attack``, averaged over ``seeds``.
     """
     import numpy as np
 
@@ -116,7 +128,7 @@ def reputations(attack: str, seeds: range, episodes: tuple[int, ...] = REPUTATIO
 
     rows: dict[int, list[tuple[float, float, float, float]]] = {e: [] for e in episodes}
     for seed in seeds:
-        sim = Simulator(replace(REPUTATION_RUN, attack=attack, seed=seed, episodes=max(episodes)).to_config())
+        sim = Simulator(replace(run, attack=attack, seed=seed, episodes=max(episodes)).to_config())
         byzantine = np.asarray(sim.byzantine, dtype=bool)
         honest = ~byzantine
         threshold = sim.config.sharing.trust_threshold
@@ -173,11 +185,13 @@ def main() -> int:
     )
     args = ap.parse_args()
     if args.reputations:
-        for attack in ("liar", "mimic"):
-            if args.quick:
-                print("\n".join(reputations(attack, range(1, 2), (5, 30))))
-            else:
-                print("\n".join(reputations(attack, range(1, 6))))
+        for name, run in (("novice100-all none trust/2.5", REPUTATION_RUN), (ADHOC_ALL_LABEL, ADHOC_ALL_RUN)):
+            print(name)
+            for attack in ("liar", "mimic"):
+                if args.quick:
+                    print("\n".join(reputations(attack, range(1, 2), (5, 30), run)))
+                else:
+                    print("\n".join(reputations(attack, range(1, 6), run=run)))
         return 0
     preset = "sharing-quick" if args.quick else "sharing"
     out: Path = args.out or Path("runs") / preset

@@ -173,3 +173,12 @@ def test_the_large_stage_takes_the_rows_named_for_it_once_whatever_their_rank(tm
     assert best[0] == best_rows(t, 1)[0] and len(best) == len(set(best)) <= 2 and named not in best
     wider = [row_of(c) for c in best_configurations(root, 1, also=(named, best[0], "no such row"))]
     assert wider == [*best, named]  # once, after the best, and a row the table lacks is skipped
+
+
+def test_the_rows_named_for_the_large_stage_are_rows_of_the_sharing_preset():
+    from brnes.experiments.spec import load_preset
+
+    bench = sharing_benchmark()
+    rows = {row_of(c.config) for c in load_preset("sharing").cells()}
+    assert set(bench.LARGE_ROWS) <= rows
+    assert row_of(bench.ADHOC_ALL_RUN.to_config()) == bench.ADHOC_ALL_LABEL in bench.LARGE_ROWS
