@@ -59,12 +59,16 @@ def events(run: Path) -> list[dict[str, object]]:
         ),
         ([*ALL, "--attack", "liar"], {**ALL_OPTIONS, "attack": "liar"}),
         ([*ADHOC_ALL, "--attack", "mimic"], {**ADHOC_ALL_OPTIONS, "attack": "mimic"}),
+        (
+            [*BEST[:-3], "--ask-rule", "adhoc", "--give-rule", "adhoc-td", "--trust", "--attack", "paper"],
+            {"ask_rule": "adhoc", "give_rule": "adhoc-td", "attack": "paper"},
+        ),
     ],
-    ids=["adhoc-visit-turncoat", "ask-all-liar", "adhoc-all-mimic"],
+    ids=["adhoc-visit-turncoat", "ask-all-liar", "adhoc-all-mimic", "adhoc-td-paper"],
 )
 def test_a_swarm_with_the_new_ask_give_and_trust_rules_equals_the_simulator(tmp_path, rules, options):
-    """Coins (AdHocVisit's give rule), the novice ask rule, asking everyone, reputations, a turncoat or liars:
-    processes == simulator."""
+    """Coins (AdHocVisit's and AdHocTD's give rules, the adhoc ask rule), the novice ask rule, asking everyone,
+    reputations, the paper's attackers, turncoats, liars or mimics: processes == simulator."""
     args = ["--scale", "small", *rules, "--attackers", "0.4", "--turn-episode", "8", "--episodes", "20", "--seed", "5"]
     sw = Swarm(tmp_path, args, step_timeout=10)
     try:
@@ -86,7 +90,9 @@ def test_a_swarm_with_the_new_ask_give_and_trust_rules_equals_the_simulator(tmp_
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    ("rules", "strict"), [(BEST, False), (ALL, True), (ADHOC_ALL, False)], ids=["novice-zone", "novice-all", "adhoc-all"]
+    ("rules", "strict"),
+    [(BEST, False), (ALL, True), (ADHOC_ALL, False)],
+    ids=["novice-zone", "novice-all", "adhoc-all"],
 )
 def test_a_live_liar_rogues_reputation_falls_in_the_run_record(tmp_path, capsys, rules, strict):
     """A `brnes rogue --strategy liar` joins first; every honest agent's reputation of it falls below the threshold.
