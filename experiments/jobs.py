@@ -12,6 +12,7 @@ without stopping it (``kill -9``) exits on its own within a second.
 from __future__ import annotations
 
 import multiprocessing
+import multiprocessing.pool
 import os
 import signal
 import threading
@@ -32,16 +33,33 @@ class WorkerDied(BrnesError):
     """A worker process ended in the middle of a job (killed, out of memory, crashed): its job is lost."""
 
 
-def _died(pool: Any, seen: list[Any]) -> str:
+class _WatchedPool(multiprocessing.pool.Pool):
+    """A pool that keeps every worker it ever started, so that one that died is found however soon it was replaced.
+
+    ``multiprocessing.Pool`` replaces a dead worker within a tenth of a second and drops it from its
+    list; a worker that took a job and died between two looks at that list was never seen (a
+    sweep then waited for ever, on a machine fast enough). The pool creates every worker through
+    its ``Process`` hook, initial ones and replacements alike: here that hook records each one.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        self.started: list[Any] = []  # before the pool's __init__, which starts the first workers
+        super().__init__(*args, **kwargs)
+
+    def Process(self, ctx: Any, *args: Any, **kwds: Any) -> Any:  # type: ignore[override]
+        proc = ctx.Process(*args, **kwds)
+        self.started.append(proc)
+        return proc
+
+
+def _died(pool: _WatchedPool) -> str:
     """How a worker of ``pool`` ended while jobs were running (``""`` if every one is alive).
 
     ``multiprocessing.Pool`` replaces a dead worker but loses the job it held, so the caller
     would wait for that job's result forever. Its workers never end on their own while jobs
-    remain (no ``maxtasksperchild``), so any that ended died. ``seen`` keeps every worker met so
-    far: the pool drops a dead one from its list within a tenth of a second.
+    remain (no ``maxtasksperchild``), so any that ended died.
     """
-    seen.extend(proc for proc in list(pool._pool) if proc not in seen)  # a private, long-stable attribute
-    for proc in seen:
+    for proc in list(pool.started):
         code = proc.exitcode
         if code is not None:
             how = f"signal {-code}" if code < 0 else f"exit code {code}"
@@ -91,12 +109,12 @@ def run_jobs(
         return
     ctx = multiprocessing.get_context("spawn")
     with stop_signals():
-        pool = ctx.Pool(
+        pool = _WatchedPool(
             processes=min(len(todo), workers or os.cpu_count() or 1),
             initializer=_worker_start,
             initargs=(os.getpid(), initializer),
+            context=ctx,
         )
-        seen: list[Any] = []
         try:
             results = pool.imap_unordered(_call, todo, chunksize=1)
             for _ in range(len(todo)):
@@ -105,7 +123,7 @@ def run_jobs(
                         result = results.next(timeout=0.5)  # short waits: a signal is acted on at once
                         break
                     except multiprocessing.TimeoutError:
-                        died = _died(pool, seen)
+                        died = _died(pool)
                         if died:  # its job will never come back: stop here rather than wait forever
                             raise WorkerDied(
                                 f"{died} (killed, or out of memory?); what finished is kept, "

@@ -37,3 +37,24 @@ def test_a_worker_killed_in_its_job_is_an_error_naming_the_signal_and_no_worker_
 
 def test_jobs_whose_workers_live_all_come_back() -> None:
     assert sorted(run_jobs(job, [(0,), (2,), (3,)], workers=2)) == [0, 2, 3]
+
+
+def test_a_worker_that_died_and_was_replaced_before_anyone_looked_is_still_found() -> None:
+    """The race that hung the first test on a busy machine (900 s, pytest's timeout): the pool had replaced the dead
+    worker and dropped it from its list before the first look, so only its list was ever seen, all alive."""
+    from brnes.experiments.jobs import _died, _WatchedPool
+
+    pool = _WatchedPool(processes=1, context=multiprocessing.get_context("spawn"))
+    try:
+        [first] = pool._pool
+        first.kill()
+        for _ in range(200):  # the pool's maintainer replaces it within a tenth of a second or so
+            if pool._pool and pool._pool[0] is not first:
+                break
+            time.sleep(0.05)
+        assert pool._pool and first not in pool._pool  # gone from the pool's own list: a look at it sees no death
+        assert len(pool.started) == 2
+        assert _died(pool) == f"a worker process (pid {first.pid}) died with signal 9"
+    finally:
+        pool.terminate()
+        pool.join()
