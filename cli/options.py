@@ -28,9 +28,11 @@ from brnes.config import (
     SCALES,
     TRUST_BY,
     RunConfig,
+    SharingConfig,
 )
 from brnes.errors import BrnesError
 from brnes.runoptions import RunOptions as RunOptions  # the run options live in the core; re-exported here
+from brnes.runoptions import shown
 
 RUN = "Run options"
 PRESET = "from --scale"
@@ -314,7 +316,8 @@ def useless_options(config: RunConfig) -> list[str]:
 
     ``--attackers`` under ``independent``: its agents never ask or answer, so a Byzantine agent
     has nobody to lie to; a user comparing frameworks at one attacker fraction may mean it, so
-    it is not an error.
+    it is not an error. Likewise every sharing option (``--trust``, ``--ask-rule``, ``--ldp``, ...)
+    set away from its default under ``independent``.
     """
     notes: list[str] = []
     n, attack = config.grid.agents, config.attack
@@ -325,7 +328,26 @@ def useless_options(config: RunConfig) -> list[str]:
             f"so the {count} Byzantine agent{'s' if count != 1 else ''} of {n} give no false advice; "
             "they only learn alone and are left out of the honest figures"
         )
+    if config.sharing.framework == "independent":
+        defaults = SharingConfig()
+        given = [
+            _said(f.name, getattr(config.sharing, f.name))
+            for f in fields(SharingConfig)
+            if f.name != "framework" and f.name in FLAG_OF_FIELD
+            if getattr(config.sharing, f.name) != getattr(defaults, f.name)
+        ]
+        if given:
+            notes.append(
+                f"{', '.join(given)} with --framework independent: independent agents neither ask nor answer, "
+                f"so {'this option changes' if len(given) == 1 else 'these options change'} nothing"
+            )
     return notes
+
+
+def _said(field: str, value: object) -> str:
+    """``--trust`` or ``--ask-rule adhoc``: an option as a user typed it."""
+    flag = FLAG_OF_FIELD[field]
+    return flag if value is True else f"{flag} {value if isinstance(value, str) else shown(value)}"
 
 
 # The run options every run-starting command takes, in --help order: (name, annotation).

@@ -278,6 +278,20 @@ def test_attackers_under_independent_are_said_to_do_nothing_and_the_run_goes_on(
     assert r.returncode == 0 and "warning:" not in r.stderr
 
 
+def test_sharing_options_under_independent_are_said_to_change_nothing_and_the_run_goes_on(tmp_path):
+    args = ("--trust", "--ask-rule", "adhoc", "--ask-param", "0.2", "--episodes", "1")
+    r = brnes("sim", "--framework", "independent", *args, "--out", "run", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    (warning,) = [ln for ln in r.stderr.splitlines() if ln.startswith("warning:")]
+    assert warning == (
+        "warning: --ask-rule adhoc, --ask-param 0.2, --trust with --framework independent: independent agents "
+        "neither ask nor answer, so these options change nothing"
+    )
+    assert read_run(tmp_path / "run").complete
+    r = brnes("sim", "--framework", "brnes", *args, "--out", "other", cwd=tmp_path)
+    assert r.returncode == 0 and "warning:" not in r.stderr
+
+
 @pytest.mark.parametrize(
     ("args", "rows"),
     [
