@@ -58,7 +58,7 @@ PARENT_ENV = "BRNES_PARENT_PID"
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 
-def die_with_parent(environ: dict[str, str] | None = None) -> None:
+def die_with_parent() -> None:
     """End this process with SIGTERM, its clean stop, when the launcher that started it dies (Linux).
 
     A ``brnes swarm up`` (or a test, or a sweep's inference stage) stops its children itself on any
@@ -67,8 +67,7 @@ def die_with_parent(environ: dict[str, str] | None = None) -> None:
     through :data:`PARENT_ENV`; a process started by hand is left alone. If the launcher is
     already gone by the time this runs, the process stops at once, the same way.
     """
-    env = os.environ if environ is None else environ
-    value = env.pop(PARENT_ENV, None)  # for this process only: its own children have another parent
+    value = os.environ.pop(PARENT_ENV, None)  # for this process only: its own children have another parent
     if not value or not sys.platform.startswith("linux"):
         return
     try:

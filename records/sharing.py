@@ -104,6 +104,11 @@ class Table:
     stats: dict[tuple[str, str], tuple[float, float]]
     runs: dict[tuple[str, str], list[SweepRun]]
 
+    @property
+    def has_control(self) -> bool:
+        """Whether the control ran in any column: verdicts, targets and best rows are all against it."""
+        return any((CONTROL, c) in self.stats for c in self.columns)
+
     def reduction(self, row: str, column: str) -> float:
         """How much lower than the control's the row's mean is in ``column`` (0.2: 20 % fewer steps)."""
         return 1.0 - self.stats[(row, column)][0] / self.stats[(CONTROL, column)][0]
@@ -159,7 +164,7 @@ def best_rows(t: Table, count: int = 3) -> list[str]:
     configuration that fails under one attack ranks below one that holds under all), then by mean.
     None without the control: "best" means best against it (an exploration sweep of a few rows has none).
     """
-    if not any((CONTROL, c) in t.stats for c in t.columns):
+    if not t.has_control:
         return []
     candidates = [r for r in t.rows if r != CONTROL and all((r, c) in t.stats for c in t.columns)]
 
@@ -361,7 +366,7 @@ def write_sharing_report(root: Path, out: Path, extra: list[Path] | None = None)
     ]
     for t in ts:
         lines += [f"## {t.scale}", "", *table_lines(t), ""]
-        if not any((CONTROL, c) in t.stats for c in t.columns):
+        if not t.has_control:
             lines += [f"No `{CONTROL}` runs at {t.scale}: no verdicts, targets or best rows (each is against it).", ""]
     lines += target_lines(ts)
     for t in ts:

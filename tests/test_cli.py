@@ -263,30 +263,27 @@ def test_a_swarm_refuses_the_simulators_spoof_model(tmp_path):
     assert r.returncode == 1 and "brnes rogue --strategy spoof" in r.stderr
 
 
-def test_attackers_under_independent_are_said_to_do_nothing_and_the_run_goes_on(tmp_path):
-    r = brnes(
-        "sim", "--framework", "independent", "--attackers", "0.4", "--episodes", "2", "--out", "run", cwd=tmp_path
-    )
-    assert r.returncode == 0, r.stderr
-    (warning,) = [ln for ln in r.stderr.splitlines() if ln.startswith("warning:")]
-    assert warning == (
-        "warning: --attackers 0.4 with --framework independent: independent agents share no advice, so the 2 "
-        "Byzantine agents of 5 give no false advice; they only learn alone and are left out of the honest figures"
-    )
-    assert read_run(tmp_path / "run").complete
-    r = brnes("sim", "--framework", "brnes", "--attackers", "0.4", "--episodes", "1", "--out", "other", cwd=tmp_path)
-    assert r.returncode == 0 and "warning:" not in r.stderr
-
-
-def test_sharing_options_under_independent_are_said_to_change_nothing_and_the_run_goes_on(tmp_path):
-    args = ("--trust", "--ask-rule", "adhoc", "--ask-param", "0.2", "--episodes", "1")
+@pytest.mark.parametrize(
+    ("args", "said"),
+    [
+        (
+            ("--attackers", "0.4", "--episodes", "2"),
+            "--attackers 0.4 with --framework independent: independent agents share no advice, so the 2 "
+            "Byzantine agents of 5 give no false advice; they only learn alone and are left out of the honest figures",
+        ),
+        (
+            ("--trust", "--ask-rule", "adhoc", "--ask-param", "0.2", "--episodes", "1"),
+            "--ask-rule adhoc, --ask-param 0.2, --trust with --framework independent: independent agents "
+            "neither ask nor answer, so these options change nothing",
+        ),
+    ],
+    ids=["attackers", "sharing-options"],
+)
+def test_options_that_change_nothing_under_independent_are_said_and_the_run_goes_on(tmp_path, args, said):
     r = brnes("sim", "--framework", "independent", *args, "--out", "run", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     (warning,) = [ln for ln in r.stderr.splitlines() if ln.startswith("warning:")]
-    assert warning == (
-        "warning: --ask-rule adhoc, --ask-param 0.2, --trust with --framework independent: independent agents "
-        "neither ask nor answer, so these options change nothing"
-    )
+    assert warning == f"warning: {said}"
     assert read_run(tmp_path / "run").complete
     r = brnes("sim", "--framework", "brnes", *args, "--out", "other", cwd=tmp_path)
     assert r.returncode == 0 and "warning:" not in r.stderr
