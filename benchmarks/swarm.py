@@ -70,10 +70,10 @@ import zenoh
 from brnes.cli.progress import JobProgress
 from brnes.config import scale_grid
 from brnes.daemons import protocol as p
-from brnes.daemons.lifecycle import stop_signals
+from brnes.daemons.lifecycle import signals_deferred, stop_signals
 from brnes.daemons.zconf import NetError, NetOptions, free_tcp_port, open_session
 from brnes.experiments.jobs import duration
-from brnes.experiments.launcher import GRACE_S, LaunchError, LocalSwarm, signals_deferred
+from brnes.experiments.launcher import GRACE_S, LaunchError, LocalSwarm
 from brnes.records.runfolder import RunFolderError, read_run
 
 FLOOR = Path(__file__).with_name("swarm_floor.py")

@@ -11,8 +11,7 @@ from pathlib import Path
 from brnes._jit import CompileLog
 from brnes.cli import display
 from brnes.cli.options import RunOptions
-from brnes.daemons.lifecycle import stop_signals
-from brnes.experiments.launcher import signals_deferred
+from brnes.daemons.lifecycle import signals_deferred, stop_signals
 from brnes.metrics import EpisodeMetrics
 from brnes.records.runfolder import STATUS_COMPLETE, STATUS_FAILED, STATUS_INTERRUPTED, RunFolder
 from brnes.seeding import draw_seed

@@ -52,6 +52,27 @@ def stop_signals() -> Iterator[StopRequest]:
         signal.signal(signal.SIGINT, intr if intr is not None else signal.SIG_DFL)
 
 
+@contextmanager
+def signals_deferred() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM while a child starts and is recorded, then act on them (no child lost in between)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    saved = {s: signal.signal(s, lambda signum, frame: caught.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in saved.items():
+            signal.signal(s, handler)
+        for signum in caught:
+            was = saved[signal.Signals(signum)]
+            if callable(was):
+                was(signum, None)
+            elif was == signal.SIG_DFL:
+                raise KeyboardInterrupt
+
+
 PARENT_ENV = "BRNES_PARENT_PID"
 """Set by :class:`~brnes.experiments.launcher.LocalSwarm` to its own pid in every child's environment."""
 

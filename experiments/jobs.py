@@ -12,6 +12,7 @@ without stopping it (``kill -9``) exits on its own within a second.
 from __future__ import annotations
 
 import multiprocessing
+import multiprocessing.context
 import multiprocessing.pool
 import os
 import signal
@@ -20,7 +21,7 @@ import time
 from collections.abc import Callable, Generator, Iterable
 from typing import Any, TypeVar
 
-from brnes.daemons.lifecycle import stop_signals
+from brnes.daemons.lifecycle import signals_deferred, stop_signals
 from brnes.errors import BrnesError
 
 R = TypeVar("R")
@@ -47,9 +48,27 @@ class _WatchedPool(multiprocessing.pool.Pool):
         super().__init__(*args, **kwargs)
 
     def Process(self, ctx: Any, *args: Any, **kwds: Any) -> Any:  # type: ignore[override]
-        proc = ctx.Process(*args, **kwds)
+        proc = _SigintHeldProcess(*args, **kwds)  # run_jobs's pools spawn, always
         self.started.append(proc)
         return proc
+
+
+class _SigintHeldProcess(multiprocessing.context.SpawnProcess):
+    """A spawned worker that begins with SIGINT blocked, until :func:`_worker_start` has it ignored.
+
+    A terminal's Ctrl-C reaches the whole process group, workers still importing included,
+    before they can ignore it: one then printed a ``KeyboardInterrupt`` traceback on top of the
+    parent's clean stop. A blocked signal stays blocked through fork and exec, and one pending
+    is dropped once ignored. Blocking applies to the calling thread only, so this is safe from
+    the pool's own thread that replaces workers.
+    """
+
+    def start(self) -> None:
+        held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            super().start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, held)
 
 
 def _died(pool: _WatchedPool) -> str:
@@ -76,6 +95,7 @@ def _watch_parent(parent: int) -> None:
 
 def _worker_start(parent: int, initializer: Callable[[], object] | None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C, once, for everyone
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # held since the start (_SigintHeldProcess)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # how the parent stops a worker
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="parent-watch").start()
     if initializer is not None:
@@ -108,14 +128,16 @@ def run_jobs(
     if not todo:
         return
     ctx = multiprocessing.get_context("spawn")
+    pool: _WatchedPool | None = None
     with stop_signals():
-        pool = _WatchedPool(
-            processes=min(len(todo), workers or os.cpu_count() or 1),
-            initializer=_worker_start,
-            initargs=(os.getpid(), initializer),
-            context=ctx,
-        )
         try:
+            with signals_deferred():  # a signal in the pool's __init__ would leave the workers it started running
+                pool = _WatchedPool(
+                    processes=min(len(todo), workers or os.cpu_count() or 1),
+                    initializer=_worker_start,
+                    initargs=(os.getpid(), initializer),
+                    context=ctx,
+                )
             results = pool.imap_unordered(_call, todo, chunksize=1)
             for _ in range(len(todo)):
                 while True:
@@ -133,8 +155,9 @@ def run_jobs(
                 yield result
             pool.close()
         finally:
-            pool.terminate()
-            pool.join()
+            if pool is not None:
+                pool.terminate()
+                pool.join()
 
 
 def estimate_seconds(costs: Iterable[float], workers: int) -> float:

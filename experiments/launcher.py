@@ -27,7 +27,7 @@ import sys
 import threading
 import time
 import uuid
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from os import environ, getpid
 from pathlib import Path
@@ -35,7 +35,7 @@ from types import FrameType, TracebackType
 from typing import Any, TypeVar
 
 from brnes.config import RunConfig
-from brnes.daemons.lifecycle import PARENT_ENV
+from brnes.daemons.lifecycle import PARENT_ENV, signals_deferred
 from brnes.daemons.zconf import NetOptions, free_tcp_port
 from brnes.errors import BrnesError
 from brnes.records.events import ALIVE, ENV_UP, read_events
@@ -127,27 +127,6 @@ class Child:
     """Events in ``events.jsonl`` when it started: only later ones speak of it."""
     log_start: int = 0
     """Bytes in its log when it started (logs are appended to): only what follows is its own."""
-
-
-@contextlib.contextmanager
-def signals_deferred() -> Iterator[None]:
-    """Hold SIGINT and SIGTERM while a child starts and is recorded, then act on them (no child lost in between)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    caught: list[int] = []
-    saved = {s: signal.signal(s, lambda signum, frame: caught.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, handler in saved.items():
-            signal.signal(s, handler)
-        for signum in caught:
-            was = saved[signal.Signals(signum)]
-            if callable(was):
-                was(signum, None)
-            elif was == signal.SIG_DFL:
-                raise KeyboardInterrupt
 
 
 def _stop_like_ctrl_c(signum: int, frame: FrameType | None) -> None:

@@ -23,10 +23,10 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from brnes.daemons.lifecycle import signals_deferred
 from brnes.errors import BrnesError
 from brnes.experiments.executors import Executor, LocalExecutor, Outcome
 from brnes.experiments.jobs import estimate_seconds
-from brnes.experiments.launcher import signals_deferred
 from brnes.experiments.spec import RunSpec, SweepSpec, load_preset, spec_differences
 from brnes.records.runfolder import RunFolderError, atomic_write_json, read_run, write_simulation
 

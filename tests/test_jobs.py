@@ -58,3 +58,46 @@ def test_a_worker_that_died_and_was_replaced_before_anyone_looked_is_still_found
     finally:
         pool.terminate()
         pool.join()
+
+
+DRIVER = """
+import sys, time
+from brnes.experiments.jobs import run_jobs
+print("starting", flush=True)
+try:
+    for _ in run_jobs(time.sleep, [(5,), (5,), (5,)], workers=2):
+        pass
+except KeyboardInterrupt:
+    print("stopped", flush=True)
+    sys.exit(130)
+"""
+
+
+@pytest.mark.parametrize("delay_s", [0.0, 0.05, 0.15, 0.3])
+def test_a_ctrl_c_while_the_workers_start_stops_everything_without_a_traceback(delay_s: float) -> None:
+    """A terminal's Ctrl-C reaches every process of the group, workers still starting up included: in CI one was
+    importing when it came, and its ``KeyboardInterrupt`` traceback reached the user. Workers start with SIGINT
+    held, so the parent alone acts on it, whenever in their start it comes."""
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen(
+        [sys.executable, "-c", DRIVER], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, process_group=0
+    )
+    try:
+        assert proc.stdout is not None and proc.stdout.readline() == "starting\n"
+        time.sleep(delay_s)
+        os.killpg(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert (proc.returncode, out, err) == (130, "stopped\n", "")
+    for _ in range(50):  # every worker was terminated and joined before the parent exited: the group is empty
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.1)
+    else:
+        raise AssertionError("a process of the driver's group is still there")
