@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from typing import Any
+from types import UnionType
+from typing import Any, Literal, get_args, get_origin, get_type_hints
 
 from brnes.config import (
     Aggregator,
@@ -28,47 +29,49 @@ from brnes.config import (
 )
 from brnes.errors import SettingsError
 
+_SHARING, _ATTACK, _RUN = SharingConfig(), AttackConfig(), RunConfig()
+
 
 @dataclass(frozen=True)
 class RunOptions:
-    """The run options as typed on the command line."""
+    """The run options as typed on the command line; every default is the config's own (one place to change it)."""
 
     scale: str = "small"
     height: int | None = None
     width: int | None = None
     agents: int | None = None
     obstacles: int | None = None
-    framework: Framework = "brnes"
-    attackers: float = 0.0
-    attack: AttackStrategy = "paper"
-    epsilon: float = 1.0
-    ldp: LdpName = "paper-grr"
-    aggregate: Aggregator = "mean"
-    trim: float = 0.2
-    clip_radius: float = 1.0
-    ledger: bool = False
-    privacy_cap: float | None = None
-    trust_positions: bool = False
-    ask_all: bool = False
-    ask_budget: int = 100_000
-    give_budget: int = 10_000
-    weight: float = 0.85
-    ask_rule: AskRule = "paper"
-    give_rule: GiveRule = "paper"
-    ask_param: float = 0.5
-    give_param: float = 1.5
-    novice_visits: int = 30
-    ramp_visits: int = 0
-    trust: bool = False
-    trust_visits: int = 15
-    trust_rate: float = 0.2
-    trust_prior: float = 0.5
-    trust_threshold: float = 0.7
-    trust_scale: float = 5.0
-    trust_by: TrustBy = "td"
-    turn_episode: int = 20
-    episodes: int = 1000
-    seed: int = 0
+    framework: Framework = _SHARING.framework
+    attackers: float = _ATTACK.fraction
+    attack: AttackStrategy = _ATTACK.strategy
+    epsilon: float = _SHARING.epsilon
+    ldp: LdpName = _SHARING.ldp
+    aggregate: Aggregator = _SHARING.aggregate
+    trim: float = _SHARING.trim
+    clip_radius: float = _SHARING.clip_radius
+    ledger: bool = _SHARING.ledger
+    privacy_cap: float | None = _SHARING.privacy_cap
+    trust_positions: bool = _SHARING.trust_positions
+    ask_all: bool = _SHARING.ask_all
+    ask_budget: int = _SHARING.ask_budget
+    give_budget: int = _SHARING.give_budget
+    weight: float = _SHARING.weight
+    ask_rule: AskRule = _SHARING.ask_rule
+    give_rule: GiveRule = _SHARING.give_rule
+    ask_param: float = _SHARING.ask_param
+    give_param: float = _SHARING.give_param
+    novice_visits: int = _SHARING.novice_visits
+    ramp_visits: int = _SHARING.ramp_visits
+    trust: bool = _SHARING.trust
+    trust_visits: int = _SHARING.trust_visits
+    trust_rate: float = _SHARING.trust_rate
+    trust_prior: float = _SHARING.trust_prior
+    trust_threshold: float = _SHARING.trust_threshold
+    trust_scale: float = _SHARING.trust_scale
+    trust_by: TrustBy = _SHARING.trust_by
+    turn_episode: int = _ATTACK.turn_episode
+    episodes: int = _RUN.episodes
+    seed: int = _RUN.seed
 
     def to_args(self) -> list[str]:
         """The same options as command-line arguments (for the processes ``swarm up`` spawns); not the seed."""
@@ -101,32 +104,8 @@ class RunOptions:
         return RunConfig(
             grid=grid,
             sharing=SharingConfig(
-                framework=self.framework,
-                weight=self.weight,
-                epsilon=self.epsilon,
-                ldp=self.ldp,
-                aggregate=self.aggregate,
-                trim=self.trim,
-                clip_radius=self.clip_radius,
-                ledger=self.ledger or self.privacy_cap is not None,
-                privacy_cap=self.privacy_cap,
-                trust_positions=self.trust_positions,
-                ask_all=self.ask_all,
-                ask_budget=self.ask_budget,
-                give_budget=self.give_budget,
-                ask_rule=self.ask_rule,
-                give_rule=self.give_rule,
-                ask_param=self.ask_param,
-                give_param=self.give_param,
-                novice_visits=self.novice_visits,
-                ramp_visits=self.ramp_visits,
-                trust=self.trust,
-                trust_visits=self.trust_visits,
-                trust_rate=self.trust_rate,
-                trust_prior=self.trust_prior,
-                trust_threshold=self.trust_threshold,
-                trust_scale=self.trust_scale,
-                trust_by=self.trust_by,
+                **{name: getattr(self, name) for name in SHARING_OPTIONS},
+                ledger=self.ledger or self.privacy_cap is not None,  # a cap needs the ledger that counts it
             ),
             attack=AttackConfig(fraction=self.attackers, strategy=self.attack, turn_episode=self.turn_episode),
             episodes=self.episodes,
@@ -137,42 +116,24 @@ class RunOptions:
 OPTION_NAMES: tuple[str, ...] = tuple(f.name for f in fields(RunOptions) if f.name != "seed")
 """Every run option a sweep may set or vary (the seed is the sweep's own ``seeds``)."""
 
+SHARING_OPTIONS: tuple[str, ...] = tuple(
+    f.name for f in fields(SharingConfig) if f.name in OPTION_NAMES and f.name != "ledger"
+)
+"""Run options that are the :class:`~brnes.config.SharingConfig` field of the same name, as they are."""
+
+
+def _kind_of(hint: Any) -> type:
+    """``int`` for ``int | None``, ``str`` for a ``Literal`` of names: the kind a typed value is read as."""
+    kinds = [k for k in get_args(hint) if k is not type(None)] if isinstance(hint, UnionType) else [hint]
+    kind = kinds[0]
+    if get_origin(kind) is Literal:
+        return type(get_args(kind)[0])
+    assert isinstance(kind, type), f"run option of an unreadable type {hint!r}"
+    return kind
+
+
 OPTION_KINDS: dict[str, type] = {
-    "scale": str,
-    "height": int,
-    "width": int,
-    "agents": int,
-    "obstacles": int,
-    "framework": str,
-    "attackers": float,
-    "attack": str,
-    "epsilon": float,
-    "ldp": str,
-    "aggregate": str,
-    "trim": float,
-    "clip_radius": float,
-    "ledger": bool,
-    "privacy_cap": float,
-    "trust_positions": bool,
-    "ask_all": bool,
-    "ask_budget": int,
-    "give_budget": int,
-    "weight": float,
-    "ask_rule": str,
-    "give_rule": str,
-    "ask_param": float,
-    "give_param": float,
-    "novice_visits": int,
-    "ramp_visits": int,
-    "trust": bool,
-    "trust_visits": int,
-    "trust_rate": float,
-    "trust_prior": float,
-    "trust_threshold": float,
-    "trust_scale": float,
-    "trust_by": str,
-    "turn_episode": int,
-    "episodes": int,
+    name: _kind_of(hint) for name, hint in get_type_hints(RunOptions).items() if name in OPTION_NAMES
 }
 """The kind of each option's value; ``height``, ``width``, ``agents``, ``obstacles`` and ``privacy_cap`` may be none."""
 

@@ -38,21 +38,14 @@ _NUMERIC = "biuf"
 """The dtype kinds a checkpoint holds (bool, integers, floats), each at most 8 bytes an element."""
 _META_BYTES = 4 << 20
 """The largest ``meta`` text (numpy stores 4 bytes a character): generator states and counts take a few KB."""
-_ARRAYS = (
-    "q",
-    "visits",
-    "version",
-    "pending",
-    "ledger_requesters",
-    "ledger_spent",
-    "ledger_versions",
-    "ledger_answers",
-    "trust_advisors",
-    "trust_reputation",
-    "trust_pending",
-    "trust_waiting",
-    "trust_own",
-)
+_TABLES = ("q", "visits", "version")
+_GROUPS = {
+    "ledger": ("requesters", "spent", "versions", "answers"),
+    "trust": ("advisors", "reputation", "pending", "waiting", "own"),
+}
+"""The checkpoint's groups of arrays (``Learner.checkpoint()["ledger"]``, ...), stored as ``ledger_requesters``, ..."""
+_ARRAYS = (*_TABLES, "pending", *(f"{group}_{key}" for group, keys in _GROUPS.items() for key in keys))
+"""Every array of the file: the tables, the noise stream's unread uniforms, then each group's."""
 
 
 class CheckpointError(BrnesError):
@@ -67,7 +60,7 @@ def checkpoint_path(folder: Path, agent: int) -> Path:
 def save_checkpoint(path: Path, checkpoint: dict[str, Any], run_id: str) -> None:
     """Write ``checkpoint`` (from ``Learner.checkpoint``) for run ``run_id`` atomically."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    stream, ledger, trust = checkpoint["stream"], checkpoint["ledger"], checkpoint["trust"]
+    stream = checkpoint["stream"]
     meta = {
         "format": CHECKPOINT_VERSION,
         "run": run_id,
@@ -80,24 +73,11 @@ def save_checkpoint(path: Path, checkpoint: dict[str, Any], run_id: str) -> None
     }
     # Uncompressed: every agent writes one per episode between two episodes, and the bulk (the pending noise
     # uniforms) is random floats that zlib cannot shrink: compressing cost ~4 ms of CPU each for ~0 % smaller files.
-    atomic_savez(
-        path,
-        compressed=False,
-        q=checkpoint["q"],
-        visits=checkpoint["visits"],
-        version=checkpoint["version"],
-        pending=stream["pending"],
-        ledger_requesters=ledger["requesters"],
-        ledger_spent=ledger["spent"],
-        ledger_versions=ledger["versions"],
-        ledger_answers=ledger["answers"],
-        trust_advisors=trust["advisors"],
-        trust_reputation=trust["reputation"],
-        trust_pending=trust["pending"],
-        trust_waiting=trust["waiting"],
-        trust_own=trust["own"],
-        meta=np.array(json.dumps(meta)),
-    )
+    arrays = {name: checkpoint[name] for name in _TABLES}
+    arrays["pending"] = stream["pending"]
+    for group, keys in _GROUPS.items():
+        arrays.update({f"{group}_{key}": checkpoint[group][key] for key in keys})
+    atomic_savez(path, compressed=False, meta=np.array(json.dumps(meta)), **arrays)
 
 
 def _caps(max_elements: int | None, max_requesters: int | None) -> dict[str, int]:
@@ -227,26 +207,12 @@ def load_checkpoint(
         return {
             "agent": int(meta["agent"]),
             "episode": int(meta["episode"]),
-            "q": arrays["q"],
-            "visits": arrays["visits"],
-            "version": arrays["version"],
+            **{name: arrays[name] for name in _TABLES},
             "ask_budget": int(meta["ask_budget"]),
             "give_budget": int(meta["give_budget"]),
             "stream": {"bit_generator": meta["bit_generator"], "pending": arrays["pending"]},
             "guest_noise": meta["guest_noise"],
-            "ledger": {
-                "requesters": arrays["ledger_requesters"],
-                "spent": arrays["ledger_spent"],
-                "versions": arrays["ledger_versions"],
-                "answers": arrays["ledger_answers"],
-            },
-            "trust": {
-                "advisors": arrays["trust_advisors"],
-                "reputation": arrays["trust_reputation"],
-                "pending": arrays["trust_pending"],
-                "waiting": arrays["trust_waiting"],
-                "own": arrays["trust_own"],
-            },
+            **{group: {key: arrays[f"{group}_{key}"] for key in keys} for group, keys in _GROUPS.items()},
         }
     except (KeyError, TypeError, ValueError) as e:
         raise CheckpointError(f"checkpoint {path}: its metadata is incomplete ({e})", field=field) from e
