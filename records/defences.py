@@ -10,6 +10,7 @@ column with the two intervals apart, ``worse`` when above with the intervals apa
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
 
 from brnes.config import AGGREGATORS, ATTACK_STRATEGIES, LDP_MECHANISMS, RunConfig
@@ -75,7 +76,24 @@ def defences_table(runs: list[SweepRun]) -> list[str]:
     rows = sorted({k[0] for k in values}, key=_row_key)
     columns = sorted({k[1] for k in values}, key=column_key)
     stats = {key: mean_ci(v) for key, v in values.items()}
-    lines = ["| row | " + " | ".join(columns) + " | beats the control in |", "|---|" + "---|" * (len(columns) + 1)]
+    return verdict_lines(rows, columns, stats, verdict, won="BEATS", header="beats the control in")
+
+
+def verdict_lines(
+    rows: list[str],
+    columns: list[str],
+    stats: dict[tuple[str, str], tuple[float, float]],
+    verdict: Callable[[tuple[float, float], tuple[float, float]], str],
+    *,
+    won: str,
+    header: str,
+) -> list[str]:
+    """``stats`` (mean, half-interval) as a Markdown table by row and column, with verdicts against the control.
+
+    Each cell is marked by ``verdict`` against the :data:`CONTROL` row's cell of its column; the
+    last column (``header``) counts the row's cells marked ``won``.
+    """
+    lines = [f"| row | {' | '.join(columns)} | {header} |", "|---|" + "---|" * (len(columns) + 1)]
     for label in rows:
         cells, wins = [], 0
         for column in columns:
@@ -84,9 +102,9 @@ def defences_table(runs: list[SweepRun]) -> list[str]:
                 continue
             m, h = stats[(label, column)]
             control = stats.get((CONTROL, column))
-            mark = "" if label == CONTROL or control is None else " " + verdict((m, h), control)
-            wins += mark == " BEATS"
-            cells.append(f"{m:.1f} +- {h:.1f}{mark}")
+            mark = "" if label == CONTROL or control is None else verdict((m, h), control)
+            wins += mark == won
+            cells.append(f"{m:.1f} +- {h:.1f} {mark}".rstrip())
         tail = "(control)" if label == CONTROL else f"{wins} of {len(columns)}"
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {tail} |")
     return lines

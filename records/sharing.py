@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from brnes.config import LDP_MECHANISMS, RunConfig, SharingConfig
-from brnes.records.defences import column_key, compare
+from brnes.records.defences import column_key, compare, verdict_lines
 from brnes.records.report import mean_ci
 from brnes.records.runfolder import read_run
 from brnes.records.runstats import RunFigures
@@ -140,21 +140,7 @@ def tables(runs: list[SweepRun]) -> list[Table]:
 
 def table_lines(t: Table) -> list[str]:
     """``t`` as Markdown lines, with each cell's verdict against the control and the row's count of wins."""
-    lines = ["| row | " + " | ".join(t.columns) + " | better in |", "|---|" + "---|" * (len(t.columns) + 1)]
-    for label in t.rows:
-        cells, wins = [], 0
-        for column in t.columns:
-            if (label, column) not in t.stats:
-                cells.append("-")
-                continue
-            m, h = t.stats[(label, column)]
-            control = t.stats.get((CONTROL, column))
-            mark = "" if label == CONTROL or control is None else " " + verdict((m, h), control)
-            wins += mark == " better"
-            cells.append(f"{m:.1f} +- {h:.1f}{mark}")
-        tail = "(control)" if label == CONTROL else f"{wins} of {len(t.columns)}"
-        lines.append(f"| {label} | " + " | ".join(cells) + f" | {tail} |")
-    return lines
+    return verdict_lines(t.rows, t.columns, t.stats, verdict, won="better", header="better in")
 
 
 def best_rows(t: Table, count: int = 3) -> list[str]:
