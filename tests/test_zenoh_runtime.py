@@ -1,0 +1,43 @@
+"""Every brnes process runs Zenoh on one runtime thread, unless the user set ``ZENOH_RUNTIME`` (docs/performance.md).
+
+Zenoh reads its runtime layout once per process, at the first session, so each case is a fresh
+process that opens a session through ``open_session`` and lists its own threads by name.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+PROBE = """
+import json, os, time
+from brnes.daemons.zconf import NetOptions, open_session
+with open_session(NetOptions(swarm="probe", listen=("tcp/127.0.0.1:0",))) as session:
+    time.sleep(0.3)  # let Zenoh start whatever threads it starts
+    names = [open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task")]
+print(json.dumps({"threads": sorted(names), "runtime": os.environ.get("ZENOH_RUNTIME")}))
+"""
+
+
+def probe(env: dict[str, str]) -> dict[str, object]:
+    done = subprocess.run([sys.executable, "-c", PROBE], env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    return dict(json.loads(done.stdout.strip().splitlines()[-1]))
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads thread names from /proc")
+def test_a_session_runs_zenoh_on_one_thread_and_a_users_runtime_setting_is_kept() -> None:
+    from brnes.daemons.zconf import ONE_RUNTIME
+
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    ours = probe(env)
+    zenoh_threads = [t for t in ours["threads"] if t != "python"]  # type: ignore[union-attr]
+    assert ours["runtime"] == ONE_RUNTIME and zenoh_threads == ["app-0"], ours
+
+    theirs = probe({**env, "ZENOH_RUNTIME": "(app: (worker_threads: 2))"})
+    assert theirs["runtime"] == "(app: (worker_threads: 2))", theirs
+    assert {"app-0", "app-1", "acc-0", "net-0"} <= set(theirs["threads"]), theirs  # type: ignore[arg-type]
