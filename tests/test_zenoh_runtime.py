@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -29,15 +30,24 @@ def probe(env: dict[str, str]) -> dict[str, object]:
     return dict(json.loads(done.stdout.strip().splitlines()[-1]))
 
 
+def zenoh_threads(seen: dict[str, object]) -> list[str]:
+    """The threads of Zenoh's runtimes (``app-0``, ``acc-0``, ``rx-1``, ...) among a process's threads.
+
+    The others are Python's (named after the executable, ``python3`` in a venv) and numba's.
+    """
+    names = seen["threads"]
+    assert isinstance(names, list)
+    return sorted(n for n in names if re.fullmatch(r"(app|acc|net|rx|tx)-\d+", n))
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads thread names from /proc")
 def test_a_session_runs_zenoh_on_one_thread_and_a_users_runtime_setting_is_kept() -> None:
     from brnes.daemons.zconf import ONE_RUNTIME
 
     env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
     ours = probe(env)
-    zenoh_threads = [t for t in ours["threads"] if t != "python"]  # type: ignore[union-attr]
-    assert ours["runtime"] == ONE_RUNTIME and zenoh_threads == ["app-0"], ours
+    assert ours["runtime"] == ONE_RUNTIME and zenoh_threads(ours) == ["app-0"], ours
 
     theirs = probe({**env, "ZENOH_RUNTIME": "(app: (worker_threads: 2))"})
     assert theirs["runtime"] == "(app: (worker_threads: 2))", theirs
-    assert {"app-0", "app-1", "acc-0", "net-0"} <= set(theirs["threads"]), theirs  # type: ignore[arg-type]
+    assert {"app-0", "app-1", "acc-0", "net-0"} <= set(zenoh_threads(theirs)), theirs
