@@ -5,7 +5,6 @@ from __future__ import annotations
 import errno
 import json
 import logging
-import os
 import socket
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -139,22 +138,22 @@ def zenoh_config(opts: NetOptions) -> zenoh.Config:
 
 
 ONE_RUNTIME = "(rx: (handover: app), acc: (handover: app), tx: (handover: app), net: (handover: app))"
-"""Zenoh's runtimes (receive, send, accept, network), all handed over to its application runtime.
+"""A ``ZENOH_RUNTIME`` value that hands Zenoh's runtimes (receive, send, accept, network) over to its application one.
 
-Zenoh runs each on threads of its own; a swarm puts 11 or 21 processes on a machine of 2 cores, where
-every hop between those threads is a context switch. On one runtime (one thread, named ``app-0``)
-the medium swarm ran 217, 196 and 249 env steps a second against 124, 176 and 163 with Zenoh's
-default layout, with 0.60-0.78 ms of CPU per agent-step against 0.88-1.27 (``benchmarks/swarm.py``,
-8 episodes, alternating runs; docs/performance.md). Zenoh reads it from the
-``ZENOH_RUNTIME`` environment variable when the process opens its first session; a value the user
-set is kept.
+Opt-in, for speed: ``export ZENOH_RUNTIME="$(python -c 'from brnes.daemons.zconf import ONE_RUNTIME;
+print(ONE_RUNTIME)')"`` before starting a swarm. Zenoh runs each runtime on threads of its own; a swarm
+puts 11 or 21 processes on a machine of 2 cores, where every hop between those threads is a context
+switch. On one runtime (one thread, ``app-0``) the medium swarm ran 217, 196 and 249 env steps a
+second against 124, 176 and 163 with Zenoh's default layout (``benchmarks/swarm.py``, 8 episodes,
+alternating runs; docs/performance.md). Not the default: with it, a host cut off from the swarm for
+seconds once took 16 episodes to rejoin and once did not rejoin before the run ended
+(``tests/test_multihost.py``), where Zenoh's default layout rejoined within 5 or 6.
 """
 
 
 def open_session(opts: NetOptions) -> zenoh.Session:
     """Open a session, turning Zenoh's failures into a :class:`NetError` that says what to check."""
     conf = zenoh_config(opts)
-    os.environ.setdefault("ZENOH_RUNTIME", ONE_RUNTIME)  # before the first session, when Zenoh reads it
     try:
         return zenoh.open(conf)
     except Exception as e:

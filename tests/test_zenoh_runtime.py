@@ -1,4 +1,4 @@
-"""Every brnes process runs Zenoh on one runtime thread, unless the user set ``ZENOH_RUNTIME`` (docs/performance.md).
+"""Zenoh's runtime layout is the user's: its default unless ``ZENOH_RUNTIME`` says otherwise (docs/performance.md).
 
 Zenoh reads its runtime layout once per process, at the first session, so each case is a fresh
 process that opens a session through ``open_session`` and lists its own threads by name.
@@ -41,13 +41,12 @@ def zenoh_threads(seen: dict[str, object]) -> list[str]:
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads thread names from /proc")
-def test_a_session_runs_zenoh_on_one_thread_and_a_users_runtime_setting_is_kept() -> None:
+def test_a_session_keeps_zenohs_own_layout_and_runs_on_one_thread_when_asked() -> None:
     from brnes.daemons.zconf import ONE_RUNTIME
 
     env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
-    ours = probe(env)
-    assert ours["runtime"] == ONE_RUNTIME and zenoh_threads(ours) == ["app-0"], ours
+    default = probe(env)
+    assert default["runtime"] is None and {"app-0", "acc-0", "net-0"} <= set(zenoh_threads(default)), default
 
-    theirs = probe({**env, "ZENOH_RUNTIME": "(app: (worker_threads: 2))"})
-    assert theirs["runtime"] == "(app: (worker_threads: 2))", theirs
-    assert {"app-0", "app-1", "acc-0", "net-0"} <= set(zenoh_threads(theirs)), theirs
+    one = probe({**env, "ZENOH_RUNTIME": ONE_RUNTIME})
+    assert one["runtime"] == ONE_RUNTIME and zenoh_threads(one) == ["app-0"], one
