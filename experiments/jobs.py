@@ -129,7 +129,7 @@ def run_jobs(
         return
     ctx = multiprocessing.get_context("spawn")
     pool: _WatchedPool | None = None
-    with stop_signals():
+    with stop_signals() as stop:
         try:
             with signals_deferred():  # a signal in the pool's __init__ would leave the workers it started running
                 pool = _WatchedPool(
@@ -141,6 +141,8 @@ def run_jobs(
             results = pool.imap_unordered(_call, todo, chunksize=1)
             for _ in range(len(todo)):
                 while True:
+                    if stop.seen:  # its KeyboardInterrupt was raised inside a __del__ or a weakref callback: lost
+                        raise KeyboardInterrupt
                     try:
                         result = results.next(timeout=0.5)  # short waits: a signal is acted on at once
                         break

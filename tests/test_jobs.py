@@ -61,10 +61,11 @@ def test_a_worker_that_died_and_was_replaced_before_anyone_looked_is_still_found
 
 
 DRIVER = """
-import sys, time
+import signal, sys, time
 from brnes.experiments.jobs import run_jobs
-print("starting", flush=True)
+signal.signal(signal.SIGINT, signal.default_int_handler)  # a shell's background job starts with SIGINT ignored
 try:
+    print("starting", flush=True)  # inside the try: a Ctrl-C right after this line is the driver's too
     for _ in run_jobs(time.sleep, [(5,), (5,), (5,)], workers=2):
         pass
 except KeyboardInterrupt:
@@ -73,23 +74,7 @@ except KeyboardInterrupt:
 """
 
 
-@pytest.mark.parametrize(
-    "delay_s",
-    [
-        pytest.param(
-            0.0,
-            marks=pytest.mark.xfail(
-                strict=False,
-                reason="seen once in a full suite on a fresh clone (8314774): a Ctrl-C at the very start of run_jobs "
-                "was lost, the driver ran its jobs to the end and exited 0 without 'stopped'; passed in 3 runs alone "
-                "and in another full suite; cause not found yet",
-            ),
-        ),
-        0.05,
-        0.15,
-        0.3,
-    ],
-)
+@pytest.mark.parametrize("delay_s", [0.0, 0.05, 0.15, 0.3])
 def test_a_ctrl_c_while_the_workers_start_stops_everything_without_a_traceback(delay_s: float) -> None:
     """A terminal's Ctrl-C reaches every process of the group, workers still starting up included: in CI one was
     importing when it came, and its ``KeyboardInterrupt`` traceback reached the user. Workers start with SIGINT
@@ -108,7 +93,7 @@ def test_a_ctrl_c_while_the_workers_start_stops_everything_without_a_traceback(d
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    assert (proc.returncode, out, err) == (130, "stopped\n", "")
+    assert (proc.returncode, out, err) == (130, "stopped\n", ""), err[-2000:]
     for _ in range(50):  # every worker was terminated and joined before the parent exited: the group is empty
         try:
             os.killpg(proc.pid, 0)
@@ -117,3 +102,44 @@ def test_a_ctrl_c_while_the_workers_start_stops_everything_without_a_traceback(d
         time.sleep(0.1)
     else:
         raise AssertionError("a process of the driver's group is still there")
+
+
+SWALLOWING_DRIVER = """
+import os, signal, sys, time
+import brnes.experiments.jobs as jobs
+from brnes.experiments.jobs import run_jobs
+
+class Finalizer:  # as gc may run one of multiprocessing's own in the parent's main thread, at any moment
+    def __del__(self):
+        os.kill(os.getpid(), signal.SIGINT)
+        for _ in range(100_000):  # the handler runs in here: Python prints its KeyboardInterrupt and drops it
+            pass
+
+looked = jobs._died
+def died_with_a_finalizer(pool):
+    Finalizer()
+    return looked(pool)
+jobs._died = died_with_a_finalizer  # called in run_jobs's wait loop, every half second
+
+try:
+    for _ in run_jobs(time.sleep, [(5,), (5,), (5,)], workers=2):
+        pass
+except KeyboardInterrupt:
+    print("stopped", flush=True)
+    sys.exit(130)
+print("ran to the end", flush=True)
+"""
+
+
+def test_a_ctrl_c_lost_inside_a_finalizer_still_stops_the_jobs() -> None:
+    """Python drops an exception raised in a ``__del__`` ("Exception ignored in"), the handler's KeyboardInterrupt
+    included: once, a Ctrl-C early in ``run_jobs`` was lost and its jobs ran to the end (exit 0). The stop is
+    recorded as well as raised, and ``run_jobs`` acts on the record."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run(
+        [sys.executable, "-c", SWALLOWING_DRIVER], capture_output=True, text=True, timeout=60, check=False
+    )
+    assert "KeyboardInterrupt" in proc.stderr  # the exception was raised in the finalizer, and dropped there
+    assert (proc.returncode, proc.stdout) == (130, "stopped\n"), proc.stderr[-2000:]
