@@ -9,7 +9,8 @@ wording or a sleep: a process that exits or stays silent is reported by name, wi
 it exited with (the last ``error: ...`` line a ``brnes`` command writes, read from its log) and
 the log's path.
 
-Every child is a ``brnes ...`` process (:data:`BRNES_COMMAND`) in a process group of its own, so
+Every child is a ``brnes ...`` process (:data:`BRNES_COMMAND`, or the same command forked from a
+warm zygote: :mod:`brnes.experiments.zygote`) in a process group of its own, so
 a terminal's Ctrl-C reaches only the parent, which then stops them all: SIGINT to every child at
 once (the environment writes the run folder, agents their checkpoints), up to :data:`GRACE_S`
 for them to end, then SIGKILL for what is left, and every child reaped. Nothing is orphaned:
@@ -38,6 +39,7 @@ from brnes.config import RunConfig
 from brnes.daemons.lifecycle import PARENT_ENV, signals_deferred
 from brnes.daemons.zconf import NetOptions, free_tcp_port
 from brnes.errors import BrnesError
+from brnes.experiments.zygote import Forked, Zygote
 from brnes.records.events import ALIVE, ENV_UP, read_events
 from brnes.records.layout import RunLayout
 from brnes.records.runfolder import RunFolderError, clear_failed_start, read_run
@@ -52,11 +54,17 @@ the SIGINT; what may take longer on a busy machine is the process's exit. Nothin
 SIGKILL then: every file of a run is written atomically, and agents checkpoint before they report."""
 RECORD_COMMAND_ENV = "BRNES_RECORD_COMMAND"
 """Set for the environment child to the command the user typed (a JSON list), for its ``config.json``."""
+WARM_START_ENV = "BRNES_WARM_START"
+"""``0`` starts every child as a new interpreter (``python -m brnes.cli.app``) instead of a fork of the zygote."""
+ZYGOTE_READY_TIMEOUT_S = 900.0
+"""How long the zygote may take to be up: on a cold numba cache it compiles every kernel first (minutes, busy)."""
 READY_TIMEOUT_S = 120.0
 """How long a process may take to be up (a child imports and compiles the kernels first, on a busy machine too)."""
 POLL_S = 0.05
 GUEST_KINDS = ("rogue", "spy")
 _Proc = TypeVar("_Proc", bound="subprocess.Popen[Any]")
+Process = subprocess.Popen[bytes] | Forked
+"""A child of the swarm: started as a new process, or forked from the swarm's zygote (a warm start)."""
 
 
 class LaunchError(BrnesError):
@@ -121,7 +129,7 @@ class Child:
 
     label: str
     """Its name in messages and its log's name (``env``, ``agent-3``, ``spy``)."""
-    proc: subprocess.Popen[Any]
+    proc: subprocess.Popen[Any] | Forked
     log: Path
     events_before: int
     """Events in ``events.jsonl`` when it started: only later ones speak of it."""
@@ -145,6 +153,12 @@ class LocalSwarm:
     ``RunLayout(out).log(label)``, or to ``logs/<label>.log`` when ``logs`` is given; agents'
     checkpoints to ``RunLayout(out).agents`` unless ``checkpoints`` says where. ``env_ns`` (and
     ``ns`` per process) runs it in a network namespace (``ip netns exec NS``).
+
+    ``warm`` (default: yes, unless ``BRNES_WARM_START=0``) forks every child outside a namespace
+    from one :class:`~brnes.experiments.zygote.Zygote`, which imported ``brnes`` and loaded its
+    kernels once: a child then costs a fork, not a second of CPU (see that module). Its log is
+    ``zygote.log``; on a cold numba cache it is where the kernels are compiled, before the
+    environment starts.
     """
 
     def __init__(
@@ -165,6 +179,7 @@ class LocalSwarm:
         env_ns: str | None = None,
         ready_timeout: float = READY_TIMEOUT_S,
         grace: float = GRACE_S,
+        warm: bool | None = None,
     ) -> None:
         self.out = out
         self.layout = RunLayout(out)
@@ -182,11 +197,13 @@ class LocalSwarm:
         self.env_ns = env_ns
         self.ready_timeout = ready_timeout
         self.grace = grace
-        self.env: subprocess.Popen[bytes] | None = None
+        self.warm = warm if warm is not None else environ.get(WARM_START_ENV, "1") != "0"
+        self._zygote: Zygote | None = None
+        self.env: Process | None = None
         """The environment process (the latest one, if it was started again)."""
-        self.agents: dict[int, subprocess.Popen[bytes]] = {}
+        self.agents: dict[int, Process] = {}
         """Agent id -> its process (the latest one started with that id)."""
-        self.guests: dict[int, subprocess.Popen[bytes]] = {}
+        self.guests: dict[int, Process] = {}
         """Guest id -> its process."""
         self._children: list[Child] = []
         self._saved_sigterm: Any = None
@@ -220,13 +237,16 @@ class LocalSwarm:
                 self.logs.mkdir(parents=True, exist_ok=True)
             except OSError as e:
                 raise LaunchError(f"cannot write logs to {self.logs}: {e.strerror or e}", field="out") from e
+            if self.warm:
+                names = ["--swarm", self.name, "--out", str(self.out)]  # the children's command line too
+                self._zygote = Zygote(names, self.log("zygote"), ready_timeout=ZYGOTE_READY_TIMEOUT_S)
             self.env = self.spawn("env", args, ns=self.env_ns)
             self._wait_up([(self._child(self.env), "the environment", None)])
         except BaseException:
             self.stop()
             raise
 
-    def spawn(self, label: str, args: Sequence[str], *, ns: str | None = None) -> subprocess.Popen[bytes]:
+    def spawn(self, label: str, args: Sequence[str], *, ns: str | None = None) -> Process:
         """Start ``brnes <args>``, logging to its log (appended to), without waiting; it is stopped with the rest."""
         log = self.log(label)
         cmd = [*BRNES_COMMAND, *args]
@@ -241,7 +261,11 @@ class LocalSwarm:
             # A process group of its own: a terminal's Ctrl-C goes to the foreground group alone, the parent's,
             # which then stops the children in order. (Not a session of its own: the kernel's autogroup scheduler
             # would give each child the CPU share of a whole session, and a swarm would crowd out everything else.)
-            proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, process_group=0, env=child_env)
+            proc: Process
+            if self._zygote is not None and ns is None:  # a warm start; in a namespace, ``ip netns exec`` runs it
+                proc = self._zygote.spawn(args, child_env, log, Path.cwd())
+            else:
+                proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, process_group=0, env=child_env)
             self._children.append(Child(label, proc, log, before, start))
         return proc
 
@@ -252,7 +276,7 @@ class LocalSwarm:
 
     def agent(
         self, k: int, *extra: str, connect: str | None = None, ns: str | None = None, ready: bool = True
-    ) -> subprocess.Popen[bytes]:
+    ) -> Process:
         """Start agent ``k`` (``extra``: more ``brnes agent`` options); with ``ready``, wait until it is in."""
         args = [
             "agent",
@@ -287,7 +311,7 @@ class LocalSwarm:
         label: str | None = None,
         ns: str | None = None,
         ready: bool = True,
-    ) -> subprocess.Popen[bytes]:
+    ) -> Process:
         """Start a guest (``kind``: ``rogue`` or ``spy``; ``args``: its options) as id ``agent`` (default: next slot).
 
         With ``ready``, wait until it is in the swarm. Its log is ``<label>.log`` (default ``<kind>-<id>``).
@@ -304,7 +328,7 @@ class LocalSwarm:
     def _creds_args(self) -> list[str]:
         return [] if self.creds is None else ["--creds", str(self.creds)]
 
-    def _child(self, proc: subprocess.Popen[bytes]) -> Child:
+    def _child(self, proc: Process) -> Child:
         return next(c for c in self._children if c.proc is proc)
 
     def _wait_up(self, waiting: list[tuple[Child, str, int | None]]) -> None:
@@ -370,7 +394,7 @@ class LocalSwarm:
         return self._config
 
     @property
-    def procs(self) -> dict[str, subprocess.Popen[bytes]]:
+    def procs(self) -> dict[str, Process]:
         """Label -> process, for every process started (the latest per label)."""
         return {c.label: c.proc for c in self._children}
 
@@ -469,6 +493,9 @@ class LocalSwarm:
                         c.proc.kill()
             for c in self._children:
                 c.proc.wait()
+            if self._zygote is not None:
+                self._zygote.close()
+                self._zygote = None
             if self._saved_sigterm is not None:
                 signal.signal(signal.SIGTERM, self._saved_sigterm)
                 self._saved_sigterm = None

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import contextlib
+import os
+import re
 import signal
 import subprocess
 import sys
@@ -14,6 +16,7 @@ from conftest import run_config
 from swarmkit import episode_rows, processes_with, sim_rows
 
 from brnes.experiments.launcher import LocalSwarm, NotUpError
+from brnes.experiments.zygote import Forked
 from brnes.records.events import ALIVE, ENV_UP, read_events
 from brnes.records.runfolder import STATUS_INTERRUPTED, read_run
 
@@ -45,8 +48,64 @@ def test_a_local_swarm_runs_to_completion_and_equals_the_simulator(tmp_path):
         "agent-3.log",
         "agent-4.log",
         "env.log",
+        "zygote.log",
     ]
     assert sw.logs == sw.out / "logs"  # the run layout's, by default
+
+
+def _parent_and_group(pid: int) -> tuple[int, int]:
+    fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()  # after "pid (comm)": state, ppid, pgrp
+    return int(fields[1]), int(fields[2])
+
+
+def test_a_warm_swarms_children_are_forks_of_its_zygote_each_in_a_group_of_its_own(tmp_path):
+    with LocalSwarm(tmp_path / "run", [*SMALL_40, "--episodes", "100000", "--seed", "1"]) as sw:
+        sw.start_agents()
+        zygote = sw._zygote
+        assert zygote is not None
+        for label, proc in sw.procs.items():
+            assert isinstance(proc, Forked), label
+            assert _parent_and_group(proc.pid) == (zygote.proc.pid, proc.pid), label
+        assert _parent_and_group(zygote.proc.pid)[0] == os.getpid()
+        sw.wait_episodes(1, timeout=300)
+    assert processes_with(sw.name) == []  # the zygote too: it names the swarm, and so do its forks
+    assert zygote.proc.returncode == 0  # it ended when the launcher closed its stdin
+    assert all(p.returncode == 130 for p in sw.procs.values()), {k: p.returncode for k, p in sw.procs.items()}
+
+
+def test_a_cold_swarm_starts_each_child_as_a_new_interpreter(tmp_path):
+    cfg = run_config("small", "brnes", 0.4, episodes=3, seed=4)
+    with LocalSwarm(tmp_path / "run", [*SMALL_40, "--episodes", "3", "--seed", "4"], warm=False) as sw:
+        sw.start_agents()
+        assert sw.wait(timeout=600) == 0
+    assert all(isinstance(p, subprocess.Popen) for p in sw.procs.values())
+    assert not (sw.logs / "zygote.log").exists()
+    assert episode_rows(sw.out) == sim_rows(cfg)
+
+
+def test_a_zygote_killed_mid_run_takes_its_children_with_it_cleanly(tmp_path):
+    """Its children die with it (PDEATHSIG: SIGTERM, their clean stop), and the launcher neither hangs nor orphans."""
+    with LocalSwarm(tmp_path / "run", [*SMALL_40, "--episodes", "100000", "--seed", "1"]) as sw:
+        sw.start_agents()
+        sw.wait_episodes(1, timeout=300)
+        assert sw._zygote is not None
+        sw._zygote.proc.kill()
+        assert sw.wait(timeout=120) == -signal.SIGTERM  # an exit code nobody reaped for us: the signal they got
+    assert processes_with(sw.name) == []
+    assert read_run(sw.out).summary["status"] == STATUS_INTERRUPTED  # the environment's clean stop wrote it
+
+
+def test_the_zygote_sees_a_zenoh_session_as_a_reason_not_to_fork():
+    """Zenoh's runtime threads would be copied mid-work by a fork: the zygote's check names them (and then refuses)."""
+    import zenoh
+
+    from brnes.experiments.zygote import ZENOH_THREADS, _unsafe_threads
+
+    config = zenoh.Config()
+    config.insert_json5("scouting/multicast/enabled", "false")
+    with zenoh.open(config):
+        threads = _unsafe_threads()
+    assert any(re.fullmatch(ZENOH_THREADS, t) for t in threads), threads
 
 
 def test_an_agent_that_fails_at_start_is_reported_with_its_log_not_a_hang(tmp_path):
@@ -109,7 +168,7 @@ def test_sigterm_to_the_parent_while_agents_start_leaves_no_child(tmp_path):
     script = textwrap.dedent(f"""
         import sys
         from pathlib import Path
-        from brnes.experiments.launcher import LocalSwarm
+        from brnes.experiments.launcher import LocalSwarm, NotUpError
         try:
             run_args = {[*SMALL_40, "--episodes", "100000"]!r}
             with LocalSwarm(Path({str(tmp_path / "run")!r}), run_args, swarm="term" + sys.argv[1]) as sw:

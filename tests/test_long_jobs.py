@@ -23,6 +23,7 @@ from conftest import run_config, simulated
 from swarmkit import BRNES, episode_rows, swarm_name
 
 from brnes.daemons.zconf import free_tcp_port
+from brnes.experiments.launcher import WARM_START_ENV
 from brnes.experiments.spec import load_preset
 from brnes.experiments.sweep import prepare
 from brnes.records.report import collect
@@ -236,10 +237,13 @@ def test_a_cold_sim_reports_compiling_apart_from_tg(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_swarm_on_a_cold_numba_cache_misses_no_deadline_and_equals_the_simulator(tmp_path):
+@pytest.mark.parametrize("warm", ["1", "0"], ids=["warm-start", "new-interpreters"])
+def test_a_swarm_on_a_cold_numba_cache_misses_no_deadline_and_equals_the_simulator(tmp_path, warm):
+    """Warm (the default), the zygote compiles before the environment starts; otherwise each agent before it joins."""
     cache = tmp_path / "numba-cache"
     cache.mkdir()
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}  # every process of the swarm compiles from nothing
+    # Every process of the swarm compiles from nothing.
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), WARM_START_ENV: warm}
     cfg = run_config("small", "brnes", 0.4, episodes=10, seed=4)
     r = subprocess.run(
         [
@@ -261,9 +265,16 @@ def test_a_swarm_on_a_cold_numba_cache_misses_no_deadline_and_equals_the_simulat
     assert len(logs) == 5
     texts = [log.read_text() for log in logs]
     compiled = [t for t in texts if "compiling kernels (first run only)" in t]
-    assert compiled, texts  # the cache was cold: an agent compiled (the others waited for it, then loaded its cache)
-    for text in compiled:
-        assert text.index("kernels compiled in") < text.index("joined swarm"), text  # compiled before its token
+    if warm == "1":
+        zygote = (tmp_path / "run" / "logs" / "zygote.log").read_text()
+        assert "compiling kernels (first run only)" in zygote and "kernels compiled in" in zygote, zygote
+        assert not compiled, texts  # forks of a warm zygote: nothing left to compile
+    else:
+        assert compiled, (
+            texts
+        )  # the cache was cold: an agent compiled (the others waited for it, then loaded its cache)
+        for text in compiled:
+            assert text.index("kernels compiled in") < text.index("joined swarm"), text  # compiled before its token
     rows = episode_rows(tmp_path / "run")
     assert sum(int(r["deadline_misses"]) for r in rows) == 0
     assert rows == simulated(cfg).rows

@@ -1,0 +1,101 @@
+"""What a swarm costs to start: ``brnes swarm up`` with warm starts (children forked from a zygote) and without.
+
+Each run is ``brnes swarm up --scale S --episodes 2 --no-live`` in a fresh folder, so start-up
+and shut-down are most of it; warm (the default) and cold (``BRNES_WARM_START=0``: every child a
+new interpreter) alternate, so a change in the machine's load falls on both. The figures are
+wall seconds and the CPU seconds of the whole process tree (``swarm up``, the zygote, every
+child: each reaped by its parent, so the kernel counts them in this process's children's
+usage), best of ``--repeat``, and cold / warm as ratios. A run's episodes must match between
+the two (the same seed): the check that a warm start changes only the cost.
+
+The first Ctrl-C or SIGTERM stops it at once, after the rows printed. ``--quick``: the small
+scale once.
+
+    python benchmarks/startup.py [--repeat 3] [--scales small,medium,large] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from brnes.cli.progress import JobProgress
+from brnes.daemons.lifecycle import stop_signals
+from brnes.experiments.jobs import duration
+from brnes.experiments.launcher import BRNES_COMMAND, WARM_START_ENV
+
+RECORDED_S = {"small": 5.0, "medium": 9.0, "large": 16.0}
+"""Seconds of one warm and one cold run together, per scale, measured here: the expected duration said up front."""
+
+
+def children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def one_run(scale: str, warm: bool, folder: Path) -> tuple[float, float, str]:
+    """Wall s, CPU s of the whole tree, and the run's ``episodes.csv`` without its wall-clock column."""
+    out = folder / f"{scale}-{'warm' if warm else 'cold'}"
+    args = [*BRNES_COMMAND, "swarm", "up", "--scale", scale, "--episodes", "2", "--seed", "1", "--no-live"]
+    env = {**os.environ, WARM_START_ENV: "1" if warm else "0"}
+    c0, t0 = children_cpu(), time.perf_counter()
+    proc = subprocess.run([*args, "--out", str(out)], env=env, capture_output=True, text=True, check=False)
+    wall, cpu = time.perf_counter() - t0, children_cpu() - c0
+    if proc.returncode != 0:
+        raise SystemExit(f"swarm up ({'warm' if warm else 'cold'}, {scale}) exited {proc.returncode}: {proc.stderr}")
+    lines = (out / "episodes.csv").read_text().splitlines()
+    wall_col = lines[0].split(",").index("wall_s") if "wall_s" in lines[0].split(",") else None
+    rows = [",".join(v for i, v in enumerate(line.split(",")) if i != wall_col) for line in lines]
+    return wall, cpu, "\n".join(rows)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--repeat", type=int, default=None, help="runs of each kind per scale; the best (3; 1 quick)")
+    parser.add_argument("--scales", default="small,medium,large", help="comma-separated scales")
+    parser.add_argument("--quick", action="store_true", help="the small scale, once")
+    args = parser.parse_args()
+    scales = ["small"] if args.quick else [s.strip() for s in args.scales.split(",") if s.strip()]
+    repeat = args.repeat or (1 if args.quick else 3)
+    expected = sum(RECORDED_S.get(s, 20.0) * repeat for s in scales)
+    print(f"{len(scales)} scales x {repeat} warm and cold runs each; expected about {duration(expected)}", flush=True)
+    columns = (("scale", 8), ("warm wall s", 12), ("cold wall s", 12), ("ratio", 7))
+    columns += (("warm CPU s", 12), ("cold CPU s", 12), ("ratio", 7))
+    head = "".join(f"{name:<{width}}" if name == "scale" else f"{name:>{width}}" for name, width in columns)
+    with stop_signals(), tempfile.TemporaryDirectory(prefix="brnes-startup-") as tmp:
+        try:
+            print(head, flush=True)
+            with JobProgress("startup", len(scales) * repeat * 2) as progress:
+                for scale in scales:
+                    runs: dict[bool, list[tuple[float, float]]] = {True: [], False: []}
+                    episodes: dict[bool, str] = {}
+                    for r in range(repeat):
+                        for warm in (True, False) if r % 2 == 0 else (False, True):
+                            wall, cpu, episodes[warm] = one_run(scale, warm, Path(tmp) / str(r))
+                            runs[warm].append((wall, cpu))
+                            progress.advance(f"{scale} {'warm' if warm else 'cold'}")
+                    if episodes[True] != episodes[False]:
+                        print(f"{scale}: the warm and the cold run's episodes differ", file=sys.stderr)
+                        return 1
+                    (ww, wc), (cw, cc) = (
+                        (min(w for w, _ in runs[k]), min(c for _, c in runs[k])) for k in (True, False)
+                    )
+                    print(
+                        f"{scale:<8}{ww:>12.2f}{cw:>12.2f}{cw / ww:>7.2f}{wc:>12.2f}{cc:>12.2f}{cc / wc:>7.2f}",
+                        flush=True,
+                    )
+        except KeyboardInterrupt:
+            print("interrupted: the rows above are the scales measured", file=sys.stderr, flush=True)
+            return 130
+    print("the same episodes, warm or cold (checked per scale); ratio: cold / warm")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
