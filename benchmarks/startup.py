@@ -30,7 +30,7 @@ from brnes.daemons.lifecycle import stop_signals
 from brnes.experiments.jobs import duration
 from brnes.experiments.launcher import BRNES_COMMAND, WARM_START_ENV
 
-RECORDED_S = {"small": 5.0, "medium": 9.0, "large": 16.0}
+RECORDED_S = {"small": 11.0, "medium": 22.0, "large": 97.0}
 """Seconds of one warm and one cold run together, per scale, measured here: the expected duration said up front."""
 
 
