@@ -99,7 +99,7 @@ def test_the_zygote_sees_a_zenoh_session_as_a_reason_not_to_fork():
     """Zenoh's runtime threads would be copied mid-work by a fork: the zygote's check names them (and then refuses)."""
     import zenoh
 
-    from brnes.experiments.zygote import ZENOH_THREADS, _unsafe_threads
+    from brnes.cli.zygote import ZENOH_THREADS, _unsafe_threads
 
     config = zenoh.Config()
     config.insert_json5("scouting/multicast/enabled", "false")

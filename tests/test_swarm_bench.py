@@ -59,3 +59,21 @@ def test_the_swarm_benchmark_prints_every_row_and_target(tmp_path: Path) -> None
         floor = r["runs"]["floor"][0]
         assert len(floor["agents"]) == (10 if r is results["medium"] else 20)
         assert all(a["answered"] == a["gets"] for a in floor["agents"])
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(400)
+def test_the_startup_benchmark_runs_both_ways_and_finds_the_same_episodes() -> None:
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "startup.py"), "--quick"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=360,
+    )
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    lines = done.stdout.splitlines()
+    assert "expected about" in lines[0]
+    row = next(line.split() for line in lines if line.startswith("small "))
+    assert len(row) == 7 and all(float(v) > 0 for v in row[1:]), row  # wall and CPU, warm and cold, and the ratios
+    assert lines[-1].startswith("the same episodes, warm or cold")

@@ -170,7 +170,9 @@ class RayCluster:
             if proc.poll() is None:
                 os.killpg(proc.pid, signal.SIGTERM)
                 try:
-                    proc.wait(timeout=45)  # a node drains for up to 30 s when asked to stop
+                    # A node drains for up to 30 s when asked to stop: a test needs it gone, not drained, and
+                    # whatever is left after a short grace is SIGKILLed below, as a dead machine's would be.
+                    proc.wait(timeout=5)
                 except subprocess.TimeoutExpired:
                     pass
             for pid, _ in family(proc.pid):  # whatever of the node is left, its raylet's workers too
