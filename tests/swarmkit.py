@@ -241,3 +241,28 @@ def wait_port(port: int, host: str = "127.0.0.1", timeout: float = 30) -> None:
 def summary_of(stdout: str) -> dict[str, str]:
     """The figures of a command's summary table as printed (its ``│ figure │ value │`` rows)."""
     return {m.group(1): m.group(2) for m in re.finditer(r"^│ (.+?) +│ +(.+?) │$", stdout, re.MULTILINE)}
+
+
+def why_rows_differ(run: Path, expected: list[dict[str, str]]) -> str:
+    """For an equality assertion's message: where the swarm's rows first leave ``expected``, and what the run saw.
+
+    A swarm that is not the simulator's run lost or reordered something on the way (a late or refused ask, a
+    dropped message): the drops the summary counts and the agents' warnings are where to look.
+    """
+    rows = episode_rows(run)
+    first = next(
+        (i for i, (a, b) in enumerate(zip(rows, expected, strict=False)) if a != b), min(len(rows), len(expected))
+    )
+    lines = [f"{len(rows)} rows against {len(expected)}; the first that differs is row {first}"]
+    if first < min(len(rows), len(expected)):
+        a, b = rows[first], expected[first]
+        lines.append("  " + ", ".join(f"{k}: {a.get(k)} != {b.get(k)}" for k in b if a.get(k) != b.get(k)))
+    summary = run / "summary.json"
+    if summary.exists():
+        import json
+
+        lines.append(f"dropped: {json.loads(summary.read_text()).get('dropped_messages')}")
+    for log in sorted((run / "logs").glob("*.log")):
+        noted = [ln for ln in log.read_text(errors="replace").splitlines() if " WARNING " in ln or "dropped" in ln]
+        lines += [f"{log.name}: {ln}" for ln in noted[:5]]
+    return "\n".join(lines)

@@ -13,7 +13,7 @@ import textwrap
 import numpy as np
 import pytest
 from conftest import run_config
-from swarmkit import episode_rows, processes_with, sim_rows
+from swarmkit import episode_rows, processes_with, sim_rows, why_rows_differ
 
 from brnes.experiments.launcher import LocalSwarm, NotUpError
 from brnes.experiments.zygote import Forked
@@ -35,7 +35,7 @@ def test_a_local_swarm_runs_to_completion_and_equals_the_simulator(tmp_path):
         assert sw.episodes_done() == 10
     assert processes_with(sw.name) == []
     assert all(p.returncode == 0 for p in sw.procs.values()), {k: p.returncode for k, p in sw.procs.items()}
-    assert episode_rows(sw.out) == sim_rows(cfg)
+    assert episode_rows(sw.out) == sim_rows(cfg), why_rows_differ(sw.out, sim_rows(cfg))
     from brnes.simulator import Simulator
 
     sim = Simulator(cfg)
@@ -80,7 +80,7 @@ def test_a_cold_swarm_starts_each_child_as_a_new_interpreter(tmp_path):
         assert sw.wait(timeout=600) == 0
     assert all(isinstance(p, subprocess.Popen) for p in sw.procs.values())
     assert not (sw.logs / "zygote.log").exists()
-    assert episode_rows(sw.out) == sim_rows(cfg)
+    assert episode_rows(sw.out) == sim_rows(cfg), why_rows_differ(sw.out, sim_rows(cfg))
 
 
 def test_a_zygote_killed_mid_run_takes_its_children_with_it_cleanly(tmp_path):

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from conftest import run_config, simulated
 from netns import NetBed, namespaces_left, netns_unavailable
-from swarmkit import Swarm, episode_rows
+from swarmkit import Swarm, episode_rows, why_rows_differ
 
 from brnes.records.runfolder import read_run
 
@@ -104,7 +104,7 @@ def test_three_hosts_over_tcp_equal_the_simulator(tmp_path):
     assert run.complete
     cfg = run_config("small", "brnes", 0.4, episodes=episodes, seed=4)
     rows = episode_rows(tmp_path / "run")
-    assert rows == simulated(cfg).rows
+    assert rows == simulated(cfg).rows, why_rows_differ(tmp_path / "run", simulated(cfg).rows)
     assert sum(int(r["advice_received"]) for r in rows) > 0
     assert np.array_equal(run.qtables()["q"], simulated(cfg).q)
 

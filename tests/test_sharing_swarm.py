@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import simulated
-from swarmkit import BRNES, Swarm, episode_rows
+from swarmkit import BRNES, Swarm, episode_rows, why_rows_differ
 
 from brnes.runoptions import RunOptions
 
@@ -83,7 +83,7 @@ def test_a_swarm_with_the_new_ask_give_and_trust_rules_equals_the_simulator(tmp_
     rows = episode_rows(sw.out)
     assert sum(int(r["deadline_misses"]) for r in rows) == 0
     assert sum(int(r["advice_received"]) for r in rows) > 0
-    assert rows == simulated(cfg).rows
+    assert rows == simulated(cfg).rows, why_rows_differ(sw.out, simulated(cfg).rows)
     reputations = [e for e in events(sw.out) if e["event"] == "reputation"]
     assert {int(str(e["episode"])) for e in reputations} == set(range(20))  # every episode, in the run record
 
