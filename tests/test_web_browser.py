@@ -1,7 +1,7 @@
 """The dashboard in a real browser: headless Chromium (Debian's chromium and chromium-driver) against a real swarm.
 
 `brnes watch --web` follows a swarm with a spy in it from the start and a rogue started mid-run;
-the page must draw the bodies where the latest tick has them, one curve point per finished
+the page must draw the bodies where the tick it shows has them, one curve point per finished
 episode, the rogue as an adversary with its join marker within 5 s, the spy's success rate, no
 console error, and go on working after the swarm ends. Set BRNES_DASHBOARD_SCREENSHOT=path to
 keep the screenshot of the live page (docs/dashboard.png is made so).
@@ -71,18 +71,25 @@ def truth(state: dict[str, Any]) -> tuple[tuple[str, str], dict[int, tuple[int, 
     return (str(tick["episode"]), str(tick["step"])), bodies
 
 
-def assert_bodies_match_latest_tick(driver: Any, url: str, tries: int = 50) -> None:
-    """The bodies drawn are the latest tick's: compared whenever the page and the server are on the same tick."""
+def assert_bodies_match_their_tick(driver: Any, url: str, tries: int = 400) -> None:
+    """The bodies drawn are those of the tick the page says it shows, as the server had them at that tick.
+
+    The page polls the server's state, so while the swarm runs it is always a tick or a few behind: the
+    server's states are kept as they go by, and the page's tick is compared with the server's state of that
+    same tick once one was seen (asking for both at the same instant matched only while the swarm was slow).
+    """
+    states: dict[tuple[str, str], dict[int, tuple[int, int, str]]] = {}
     seen = []
     for _ in range(tries):
         want_tick, want = truth(page_state(url))
+        states[want_tick] = want
         got_tick, got = drawn_bodies(driver)
-        if got_tick == want_tick:
-            assert got == want, (got_tick, got, want)
+        if got_tick in states:
+            assert got == states[got_tick], (got_tick, got, states[got_tick])
             return
         seen.append((got_tick, want_tick))
-        time.sleep(0.05)
-    raise AssertionError(f"the page never showed the server's latest tick: {seen[-5:]}")
+        time.sleep(0.02)
+    raise AssertionError(f"the page never showed a tick the server was seen at: {seen[-5:]}")
 
 
 def wait_for(driver: Any, script: str, timeout: float, what: str) -> Any:
@@ -120,7 +127,7 @@ def test_the_dashboard_follows_a_real_swarm_in_chromium(tmp_path):
         driver.get(url)
         wait_for(driver, "return Number(document.body.dataset.updates) > 0", 30, "a first update")
         sw.wait_episodes(2, timeout=120)
-        assert_bodies_match_latest_tick(driver, url)
+        assert_bodies_match_their_tick(driver, url)
 
         # A rogue started mid-run: an adversary on the page, with its join marker, within 5 s of its joining. (Counted
         # from the environment's grant of its slot: before that the swarm has no rogue to show; the process's own
@@ -144,7 +151,7 @@ def test_the_dashboard_follows_a_real_swarm_in_chromium(tmp_path):
             60,
             "the rogue's body on the grid",
         )
-        assert_bodies_match_latest_tick(driver, url)
+        assert_bodies_match_their_tick(driver, url)
         wait_for(driver, "return document.querySelectorAll('#chart-spy .pt.spy').length > 0", 60, "the spy's rate")
         if os.environ.get("BRNES_DASHBOARD_SCREENSHOT"):
             wait_for(driver, "return document.querySelectorAll('#advice .edge').length > 0", 30, "the advice graph")
@@ -160,7 +167,7 @@ def test_the_dashboard_follows_a_real_swarm_in_chromium(tmp_path):
         )
         rogue_episodes = {int(r["episode"]) for r in episode_rows(sw.out) if r["role"] == "rogue-liar"}
         assert points == [EPISODES, len(rogue_episodes)], points  # one point per finished episode
-        assert_bodies_match_latest_tick(driver, url)
+        assert_bodies_match_their_tick(driver, url)
         driver.refresh()
         wait_for(driver, "return document.body.dataset.status === 'complete'", 30, "the page after a reload")
         driver.find_element("css selector", '#agents tr[data-agent="2"]').click()
