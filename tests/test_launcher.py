@@ -58,6 +58,7 @@ def _parent_and_group(pid: int) -> tuple[int, int]:
     return int(fields[1]), int(fields[2])
 
 
+@pytest.mark.slow
 def test_a_warm_swarms_children_are_forks_of_its_zygote_each_in_a_group_of_its_own(tmp_path):
     with LocalSwarm(tmp_path / "run", [*SMALL_40, "--episodes", "100000", "--seed", "1"]) as sw:
         sw.start_agents()
@@ -73,6 +74,7 @@ def test_a_warm_swarms_children_are_forks_of_its_zygote_each_in_a_group_of_its_o
     assert all(p.returncode == 130 for p in sw.procs.values()), {k: p.returncode for k, p in sw.procs.items()}
 
 
+@pytest.mark.slow
 def test_a_cold_swarm_starts_each_child_as_a_new_interpreter(tmp_path):
     cfg = run_config("small", "brnes", 0.4, episodes=3, seed=4)
     with LocalSwarm(tmp_path / "run", [*SMALL_40, "--episodes", "3", "--seed", "4"], warm=False) as sw:
@@ -83,6 +85,7 @@ def test_a_cold_swarm_starts_each_child_as_a_new_interpreter(tmp_path):
     assert episode_rows(sw.out) == sim_rows(cfg), why_rows_differ(sw.out, sim_rows(cfg))
 
 
+@pytest.mark.slow
 def test_a_zygote_killed_mid_run_takes_its_children_with_it_cleanly(tmp_path):
     """Its children die with it (PDEATHSIG: SIGTERM, their clean stop), and the launcher neither hangs nor orphans."""
     with LocalSwarm(tmp_path / "run", [*SMALL_40, "--episodes", "100000", "--seed", "1"]) as sw:
