@@ -29,6 +29,7 @@ from brnes.cli.progress import JobProgress
 from brnes.daemons.lifecycle import stop_signals
 from brnes.experiments.jobs import duration
 from brnes.experiments.launcher import BRNES_COMMAND, WARM_START_ENV
+from brnes.records.runfolder import read_run
 
 RECORDED_S = {"small": 11.0, "medium": 22.0, "large": 97.0}
 """Seconds of one warm and one cold run together, per scale, measured here: the expected duration said up front."""
@@ -39,7 +40,7 @@ def children_cpu() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def one_run(scale: str, warm: bool, folder: Path) -> tuple[float, float, str]:
+def one_run(scale: str, warm: bool, folder: Path) -> tuple[float, float, list[dict[str, str]]]:
     """Wall s, CPU s of the whole tree, and the run's ``episodes.csv`` without its wall-clock column."""
     out = folder / f"{scale}-{'warm' if warm else 'cold'}"
     args = [*BRNES_COMMAND, "swarm", "up", "--scale", scale, "--episodes", "2", "--seed", "1", "--no-live"]
@@ -49,10 +50,8 @@ def one_run(scale: str, warm: bool, folder: Path) -> tuple[float, float, str]:
     wall, cpu = time.perf_counter() - t0, children_cpu() - c0
     if proc.returncode != 0:
         raise SystemExit(f"swarm up ({'warm' if warm else 'cold'}, {scale}) exited {proc.returncode}: {proc.stderr}")
-    lines = (out / "episodes.csv").read_text().splitlines()
-    wall_col = lines[0].split(",").index("wall_s") if "wall_s" in lines[0].split(",") else None
-    rows = [",".join(v for i, v in enumerate(line.split(",")) if i != wall_col) for line in lines]
-    return wall, cpu, "\n".join(rows)
+    rows = [{k: v for k, v in row.items() if k != "wall_s"} for row in read_run(out).episodes]
+    return wall, cpu, rows
 
 
 def main() -> int:
@@ -74,7 +73,7 @@ def main() -> int:
             with JobProgress("startup", len(scales) * repeat * 2) as progress:
                 for scale in scales:
                     runs: dict[bool, list[tuple[float, float]]] = {True: [], False: []}
-                    episodes: dict[bool, str] = {}
+                    episodes: dict[bool, list[dict[str, str]]] = {}
                     for r in range(repeat):
                         for warm in (True, False) if r % 2 == 0 else (False, True):
                             wall, cpu, episodes[warm] = one_run(scale, warm, Path(tmp) / str(r))

@@ -20,7 +20,7 @@ import traceback
 from typing import Any
 
 ZENOH_THREADS = r"(app|acc|net|rx|tx)-\d+"
-"""Zenoh's runtime threads, by name (tests/test_zenoh_runtime.py reads them the same way)."""
+"""Zenoh's runtime threads, by name (tests/test_zenoh_runtime.py picks them out with it too)."""
 REAP_S = 0.05
 """How often the zygote looks for children that ended, while no request comes."""
 

@@ -90,10 +90,6 @@ class Forked:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(self.pid, sig)
 
-    def terminate(self) -> None:
-        """SIGTERM, unless it ended."""
-        self.send_signal(signal.SIGTERM)
-
     def kill(self) -> None:
         """SIGKILL, unless it ended."""
         self.send_signal(signal.SIGKILL)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import re
 import subprocess
@@ -259,8 +260,6 @@ def why_rows_differ(run: Path, expected: list[dict[str, str]]) -> str:
         lines.append("  " + ", ".join(f"{k}: {a.get(k)} != {b.get(k)}" for k in b if a.get(k) != b.get(k)))
     summary = run / "summary.json"
     if summary.exists():
-        import json
-
         lines.append(f"dropped: {json.loads(summary.read_text()).get('dropped_messages')}")
     for log in sorted((run / "logs").glob("*.log")):
         noted = [ln for ln in log.read_text(errors="replace").splitlines() if " WARNING " in ln or "dropped" in ln]

@@ -37,7 +37,9 @@ def zenoh_threads(seen: dict[str, object]) -> list[str]:
     """
     names = seen["threads"]
     assert isinstance(names, list)
-    return sorted(n for n in names if re.fullmatch(r"(app|acc|net|rx|tx)-\d+", n))
+    from brnes.cli.zygote import ZENOH_THREADS
+
+    return sorted(n for n in names if re.fullmatch(ZENOH_THREADS, n))
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads thread names from /proc")
