@@ -93,7 +93,10 @@ def test_a_zygote_killed_mid_run_takes_its_children_with_it_cleanly(tmp_path):
         sw.wait_episodes(1, timeout=300)
         assert sw._zygote is not None
         sw._zygote.proc.kill()
-        assert sw.wait(timeout=120) == -signal.SIGTERM  # an exit code nobody reaped for us: the signal they got
+        # Not sw.wait(): it reports "every agent process failed" if the agents happen to end before the environment.
+        # An exit code nobody reaped for us: the signal they got.
+        assert sw.env is not None and sw.env.wait(timeout=120) == -signal.SIGTERM
+        assert all(p.wait(timeout=120) == -signal.SIGTERM for p in sw.agents.values())
     assert processes_with(sw.name) == []
     assert read_run(sw.out).summary["status"] == STATUS_INTERRUPTED  # the environment's clean stop wrote it
 
