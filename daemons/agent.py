@@ -50,7 +50,7 @@ from brnes.daemons.inbound import Inbound
 from brnes.daemons.join import IdSource, Joined, OwnId, fetch_config
 from brnes.daemons.lifecycle import stop_signals
 from brnes.daemons.querying import gather_advice
-from brnes.daemons.ticks import TickGate, Verdict
+from brnes.daemons.ticks import STEP_BOUND, TickGate, Verdict
 from brnes.daemons.zconf import NetError, NetOptions, open_session
 from brnes.errors import SettingsError
 from brnes.learner import Learner
@@ -62,9 +62,16 @@ PARK_STEPS = 8
 """How far ahead of this agent an ask may be and still wait for it (parked), in steps; also the asks kept per asker.
 
 An honest asker is ahead when this agent is late: it saw the tick first, or this agent is done (nobody waits
-for its action) and a busy machine has it a few ticks behind. An honest advisee sends one ask per step, so
-at most this many per asker wait; beyond, an ask is refused as from the future, unless this agent has itself
-received the environment's tick of that step and not yet played it (it lags further, see ``AgentDaemon._lag``)."""
+for its action) and a busy machine has it a few ticks behind (then the window is :data:`DONE_PARK_STEPS`). An
+honest advisee sends one ask per step, so at most this many per asker wait; beyond, an ask is refused as from the
+future, unless this agent has itself received the environment's tick of that step and not yet played it (it lags
+further, see ``AgentDaemon._lag``)."""
+DONE_PARK_STEPS = STEP_BOUND
+"""How far ahead an ask may be, and how many per asker may wait, while this agent is done for the episode.
+
+Nobody waits for a done agent's action, so on a busy machine even its tick deliveries can fall behind its
+peers' asks (an ask 11 steps ahead of every tick it had heard was seen in a full test run): an honest ask then
+waits for this agent's tick of that step, as far ahead as an agent takes a tick at all (:data:`STEP_BOUND`)."""
 ENV_GONE_GRACE_S = 1.0
 """How long the environment's token may be gone, with no tick, before an agent says so (a normal end's
 stop tick can follow its token's end by milliseconds)."""
@@ -234,11 +241,11 @@ def _compile_lock() -> Iterator[None]:
         marker.touch()
 
 
-def _soon(want: tuple[int, int], at: tuple[int, int]) -> bool:
-    """Whether step ``want`` is ahead of ``at`` by at most :data:`PARK_STEPS` (or among the next episode's first)."""
+def _soon(want: tuple[int, int], at: tuple[int, int], window: int = PARK_STEPS) -> bool:
+    """Whether step ``want`` is ahead of ``at`` by at most ``window`` steps (or among the next episode's first)."""
     if want[0] == at[0]:
-        return 0 < want[1] - at[1] <= PARK_STEPS
-    return want[0] == at[0] + 1 and want[1] < PARK_STEPS
+        return 0 < want[1] - at[1] <= window
+    return want[0] == at[0] + 1 and want[1] < window
 
 
 def _finalize(query: zenoh.Query) -> None:
@@ -303,6 +310,7 @@ class AgentDaemon:
         # key's), the rest refused as from the future: one certificate fills only its own places.
         self._parked: list[tuple[zenoh.Query, p.Ask]] = []
         self._heard: tuple[int, int] = (-1, -1)  # (episode, step) of the newest tick taken, played or still queued
+        self._done = False  # whether this agent is done (at the goal or out of steps) in the episode it plays
         self._deadline_s = 2.0
         self._tick: p.Tick | None = None
         self._tick_gate = TickGate()  # which ticks to take: forward, within bounds, recovering from a forged one
@@ -460,7 +468,8 @@ class AgentDaemon:
             at = self._at
             if want == at:
                 return self._advice(ask), False
-            if (_soon(want, at) or at < want <= self._heard) and self._may_park(ask.advisee):
+            window = DONE_PARK_STEPS if self._done else PARK_STEPS
+            if (_soon(want, at, window) or at < want <= self._heard) and self._may_park(ask.advisee, window):
                 # The asker saw the tick of the next step before this agent did: answered when this agent does.
                 self._parked.append((query, ask))
                 return None, True
@@ -471,13 +480,13 @@ class AgentDaemon:
         self.counters.drop(FUTURE, "ask", f"for (episode, step) {want} at {at}")
         return None, False
 
-    def _may_park(self, asker: int) -> bool:
+    def _may_park(self, asker: int, window: int) -> bool:
         """Under the lock: room for one more ask of ``asker`` ahead of this agent.
 
-        :data:`PARK_STEPS` per asker, more while this agent lags behind ticks it has received (an honest
-        asker sends one ask per step).
+        ``window`` per asker (:data:`PARK_STEPS`, or :data:`DONE_PARK_STEPS` while done), more while this
+        agent lags behind ticks it has received (an honest asker sends one ask per step).
         """
-        per_asker = PARK_STEPS + self._lag()
+        per_asker = window + self._lag()
         mine = sum(1 for _, ask in self._parked if ask.advisee == asker)
         return mine < per_asker and len(self._parked) < per_asker * self.lim.agents
 
@@ -570,6 +579,7 @@ class AgentDaemon:
                 with self._cv:
                     learner.begin_episode(tick.episode)
                     self._at = (tick.episode, -1)
+                    self._done = False
                     self._positions.clear()
                     self._liars.clear()
                     released = self._release_parked()
@@ -630,6 +640,7 @@ class AgentDaemon:
         with self._cv:
             asking = learner.observe(tick.step, tick.cells[me], tick.done[me])
             self._at = (tick.episode, tick.step)
+            self._done = bool(tick.done[me])
             self._tick = tick
             self._positions = {k: v for k, v in self._positions.items() if k >= self._at}
             released = self._release_parked()  # from the tables as they stand when the step begins, as if asked now

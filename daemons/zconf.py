@@ -137,15 +137,18 @@ def zenoh_config(opts: NetOptions) -> zenoh.Config:
     return conf
 
 
+ZENOH_RUNTIME_ENV = "ZENOH_RUNTIME"
+"""The variable Zenoh reads its runtime layout from, once per process, at its first session."""
 ONE_RUNTIME = "(rx: (handover: app), acc: (handover: app), tx: (handover: app), net: (handover: app))"
 """A ``ZENOH_RUNTIME`` value that hands Zenoh's runtimes (receive, send, accept, network) over to its application one.
 
-Opt-in, for speed: ``export ZENOH_RUNTIME="$(python -c 'from brnes.daemons.zconf import ONE_RUNTIME;
-print(ONE_RUNTIME)')"`` before starting a swarm. Zenoh runs each runtime on threads of its own; a swarm
+The default of a swarm started on loopback alone (``LocalSwarm``, so ``swarm up`` and the tests), and
+otherwise opt-in, for speed: ``export ZENOH_RUNTIME="$(python -c 'from brnes.daemons.zconf import ONE_RUNTIME;
+print(ONE_RUNTIME)')"`` before starting a process. Zenoh runs each runtime on threads of its own; a swarm
 puts 11 or 21 processes on a machine of 2 cores, where every hop between those threads is a context
 switch. On one runtime (one thread, ``app-0``) the medium swarm ran 217, 196 and 249 env steps a
 second against 124, 176 and 163 with Zenoh's default layout (``benchmarks/swarm.py``, 8 episodes,
-alternating runs; docs/performance.md). Not the default: with it, a host cut off from the swarm for
+alternating runs; docs/performance.md). Not the default across a network: with it, a host cut off from the swarm for
 seconds once took 16 episodes to rejoin and once did not rejoin before the run ended
 (``tests/test_multihost.py``), where Zenoh's default layout rejoined within 5 or 6.
 """

@@ -37,7 +37,7 @@ from typing import Any, TypeVar
 
 from brnes.config import RunConfig
 from brnes.daemons.lifecycle import PARENT_ENV, signals_deferred
-from brnes.daemons.zconf import NetOptions, free_tcp_port
+from brnes.daemons.zconf import ONE_RUNTIME, ZENOH_RUNTIME_ENV, NetOptions, free_tcp_port
 from brnes.errors import BrnesError
 from brnes.experiments.zygote import Forked, Zygote
 from brnes.records.events import ALIVE, ENV_UP, read_events
@@ -60,6 +60,8 @@ ZYGOTE_READY_TIMEOUT_S = 900.0
 """How long the zygote may take to be up: on a cold numba cache it compiles every kernel first (minutes, busy)."""
 READY_TIMEOUT_S = 120.0
 """How long a process may take to be up (a child imports and compiles the kernels first, on a busy machine too)."""
+LOOPBACK = re.compile(r"^[a-z]+/(127\.\d+\.\d+\.\d+|localhost|\[::1\]):\d+$")
+"""An endpoint on this machine's loopback (``tcp/127.0.0.1:7447``): no link of it can be cut by a network."""
 POLL_S = 0.05
 GUEST_KINDS = ("rogue", "spy")
 _Proc = TypeVar("_Proc", bound="subprocess.Popen[Any]")
@@ -159,6 +161,12 @@ class LocalSwarm:
     kernels once: a child then costs a fork, not a second of CPU (see that module). Its log is
     ``zygote.log``; on a cold numba cache it is where the kernels are compiled, before the
     environment starts.
+
+    A swarm whose every link is on loopback (the environment listens on loopback endpoints only, and
+    the child runs outside a namespace) runs its children's Zenoh on one runtime thread
+    (:data:`~brnes.daemons.zconf.ONE_RUNTIME`), unless the user set ``ZENOH_RUNTIME``: on a
+    2-core machine it is the faster layout, and its slow rejoin after a cut link cannot happen
+    where no network is crossed (docs/performance.md).
     """
 
     def __init__(
@@ -254,6 +262,8 @@ class LocalSwarm:
             cmd = ["ip", "netns", "exec", ns, *cmd]
         before = len(read_events(self.layout.events))
         child_env = {**environ, "PYTHONUNBUFFERED": "1", PARENT_ENV: str(getpid())}
+        if ns is None and self.on_loopback and ZENOH_RUNTIME_ENV not in environ:
+            child_env[ZENOH_RUNTIME_ENV] = ONE_RUNTIME
         if self.command is not None and args[:1] == ["env"]:
             child_env[RECORD_COMMAND_ENV] = json.dumps(list(self.command))
         with log.open("ab") as f, signals_deferred():
@@ -268,6 +278,11 @@ class LocalSwarm:
                 proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, process_group=0, env=child_env)
             self._children.append(Child(label, proc, log, before, start))
         return proc
+
+    @property
+    def on_loopback(self) -> bool:
+        """Whether the environment listens on loopback alone (so no child outside a namespace crosses a network)."""
+        return self.env_ns is None and all(LOOPBACK.match(e) for e in self.env_listen)
 
     def adopt(self, label: str, proc: _Proc) -> _Proc:
         """Stop ``proc``, started by the caller (a ``brnes watch`` whose output it reads), with the rest."""

@@ -15,6 +15,7 @@ import pytest
 from conftest import run_config
 from swarmkit import episode_rows, processes_with, sim_rows, why_rows_differ
 
+from brnes.daemons.zconf import free_tcp_port
 from brnes.experiments.launcher import LocalSwarm, NotUpError
 from brnes.experiments.zygote import Forked
 from brnes.records.events import ALIVE, ENV_UP, read_events
@@ -58,8 +59,20 @@ def _parent_and_group(pid: int) -> tuple[int, int]:
     return int(fields[1]), int(fields[2])
 
 
+def _zenoh_threads(pid: int) -> list[str]:
+    """The names of a process's Zenoh runtime threads (``app-0``, ``rx-1``, ...), from /proc."""
+    from brnes.cli.zygote import ZENOH_THREADS
+
+    names = []
+    for task in os.listdir(f"/proc/{pid}/task"):
+        with contextlib.suppress(OSError), open(f"/proc/{pid}/task/{task}/comm") as f:
+            names.append(f.read().strip())
+    return sorted(n for n in names if re.fullmatch(ZENOH_THREADS, n))
+
+
 @pytest.mark.slow
-def test_a_warm_swarms_children_are_forks_of_its_zygote_each_in_a_group_of_its_own(tmp_path):
+def test_a_warm_swarms_children_are_forks_of_its_zygote_each_in_a_group_of_its_own(tmp_path, monkeypatch):
+    monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
     with LocalSwarm(tmp_path / "run", [*SMALL_40, "--episodes", "100000", "--seed", "1"]) as sw:
         sw.start_agents()
         zygote = sw._zygote
@@ -69,6 +82,12 @@ def test_a_warm_swarms_children_are_forks_of_its_zygote_each_in_a_group_of_its_o
             assert _parent_and_group(proc.pid) == (zygote.proc.pid, proc.pid), label
         assert _parent_and_group(zygote.proc.pid)[0] == os.getpid()
         sw.wait_episodes(1, timeout=300)
+        # On loopback alone, every child's Zenoh runs on its application runtime (ONE_RUNTIME: app-0, and more
+        # app-N threads as it grows), none of rx, tx, acc or net.
+        assert sw.on_loopback
+        for label, proc in sw.procs.items():
+            threads = _zenoh_threads(proc.pid)
+            assert "app-0" in threads and all(t.startswith("app-") for t in threads), (label, threads)
     assert processes_with(sw.name) == []  # the zygote too: it names the swarm, and so do its forks
     assert zygote.proc.returncode == 0  # it ended when the launcher closed its stdin
     assert all(p.returncode == 130 for p in sw.procs.values()), {k: p.returncode for k, p in sw.procs.items()}
@@ -83,6 +102,21 @@ def test_a_cold_swarm_starts_each_child_as_a_new_interpreter(tmp_path):
     assert all(isinstance(p, subprocess.Popen) for p in sw.procs.values())
     assert not (sw.logs / "zygote.log").exists()
     assert episode_rows(sw.out) == sim_rows(cfg), why_rows_differ(sw.out, sim_rows(cfg))
+
+
+@pytest.mark.slow
+def test_a_swarm_listening_beyond_loopback_keeps_zenohs_own_runtime_layout(tmp_path, monkeypatch):
+    """Across a network, one runtime thread rejoins slowly after a cut link (docs/performance.md): not used there."""
+    monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
+    port = free_tcp_port()
+    listen = [f"tcp/0.0.0.0:{port}"]  # every interface: a remote agent could join (nothing is sent anywhere here)
+    args = [*SMALL_40, "--episodes", "100000", "--seed", "1"]
+    with LocalSwarm(tmp_path / "run", args, endpoint=f"tcp/127.0.0.1:{port}", env_listen=listen) as sw:
+        sw.start_agents([0])
+        assert not sw.on_loopback
+        for label, proc in sw.procs.items():
+            threads = _zenoh_threads(proc.pid)
+            assert {"app-0", "acc-0", "net-0"} <= set(threads), (label, threads)
 
 
 @pytest.mark.slow
