@@ -45,7 +45,7 @@ import zenoh
 from brnes._jit import CompileLog, watch_compiles
 from brnes.config import RunConfig, SharingConfig, scale_grid
 from brnes.daemons import protocol as p
-from brnes.daemons.counters import FUTURE, REPLAYED, SPOOFED, STALE, Counters
+from brnes.daemons.counters import FUTURE, REPLAYED, SPOOFED, STALE, WRONG_RUN, Counters
 from brnes.daemons.inbound import Inbound
 from brnes.daemons.join import IdSource, Joined, OwnId, fetch_config
 from brnes.daemons.lifecycle import stop_signals
@@ -450,10 +450,14 @@ class AgentDaemon:
         if self.inbound.too_big("ask", data):  # before any decoding, a ping's included
             return None, False
         try:
-            head = p.decode(data, "ping")
-            return (p.Pong(self.run_id, self.me).encode() if head else None), False
+            ping = p.decode(data, "ping")
         except p.ProtocolError:
             pass
+        else:
+            if ping.get("run") != self.run_id:  # a pong would prove nothing to it, and tell a stranger this run's id
+                self.counters.drop(WRONG_RUN, "ping", f"run {ping.get('run')!r}")
+                return None, False
+            return p.Pong(self.run_id, self.me).encode(), False
         ask = self.inbound.read("ask", p.Ask.decode, data)
         if ask is None:
             return None, False

@@ -14,13 +14,11 @@ import threading
 import time
 
 import pytest
+from advisorkit import lone_advisor
 
 from brnes.config import RunConfig, SharingConfig, scale_grid
 from brnes.daemons import protocol as p
-from brnes.daemons.agent import DONE_PARK_STEPS, PARK_STEPS, AgentDaemon, honest
-from brnes.daemons.join import Joined
-from brnes.daemons.zconf import NetOptions, free_tcp_port, open_session
-from brnes.learner import Learner
+from brnes.daemons.agent import DONE_PARK_STEPS, PARK_STEPS
 
 RUN = "lagging0001"
 
@@ -46,85 +44,56 @@ def _tick(cfg: RunConfig, episode: int, step: int, phase: str, members: list[int
 @pytest.mark.usefixtures("kernels_cached")
 def test_asks_for_received_but_unplayed_steps_are_parked_and_asks_beyond_are_refused() -> None:
     cfg = RunConfig(grid=scale_grid("small"), sharing=SharingConfig(framework="brnes"), episodes=3, seed=1)
-    swarm, endpoint = f"lag{time.monotonic_ns() % 10**8}", f"tcp/127.0.0.1:{free_tcp_port()}"
-    keys = p.Keys(swarm)
     lag = PARK_STEPS + 12  # further behind than the parking room alone allows
-    with (
-        open_session(NetOptions(swarm=swarm, listen=(endpoint,))) as mine,
-        open_session(NetOptions(swarm=swarm, connect=(endpoint,), listen=("tcp/127.0.0.1:0",))) as peer,
-    ):
-        joined = Joined(run=RUN, config=cfg, roles=["honest"] * cfg.grid.agents, guests=0)
-        advisor = AgentDaemon(mine, keys, honest(0), joined, 0, Learner(cfg, 0))
-        try:
-            ticks = peer.declare_publisher(keys.tick)
-            deadline = time.monotonic() + 20
-            while advisor._heard == (-1, -1) and time.monotonic() < deadline:  # the link and the subscriber are up
-                ticks.put(_tick(cfg, 0, 0, p.PHASE_START))
-                time.sleep(0.1)
-            for step in range(lag + 1):
-                ticks.put(_tick(cfg, 0, step, p.PHASE_STEP))
-            while advisor._heard != (0, lag) and time.monotonic() < deadline:
-                time.sleep(0.02)
-            assert advisor._heard == (0, lag)  # received, every one queued, none played
-            assert advisor._at == (-1, -1)
+    with lone_advisor(cfg, RUN, "lag") as lone:
+        advisor = lone.advisor
+        ticks = lone.peer.declare_publisher(lone.keys.tick)
+        deadline = time.monotonic() + 20
+        while advisor._heard == (-1, -1) and time.monotonic() < deadline:  # the link and the subscriber are up
+            ticks.put(_tick(cfg, 0, 0, p.PHASE_START))
+            time.sleep(0.1)
+        for step in range(lag + 1):
+            ticks.put(_tick(cfg, 0, step, p.PHASE_STEP))
+        while advisor._heard != (0, lag) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert advisor._heard == (0, lag)  # received, every one queued, none played
+        assert advisor._at == (-1, -1)
 
-            def ask(step: int) -> list[bytes]:
-                """The answers to agent 1's ask for ``step`` (a timeout is an error reply, not an answer)."""
-                payload = p.Ask(RUN, 1, 0, step, 3, 100).encode()
-                replies = peer.get(keys.advice(0, 1), payload=payload, timeout=0.5)
-                return [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
-
-            assert ask(lag) == []  # parked: no answer until the advisor plays that step (the get times out)
-            assert advisor.counters.future == 0 and len(advisor._parked) == 1
-            assert ask(lag + PARK_STEPS + 5) == []  # beyond any tick it received: refused, as from the future
-            assert advisor.counters.future == 1 and len(advisor._parked) == 1
-        finally:
-            advisor.stop()
+        assert lone.answers(lag) == []  # parked: no answer until the advisor plays that step (the get times out)
+        assert advisor.counters.future == 0 and len(advisor._parked) == 1
+        assert lone.answers(lag + PARK_STEPS + 5) == []  # beyond any tick it received: refused, as from the future
+        assert advisor.counters.future == 1 and len(advisor._parked) == 1
 
 
 @pytest.mark.usefixtures("kernels_cached")
 def test_a_done_advisor_parks_asks_far_past_every_tick_it_heard_up_to_the_tick_bound() -> None:
     """Done, even its tick deliveries may fall behind its peers' asks (11 steps, seen in a full run under load)."""
     cfg = RunConfig(grid=scale_grid("small"), sharing=SharingConfig(framework="brnes"), episodes=3, seed=1)
-    swarm, endpoint = f"done{time.monotonic_ns() % 10**8}", f"tcp/127.0.0.1:{free_tcp_port()}"
-    keys = p.Keys(swarm)
-    with (
-        open_session(NetOptions(swarm=swarm, listen=(endpoint,))) as mine,
-        open_session(NetOptions(swarm=swarm, connect=(endpoint,), listen=("tcp/127.0.0.1:0",))) as peer,
-    ):
-        joined = Joined(run=RUN, config=cfg, roles=["honest"] * cfg.grid.agents, guests=0)
-        advisor = AgentDaemon(mine, keys, honest(0), joined, 0, Learner(cfg, 0))
+    with lone_advisor(cfg, RUN, "done") as lone:
+        advisor = lone.advisor
         loop = threading.Thread(target=advisor.run, daemon=True)  # its own loop: it plays what it hears
-        try:
-            loop.start()
-            ticks = peer.declare_publisher(keys.tick)
-            deadline = time.monotonic() + 20
-            while advisor._heard == (-1, -1) and time.monotonic() < deadline:
-                ticks.put(_tick(cfg, 0, 0, p.PHASE_START, members=[0]))  # no mesh to wait for: it plays alone
-                time.sleep(0.1)
-            ticks.put(_tick(cfg, 0, 0, p.PHASE_STEP, members=[0]))  # done at step 0: nobody waits for it
-            while advisor._at != (0, 0) and time.monotonic() < deadline:
-                time.sleep(0.02)
-            assert advisor._at == (0, 0) and advisor._heard == (0, 0) and advisor._done
+        loop.start()
+        ticks = lone.peer.declare_publisher(lone.keys.tick)
+        deadline = time.monotonic() + 20
+        while advisor._heard == (-1, -1) and time.monotonic() < deadline:
+            ticks.put(_tick(cfg, 0, 0, p.PHASE_START, members=[0]))  # no mesh to wait for: it plays alone
+            time.sleep(0.1)
+        ticks.put(_tick(cfg, 0, 0, p.PHASE_STEP, members=[0]))  # done at step 0: nobody waits for it
+        while advisor._at != (0, 0) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert advisor._at == (0, 0) and advisor._heard == (0, 0) and advisor._done
 
-            def ask(step: int) -> list[bytes]:
-                payload = p.Ask(RUN, 1, 0, step, 3, 100).encode()
-                replies = peer.get(keys.advice(0, 1), payload=payload, timeout=0.5)
-                return [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
-
-            far = PARK_STEPS + 12  # past every tick it heard, and past what an agent still playing would park
-            assert ask(far) == []  # parked: answered when its tick of that step comes
-            assert advisor.counters.future == 0 and len(advisor._parked) == 1
-            assert ask(DONE_PARK_STEPS + 5) == []  # past any tick an agent takes: refused, as from the future
-            assert advisor.counters.future == 1 and len(advisor._parked) == 1
-            for step in range(1, far + 1):  # its ticks arrive after all: the parked ask is answered at its step
-                ticks.put(_tick(cfg, 0, step, p.PHASE_STEP, members=[0]))
-            while advisor._parked and time.monotonic() < deadline:
-                time.sleep(0.02)
-            assert advisor._parked == [] and advisor._at == (0, far)
-            assert advisor.counters.stale == 0  # answered with its row, not as too late
-            ticks.put(_tick(cfg, 0, far, p.PHASE_STOP, members=[0]))
-            loop.join(timeout=20)
-            assert not loop.is_alive()
-        finally:
-            advisor.stop()
+        far = PARK_STEPS + 12  # past every tick it heard, and past what an agent still playing would park
+        assert lone.answers(far) == []  # parked: answered when its tick of that step comes
+        assert advisor.counters.future == 0 and len(advisor._parked) == 1
+        assert lone.answers(DONE_PARK_STEPS + 5) == []  # past any tick an agent takes: refused, as from the future
+        assert advisor.counters.future == 1 and len(advisor._parked) == 1
+        for step in range(1, far + 1):  # its ticks arrive after all: the parked ask is answered at its step
+            ticks.put(_tick(cfg, 0, step, p.PHASE_STEP, members=[0]))
+        while advisor._parked and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert advisor._parked == [] and advisor._at == (0, far)
+        assert advisor.counters.stale == 0  # answered with its row, not as too late
+        ticks.put(_tick(cfg, 0, far, p.PHASE_STOP, members=[0]))
+        loop.join(timeout=20)
+        assert not loop.is_alive()
