@@ -71,7 +71,7 @@ from brnes.cli.progress import JobProgress
 from brnes.config import scale_grid
 from brnes.daemons import protocol as p
 from brnes.daemons.lifecycle import signals_deferred, stop_signals
-from brnes.daemons.zconf import ONE_RUNTIME, ZENOH_RUNTIME_ENV, NetError, NetOptions, free_tcp_port, open_session
+from brnes.daemons.zconf import NetError, NetOptions, free_tcp_port, open_session, with_one_runtime
 from brnes.experiments.jobs import duration
 from brnes.experiments.launcher import GRACE_S, LaunchError, LocalSwarm
 from brnes.records.runfolder import RunFolderError, read_run
@@ -325,7 +325,7 @@ class Children:
                 stderr=log,
                 process_group=0,
                 # The runtime layout of the swarm it is the floor of: LocalSwarm's on loopback, unless the user set one.
-                env={ZENOH_RUNTIME_ENV: ONE_RUNTIME, **os.environ, "PYTHONUNBUFFERED": "1"},
+                env=with_one_runtime({**os.environ, "PYTHONUNBUFFERED": "1"}),
             )
             self.procs[label] = proc
         return proc

@@ -6,6 +6,7 @@ import errno
 import json
 import logging
 import socket
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -152,6 +153,11 @@ alternating runs; docs/performance.md). Not the default across a network: with i
 seconds once took 16 episodes to rejoin and once did not rejoin before the run ended
 (``tests/test_multihost.py``), where Zenoh's default layout rejoined within 5 or 6.
 """
+
+
+def with_one_runtime(env: Mapping[str, str]) -> dict[str, str]:
+    """``env`` for a child process, with Zenoh on :data:`ONE_RUNTIME` unless ``env`` already sets a layout."""
+    return {ZENOH_RUNTIME_ENV: ONE_RUNTIME, **env}
 
 
 def open_session(opts: NetOptions) -> zenoh.Session:

@@ -37,7 +37,7 @@ from typing import Any, TypeVar
 
 from brnes.config import RunConfig
 from brnes.daemons.lifecycle import PARENT_ENV, signals_deferred
-from brnes.daemons.zconf import ONE_RUNTIME, ZENOH_RUNTIME_ENV, NetOptions, free_tcp_port
+from brnes.daemons.zconf import NetOptions, free_tcp_port, with_one_runtime
 from brnes.errors import BrnesError
 from brnes.experiments.zygote import Forked, Zygote
 from brnes.records.events import ALIVE, ENV_UP, read_events
@@ -262,8 +262,8 @@ class LocalSwarm:
             cmd = ["ip", "netns", "exec", ns, *cmd]
         before = len(read_events(self.layout.events))
         child_env = {**environ, "PYTHONUNBUFFERED": "1", PARENT_ENV: str(getpid())}
-        if ns is None and self.on_loopback and ZENOH_RUNTIME_ENV not in environ:
-            child_env[ZENOH_RUNTIME_ENV] = ONE_RUNTIME
+        if ns is None and self.on_loopback:
+            child_env = with_one_runtime(child_env)
         if self.command is not None and args[:1] == ["env"]:
             child_env[RECORD_COMMAND_ENV] = json.dumps(list(self.command))
         with log.open("ab") as f, signals_deferred():
