@@ -335,8 +335,6 @@ def swarm_up(
     for note in plan.notes:
         display.console.print(note, highlight=False, soft_wrap=True)
     agent_net = net_args(net, listen=False)
-    # Compiled here, with a word while it compiles, so every child loads the kernels from numba's cache.
-    warm_up_kernels()
     swarm = LocalSwarm(
         out,
         ["--resume"] if resume else [*options.to_args(), "--seed", str(seed)],
@@ -349,7 +347,12 @@ def swarm_up(
         command=sys.argv,
         # Clients of a secured swarm listen nowhere; otherwise agents listen too, so peers reach each other directly.
         agent_args=[] if secure else [*([] if LOOPBACK_ANY in agent_net else ["--listen", LOOPBACK_ANY]), *agent_net],
+        on_compile=lambda: display.console.print(COMPILING, highlight=False),
     )
+    if not swarm.warm:
+        # Compiled here, with a word while it compiles, so every child loads the kernels from numba's cache.
+        # (Warm, the zygote's mother loads them, or compiles them and says so through on_compile, before any child.)
+        warm_up_kernels()
     code, interrupted = 130, False
     try:
         with swarm:
@@ -375,6 +378,8 @@ def swarm_up(
     return 0
 
 
+COMPILING = "compiling kernels (first run only; kept in numba's cache) ..."
+"""Said when the warm zygote compiles the kernels: the swarm waits for that, a minute or two."""
 LOOPBACK_ANY = "tcp/127.0.0.1:0"
 """Where agents of an unsecured ``swarm up`` listen (any free port), so their peers on this machine reach them."""
 

@@ -3,6 +3,11 @@
 It imports every command and loads every kernel once, says ready, then forks one child per
 request on its stdin: each child becomes ``brnes ARGS`` (:func:`_become`), and the zygote reports
 its exit code when it ends. It forks only while no thread a fork could copy mid-work runs.
+
+A launcher that starts several swarms (a test process, a benchmark, a sweep's inference stage)
+pays the imports and the warm-up once, in a *mother* (:func:`mother`, ``--mother``): each swarm's
+zygote is then a fork of it, given its own pipes, log and command line (:func:`set_title`), and
+otherwise the same as a fresh one.
 """
 
 from __future__ import annotations
@@ -14,13 +19,18 @@ import os
 import re
 import select
 import signal
+import socket
 import sys
 import threading
 import traceback
+from collections.abc import Callable
 from typing import Any
+
+from brnes.experiments.zygote import MOTHER_FLAG
 
 ZENOH_THREADS = r"(app|acc|net|rx|tx)-\d+"
 """Zenoh's runtime threads, by name (tests/test_zenoh_runtime.py picks them out with it too)."""
+LOG_FORMAT = "%(asctime)s {role} %(levelname)s %(message)s"
 REAP_S = 0.05
 """How often the zygote looks for children that ended, while no request comes."""
 
@@ -77,6 +87,11 @@ def _become(request: dict[str, Any], closing: tuple[int, ...]) -> None:
 
 
 def _reap(out: int) -> None:
+    _reap_to(lambda message: _send(out, message))
+
+
+def _reap_to(send: Callable[[dict[str, Any]], None]) -> None:
+    """Reap every child that ended, telling ``send`` its exit code."""
     while True:
         try:
             pid, status = os.waitpid(-1, os.WNOHANG)
@@ -84,22 +99,42 @@ def _reap(out: int) -> None:
             return
         if pid == 0:
             return
-        _send(out, {"exited": pid, "code": os.waitstatus_to_exitcode(status)})
+        send({"exited": pid, "code": os.waitstatus_to_exitcode(status)})
 
 
-def serve(inp: int = 0, out: int = 1) -> None:
-    """Import and warm up, say ready on ``out``, then fork one child per request read from ``inp`` until it closes."""
+def _start(role: str, tell: Callable[[dict[str, Any]], None]) -> None:
+    """A fresh process's set-up: die with the launcher, ignore Ctrl-C, log to stderr, import and warm up.
+
+    ``tell`` gets ``{"compiling": true}`` if numba really compiles (a cold cache), so the
+    launcher can say why it waits.
+    """
     from brnes.daemons.lifecycle import die_with_parent
 
-    die_with_parent()  # the launcher's PARENT_ENV: a SIGKILLed launcher takes this zygote, and so its children
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the launcher stops the children; this one ends with its stdin
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s zygote %(levelname)s %(message)s")
+    die_with_parent()  # the launcher's PARENT_ENV: a SIGKILLed launcher takes this process, and so its children
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the launcher stops the children; this one ends with its input
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format=LOG_FORMAT.format(role=role))
     import brnes.cli.app  # noqa: F401  # every command and the daemons it runs
     from brnes.daemons.agent import warm_up as warm_agent
     from brnes.simulator import warm_up as warm_simulator
 
-    warm_agent()  # an agent's kernels (every rule, mechanism and strategy), loaded or compiled once for all
-    warm_simulator()  # the environment's grid
+    said: list[bool] = []
+
+    def compiling() -> None:
+        if not said:
+            said.append(True)
+            tell({"compiling": True})
+
+    warm_agent(compiling)  # an agent's kernels (every rule, mechanism and strategy), loaded or compiled once for all
+    warm_simulator(compiling)  # the environment's grid
+
+
+def serve(inp: int = 0, out: int = 1, *, warm: bool = True) -> None:
+    """Say ready on ``out``, then fork one child per request read from ``inp`` until it closes.
+
+    ``warm``: import and warm up first (a fresh zygote); a fork of a warm mother has done so.
+    """
+    if warm:
+        _start("zygote", lambda message: _send(out, message))
     _send(out, {"ready": True})
     pending = b""
     while True:
@@ -126,5 +161,105 @@ def serve(inp: int = 0, out: int = 1) -> None:
             _send(out, {"pid": pid})
 
 
+# -- the mother: one warm process per launcher, forking each swarm's zygote ---------------------
+
+
+def arg_area() -> tuple[int, int] | None:
+    """Where this process's command line lives in its memory (``arg_start``, ``arg_end`` of /proc/self/stat)."""
+    try:
+        with open("/proc/self/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()  # from field 3 (state) on: arg_start is field 48
+        return int(fields[45]), int(fields[46])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def set_title(words: list[str]) -> bool:
+    """Make ``/proc/self/cmdline`` (what ``ps`` shows, and what a fork inherits) read ``words``.
+
+    Written over the original arguments' memory, NUL-padded, as PostgreSQL and ``setproctitle``
+    do; false, with nothing written, where they do not fit (the mother is given ``TITLE_ROOM`` bytes).
+    """
+    area = arg_area()
+    data = b"\0".join(w.encode() for w in words) + b"\0"
+    if area is None or len(data) > area[1] - area[0]:
+        return False
+    import ctypes
+
+    ctypes.memmove(area[0], data.ljust(area[1] - area[0], b"\0"), area[1] - area[0])
+    return True
+
+
+def _become_zygote(request: dict[str, Any], fds: list[int], channel: socket.socket, mother: int) -> None:
+    """In a fork of the mother: become a swarm's zygote, talking to the launcher over the two pipes it sent."""
+    try:
+        os.setpgid(0, 0)
+        log = os.open(request["log"], os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        channel.detach()  # its fd 0 is replaced just below, not closed (that would free 0 for the next open)
+        for fd, onto in ((fds[0], 0), (fds[1], 1), (log, 2)):
+            os.dup2(fd, onto)
+        for fd in {*fds, log} - {0, 1, 2}:
+            os.close(fd)
+        set_title(request["title"])  # the swarm's name and run folder, as a fresh zygote's; its forks inherit it
+        from brnes.daemons.lifecycle import PARENT_ENV, die_with_parent
+
+        os.environ[PARENT_ENV] = str(mother)
+        die_with_parent()  # the mother dies with the launcher, this zygote with the mother, its children with it
+        for handler in logging.root.handlers:  # the mother's, now writing to this zygote's log
+            handler.setFormatter(logging.Formatter(LOG_FORMAT.format(role="zygote")))
+        logging.getLogger(__name__).info("forked from the mother (pid %d): %s", mother, " ".join(request["title"][3:]))
+        serve(0, 1, warm=False)
+        code = 0
+    except BaseException:
+        traceback.print_exc()
+        code = 1
+    os._exit(code)
+
+
+def mother(channel_fd: int = 0) -> None:
+    """Import and warm up once, then fork one swarm zygote per request on the channel (fd 0) until it closes.
+
+    The channel is a ``SOCK_SEQPACKET`` Unix socket: each request is one JSON message
+    ``{"title", "log"}`` carrying two file descriptors (the zygote's input and output pipes); the
+    answers are ``{"compiling": true}`` if it compiles, ``{"ready": true, "room": BYTES}`` once,
+    ``{"pid": N}`` (or ``{"error"}``) per request, and ``{"exited": N, "code": C}`` when a zygote ends.
+    """
+    channel = socket.socket(fileno=channel_fd)
+
+    def tell(message: dict[str, Any]) -> None:
+        channel.send(json.dumps(message).encode())
+
+    _start("mother", tell)
+    area = arg_area()
+    set_title([sys.orig_argv[0], "-m", "brnes.cli.zygote", MOTHER_FLAG])  # without the padding it was given
+    tell({"ready": True, "room": area[1] - area[0] if area else 0})
+    while True:
+        readable, _, _ = select.select([channel], [], [], REAP_S)
+        _reap_to(tell)
+        if not readable:
+            continue
+        data, fds, _, _ = socket.recv_fds(channel, 1 << 16, 2)
+        if not data:
+            return  # the launcher closed it (at its exit) or is gone
+        request = json.loads(data)
+        threads = _unsafe_threads()
+        if threads or len(fds) != 2:
+            why = f"the mother runs threads {', '.join(threads)}" if threads else f"{len(fds)} pipes sent, not 2"
+            tell({"error": why})
+        else:
+            for stream in (sys.stdout, sys.stderr):
+                stream.flush()
+            me = os.getpid()
+            pid = os.fork()
+            if pid == 0:
+                _become_zygote(request, fds, channel, me)
+            tell({"pid": pid})
+        for fd in fds:
+            os.close(fd)
+
+
 if __name__ == "__main__":
-    serve()
+    if MOTHER_FLAG in sys.argv[1:]:
+        mother()
+    else:
+        serve()

@@ -193,16 +193,23 @@ def serve(
     return 0
 
 
-def warm_up() -> CompileLog:
+def warm_up(on_compile: Callable[[], None] | None = None) -> CompileLog:
     """Compile every kernel a :class:`Learner` calls (or load it from numba's cache), driving a throwaway one.
 
     Its kernels' types do not depend on the run's config, so a small BRNES run, whose agents
     ask, answer, merge, act and learn, compiles what any agent, rogue or not, will call.
+    ``on_compile`` runs as a compilation starts (never when everything comes from the cache).
     """
+
+    def compiling() -> None:
+        log.info("compiling kernels (first run only)")
+        if on_compile is not None:
+            on_compile()
+
     # With both of trust's judgements on and judged from the first visit, so that two steps compile them too.
     sharing = SharingConfig(framework="brnes", trust=True, trust_by="both", trust_visits=1)
     config = RunConfig(grid=scale_grid("small"), sharing=sharing, episodes=1, seed=0)
-    with _compile_lock(), watch_compiles(lambda: log.info("compiling kernels (first run only)")) as compiled:
+    with _compile_lock(), watch_compiles(compiling) as compiled:
         t0 = time.perf_counter()
         learner = Learner(config, 0)  # one agent of the swarm compiles; the others, waiting, load its cache
         learner.begin_episode(0)

@@ -28,7 +28,7 @@ import sys
 import threading
 import time
 import uuid
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from os import environ, getpid
 from pathlib import Path
@@ -160,7 +160,10 @@ class LocalSwarm:
     from one :class:`~brnes.experiments.zygote.Zygote`, which imported ``brnes`` and loaded its
     kernels once: a child then costs a fork, not a second of CPU (see that module). Its log is
     ``zygote.log``; on a cold numba cache it is where the kernels are compiled, before the
-    environment starts.
+    environment starts. With ``mother`` (the default) the zygote is itself a fork of this
+    process's warm :class:`~brnes.experiments.zygote.Mother`, so swarms started one after another
+    pay the imports and the warm-up once; without, each swarm's zygote is a new interpreter.
+    ``on_compile`` is called (from another thread) if the warming process compiles the kernels.
 
     A swarm whose every link is on loopback (the environment listens on loopback endpoints only, and
     the child runs outside a namespace) runs its children's Zenoh on one runtime thread
@@ -188,6 +191,8 @@ class LocalSwarm:
         ready_timeout: float = READY_TIMEOUT_S,
         grace: float = GRACE_S,
         warm: bool | None = None,
+        mother: bool = True,
+        on_compile: Callable[[], None] | None = None,
     ) -> None:
         self.out = out
         self.layout = RunLayout(out)
@@ -206,6 +211,8 @@ class LocalSwarm:
         self.ready_timeout = ready_timeout
         self.grace = grace
         self.warm = warm if warm is not None else environ.get(WARM_START_ENV, "1") != "0"
+        self.mother = mother
+        self.on_compile = on_compile
         self._zygote: Zygote | None = None
         self.env: Process | None = None
         """The environment process (the latest one, if it was started again)."""
@@ -247,7 +254,10 @@ class LocalSwarm:
                 raise LaunchError(f"cannot write logs to {self.logs}: {e.strerror or e}", field="out") from e
             if self.warm:
                 names = ["--swarm", self.name, "--out", str(self.out)]  # the children's command line too
-                self._zygote = Zygote(names, self.log("zygote"), ready_timeout=ZYGOTE_READY_TIMEOUT_S)
+                log = self.log("zygote")
+                self._zygote = Zygote(
+                    names, log, ready_timeout=ZYGOTE_READY_TIMEOUT_S, mother=self.mother, on_compile=self.on_compile
+                )
             self.env = self.spawn("env", args, ns=self.env_ns)
             self._wait_up([(self._child(self.env), "the environment", None)])
         except BaseException:

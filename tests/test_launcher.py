@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 
 import numpy as np
 import pytest
@@ -59,6 +60,19 @@ def _parent_and_group(pid: int) -> tuple[int, int]:
     return int(fields[1]), int(fields[2])
 
 
+def _cmdline(pid: int) -> str:
+    with open(f"/proc/{pid}/cmdline", "rb") as f:
+        return f.read().replace(b"\0", b" ").decode()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
 def _zenoh_threads(pid: int) -> list[str]:
     """The names of a process's Zenoh runtime threads (``app-0``, ``rx-1``, ...), from /proc."""
     from brnes.cli.zygote import ZENOH_THREADS
@@ -80,7 +94,11 @@ def test_a_warm_swarms_children_are_forks_of_its_zygote_each_in_a_group_of_its_o
         for label, proc in sw.procs.items():
             assert isinstance(proc, Forked), label
             assert _parent_and_group(proc.pid) == (zygote.proc.pid, proc.pid), label
-        assert _parent_and_group(zygote.proc.pid)[0] == os.getpid()
+        # The zygote is a fork of this process's warm mother, in a group of its own, named for the swarm.
+        mother = _parent_and_group(zygote.proc.pid)[0]
+        assert _parent_and_group(zygote.proc.pid)[1] == zygote.proc.pid
+        assert _parent_and_group(mother)[0] == os.getpid()
+        assert sw.name in _cmdline(zygote.proc.pid) and sw.name not in _cmdline(mother)
         sw.wait_episodes(1, timeout=300)
         # On loopback alone, every child's Zenoh runs on its application runtime (ONE_RUNTIME: app-0, and more
         # app-N threads as it grows), none of rx, tx, acc or net.
@@ -89,7 +107,8 @@ def test_a_warm_swarms_children_are_forks_of_its_zygote_each_in_a_group_of_its_o
             threads = _zenoh_threads(proc.pid)
             assert "app-0" in threads and all(t.startswith("app-") for t in threads), (label, threads)
     assert processes_with(sw.name) == []  # the zygote too: it names the swarm, and so do its forks
-    assert zygote.proc.returncode == 0  # it ended when the launcher closed its stdin
+    assert zygote.proc.returncode == 0  # it ended when the launcher closed its input
+    assert _cmdline(mother).split() == [sys.executable, "-m", "brnes.cli.zygote", "--mother"]  # kept for the next
     assert all(p.returncode == 130 for p in sw.procs.values()), {k: p.returncode for k, p in sw.procs.items()}
 
 
@@ -234,3 +253,52 @@ def test_sigterm_to_the_parent_while_agents_start_leaves_no_child(tmp_path):
     assert processes_with(name) == []
     run = read_run(tmp_path / "run")
     assert run.summary["status"] == STATUS_INTERRUPTED
+
+
+@pytest.mark.slow
+def test_swarms_one_after_another_fork_their_zygotes_from_one_warm_mother_that_dies_with_its_launcher(tmp_path):
+    """A launcher pays the imports and warm-up once: each swarm's zygote is a fork of its mother, named for its swarm.
+
+    The mother dies with the launcher, even a SIGKILLed one, and the swarm running then with it: no orphan.
+    """
+    script = textwrap.dedent(f"""
+        import os, sys
+        from pathlib import Path
+        from brnes.experiments.launcher import LocalSwarm
+        base = Path({str(tmp_path)!r})
+        for i in range(2):
+            with LocalSwarm(base / f"run{{i}}", {[*SMALL_40, "--episodes", "1", "--seed", "3"]!r}) as sw:
+                sw.start_agents()
+                assert sw.wait(timeout=600) == 0
+                zygote = sw._zygote.proc.pid
+                print("done", sw.name, zygote, open(f"/proc/{{zygote}}/stat").read().rsplit(")", 1)[1].split()[1],
+                      flush=True)
+        with LocalSwarm(base / "run2", {[*SMALL_40, "--episodes", "100000", "--seed", "3"]!r}) as sw:
+            sw.start_agents()
+            print("running", sw.name, flush=True)
+            sw.wait()
+    """)
+    parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        assert parent.stdout is not None
+        first, second = (parent.stdout.readline().split() for _ in range(2))
+        assert first[0] == second[0] == "done", (first, second)
+        assert first[1] != second[1] and first[2] != second[2]  # a swarm, and a zygote, each
+        mother = int(first[3])
+        assert second[3] == first[3]  # forked from the same mother
+        assert _parent_and_group(mother)[0] == parent.pid and _alive(mother)
+        running, name = parent.stdout.readline().split()
+        assert running == "running" and len(processes_with(name)) >= 7  # its zygote, the environment, 5 agents
+        for run in ("run0", "run1"):
+            assert read_run(tmp_path / run).complete
+            assert (tmp_path / run / "logs" / "zygote.log").exists()
+        parent.kill()
+        parent.communicate(timeout=60)
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+    deadline = time.monotonic() + 60  # a bound on a hang, not the claim: the claim is that they go
+    while (_alive(mother) or processes_with(name)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(mother) and processes_with(name) == []
+    assert read_run(tmp_path / "run2").summary["status"] == STATUS_INTERRUPTED  # each child's clean stop

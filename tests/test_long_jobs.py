@@ -261,6 +261,8 @@ def test_a_swarm_on_a_cold_numba_cache_misses_no_deadline_and_equals_the_simulat
         timeout=900,
     )
     assert r.returncode == 0, r.stdout + r.stderr
+    # The user is told why it waits: by swarm up itself (new interpreters), or as the warm zygote's mother compiles.
+    assert "compiling kernels (first run only" in r.stdout + r.stderr, r.stdout + r.stderr
     logs = sorted((tmp_path / "run" / "logs").glob("agent-*.log"))
     assert len(logs) == 5
     texts = [log.read_text() for log in logs]

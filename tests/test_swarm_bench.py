@@ -76,4 +76,7 @@ def test_the_startup_benchmark_runs_both_ways_and_finds_the_same_episodes() -> N
     assert "expected about" in lines[0]
     row = next(line.split() for line in lines if line.startswith("small "))
     assert len(row) == 7 and all(float(v) > 0 for v in row[1:]), row  # wall and CPU, warm and cold, and the ratios
-    assert lines[-1].startswith("the same episodes, warm or cold")
+    for label in ("forks of one warm mother", "a new interpreter each"):  # swarms in a row, both ways
+        figures = next(line for line in lines if line.startswith(label))[len(label) :].split()
+        assert len(figures) == 4 and all(float(v) > 0 for v in figures), figures
+    assert lines[-1].startswith("the same episodes, warm or cold (checked per scale), with or without the mother")
