@@ -13,6 +13,8 @@ otherwise the same as a fresh one.
 from __future__ import annotations
 
 import contextlib
+import gc
+import importlib
 import json
 import logging
 import os
@@ -31,6 +33,29 @@ from brnes.experiments.zygote import MOTHER_FLAG
 ZENOH_THREADS = r"(app|acc|net|rx|tx)-\d+"
 """Zenoh's runtime threads, by name (tests/test_zenoh_runtime.py picks them out with it too)."""
 LOG_FORMAT = "%(asctime)s {role} %(levelname)s %(message)s"
+PRELOAD = (
+    "brnes.cli.swarm",  # where `env` and `agent` run their daemons
+    "brnes.daemons.environment",
+    "brnes.daemons.security",  # cryptography, for --creds
+    "brnes.daemons.rogue",  # the guests'
+    "brnes.daemons.spy",
+    "brnes.records.guest",
+    "typer._adapters",  # typer imports it (and pydantic) as it converts the first option's value
+    "typer._click.decorators",
+    "pydantic.plugin._loader",
+    "email.parser",
+    "encodings.idna",
+    "rich._emoji_codes",
+    "stringprep",
+    "unicodedata",
+)
+"""Modules ``brnes.cli.app`` leaves to be imported when a command runs: imported here, before any fork.
+
+Measured in forked children before this list (``set(sys.modules)`` at their exit against at the
+fork): an agent imported 118 modules, the environment 125 (pydantic, cryptography, the swarm
+commands), 0.1-0.2 s of CPU each; an agent of a 1-episode small swarm then spent 0.4 CPU s in
+all, 0.1 since. ``tests/test_launcher.py`` runs a swarm with
+``PYTHONPROFILEIMPORTTIME`` and checks that its children import nothing after the fork."""
 REAP_S = 0.05
 """How often the zygote looks for children that ended, while no request comes."""
 
@@ -114,6 +139,9 @@ def _start(role: str, tell: Callable[[dict[str, Any]], None]) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the launcher stops the children; this one ends with its input
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format=LOG_FORMAT.format(role=role))
     import brnes.cli.app  # noqa: F401  # every command and the daemons it runs
+
+    for module in PRELOAD:
+        importlib.import_module(module)
     from brnes.daemons.agent import warm_up as warm_agent
     from brnes.simulator import warm_up as warm_simulator
 
@@ -126,6 +154,10 @@ def _start(role: str, tell: Callable[[dict[str, Any]], None]) -> None:
 
     warm_agent(compiling)  # an agent's kernels (every rule, mechanism and strategy), loaded or compiled once for all
     warm_simulator(compiling)  # the environment's grid
+    # Every object so far out of the collector's sight (the fork-server practice): a child's full collections
+    # then skip the imports' objects instead of touching, and so copying, their pages.
+    gc.collect()
+    gc.freeze()
 
 
 def serve(inp: int = 0, out: int = 1, *, warm: bool = True) -> None:

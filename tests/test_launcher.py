@@ -302,3 +302,27 @@ def test_swarms_one_after_another_fork_their_zygotes_from_one_warm_mother_that_d
         time.sleep(0.1)
     assert not _alive(mother) and processes_with(name) == []
     assert read_run(tmp_path / "run2").summary["status"] == STATUS_INTERRUPTED  # each child's clean stop
+
+
+@pytest.mark.slow
+def test_a_warm_swarms_children_import_nothing_after_the_fork(tmp_path, monkeypatch):
+    """What a command imports as it runs is imported by the zygote (``PRELOAD``), not again by every child.
+
+    ``PYTHONPROFILEIMPORTTIME`` makes every import a process does a line on its stderr, its log:
+    a child's lines are the imports it did itself, after the fork (0.1-0.2 CPU s each, before).
+    """
+    monkeypatch.setenv("PYTHONPROFILEIMPORTTIME", "1")
+    args = [*SMALL_40, "--episodes", "3", "--seed", "2"]
+    with LocalSwarm(tmp_path / "run", args) as sw:
+        sw.start_agents()
+        sw.guest("rogue", "--strategy", "liar")
+        sw.guest("spy", "--target", "0", "--out", str(tmp_path / "spy"))
+        assert sw.wait(timeout=600) == 0
+    imported = {}
+    for log in sorted(sw.logs.glob("*.log")):
+        lines = [line for line in log.read_text().splitlines() if line.startswith("import time:")]
+        imported[log.stem] = [line.rsplit("|", 1)[-1].strip() for line in lines]
+    assert len(imported["zygote"]) > 100  # the check sees imports: the zygote's (its mother's) are there
+    children = {label: modules for label, modules in imported.items() if label != "zygote"}
+    assert sorted(children) == ["agent-0", "agent-1", "agent-2", "agent-3", "agent-4", "env", "rogue-5", "spy-6"]
+    assert {label: modules for label, modules in children.items() if modules} == {}
