@@ -206,6 +206,8 @@ class Mother(_Forker):
             raise ZygoteError(f"the mother zygote did not get ready: {answer.get('error')}; see {log}")
         self.room = int(answer.get("room", 0))
         """Bytes a swarm zygote's command line may take."""
+        self.users = 0
+        """Zygotes of it not yet closed (:func:`mother_for` counts them, :func:`release` uncounts)."""
 
     def _read(self) -> None:
         while True:
@@ -270,8 +272,19 @@ def mother_for(log: Path, *, ready_timeout: float, on_compile: Callable[[], None
     with _MOTHERS_LOCK:
         found = _MOTHERS.get(key)
         if found is None or found.proc.poll() is not None:
+            # One warm mother at a time where it can be: another environment's, with no zygote of it alive, goes.
+            idle = [k for k, m in _MOTHERS.items() if k != key and k[0] == key[0] and m.users == 0]
+            for k in idle:
+                _MOTHERS.pop(k).close()
             found = _MOTHERS[key] = Mother(log, ready_timeout=ready_timeout, on_compile=on_compile)
+        found.users += 1
         return found
+
+
+def release(mother: Mother) -> None:
+    """A zygote of ``mother`` (got from :func:`mother_for`) ended, or was not made."""
+    with _MOTHERS_LOCK:
+        mother.users -= 1
 
 
 @atexit.register
@@ -305,11 +318,19 @@ class Zygote(_Forker):
         super().__init__(log, "zygote", on_compile)
         title = [sys.executable, "-m", "brnes.cli.zygote", *names]
         forker = mother_for(log, ready_timeout=ready_timeout, on_compile=on_compile) if mother else None
+        self._mother: Mother | None = None
         if forker is not None and len(b"\0".join(w.encode() for w in title)) < forker.room:
-            self.proc, to_zygote, from_zygote = forker.fork_zygote(title, log)
+            try:
+                self.proc, to_zygote, from_zygote = forker.fork_zygote(title, log)
+            except BaseException:
+                release(forker)
+                raise
+            self._mother = forker
             self._in: IO[bytes] = os.fdopen(to_zygote, "wb")
             stream: IO[bytes] = os.fdopen(from_zygote, "rb")
         else:
+            if forker is not None:
+                release(forker)
             with log.open("ab") as f:
                 popen = subprocess.Popen(
                     title,
@@ -356,3 +377,6 @@ class Zygote(_Forker):
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
+        if self._mother is not None:
+            release(self._mother)
+            self._mother = None

@@ -259,7 +259,8 @@ def test_sigterm_to_the_parent_while_agents_start_leaves_no_child(tmp_path):
 def test_swarms_one_after_another_fork_their_zygotes_from_one_warm_mother_that_dies_with_its_launcher(tmp_path):
     """A launcher pays the imports and warm-up once: each swarm's zygote is a fork of its mother, named for its swarm.
 
-    The mother dies with the launcher, even a SIGKILLed one, and the swarm running then with it: no orphan.
+    Another environment gets a mother of its own (the idle one is closed); the mother dies with the launcher,
+    even a SIGKILLed one, and the swarm running then with it: no orphan.
     """
     script = textwrap.dedent(f"""
         import os, sys
@@ -273,9 +274,11 @@ def test_swarms_one_after_another_fork_their_zygotes_from_one_warm_mother_that_d
                 zygote = sw._zygote.proc.pid
                 print("done", sw.name, zygote, open(f"/proc/{{zygote}}/stat").read().rsplit(")", 1)[1].split()[1],
                       flush=True)
+        os.environ["BRNES_TEST_OTHER"] = "1"  # another environment: another mother, and the idle first one goes
         with LocalSwarm(base / "run2", {[*SMALL_40, "--episodes", "100000", "--seed", "3"]!r}) as sw:
             sw.start_agents()
-            print("running", sw.name, flush=True)
+            mother = open(f"/proc/{{sw._zygote.proc.pid}}/stat").read().rsplit(")", 1)[1].split()[1]
+            print("running", sw.name, mother, flush=True)
             sw.wait()
     """)
     parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
@@ -287,8 +290,10 @@ def test_swarms_one_after_another_fork_their_zygotes_from_one_warm_mother_that_d
         mother = int(first[3])
         assert second[3] == first[3]  # forked from the same mother
         assert _parent_and_group(mother)[0] == parent.pid and _alive(mother)
-        running, name = parent.stdout.readline().split()
+        running, name, other = parent.stdout.readline().split()
         assert running == "running" and len(processes_with(name)) >= 7  # its zygote, the environment, 5 agents
+        assert int(other) != mother and not _alive(mother)  # one warm mother at a time, where none is in use
+        mother = int(other)
         for run in ("run0", "run1"):
             assert read_run(tmp_path / run).complete
             assert (tmp_path / run / "logs" / "zygote.log").exists()
