@@ -16,7 +16,7 @@ from swarmkit import BRNES, Swarm, episode_rows, processes_with, summary_of, swa
 
 from brnes.daemons.zconf import free_tcp_port
 from brnes.records import events as ev
-from brnes.records.runfolder import read_run
+from brnes.records.runfolder import STATUS_INTERRUPTED, read_run
 
 SMALL_40 = ["--scale", "small", "--framework", "brnes", "--attackers", "0.4"]
 
@@ -201,32 +201,40 @@ def test_late_joiner_waits_for_the_next_episode_and_the_dead_are_dropped(tmp_pat
 
 @pytest.mark.slow
 def test_a_missed_deadline_is_counted_and_the_agent_stays_put(tmp_path):
-    sw = Swarm(tmp_path, [*SMALL_40, "--episodes", "200", "--seed", "3"], step_timeout=0.3)
+    sw = Swarm(tmp_path, [*SMALL_40, "--episodes", "100000", "--seed", "3"], step_timeout=0.3)
     try:
         for k in range(5):
             sw.agent(k)
         sw.wait_episodes(1, timeout=60)
         # Frozen, not dead: each pause (1 s) is shorter than its lease (3 s). A pause can fall while agent 2
         # sits at the goal or between episodes, where nothing waits for its action (about half the time, in
-        # CI): pause again, up to 20 times, while the run (200 episodes, a few a second) goes on.
+        # CI): pause again, up to 20 times, while the run (a few episodes a second) goes on.
+        missed = []
         for _ in range(20):
             sw.agents[2].send_signal(signal.SIGSTOP)
             time.sleep(1.0)
             sw.agents[2].send_signal(signal.SIGCONT)
-            if any(e["event"] == ev.MISSED and e["agent"] == 2 for e in ev.read_events(sw.out / "events.jsonl")):
+            events = ev.read_events(sw.out / "events.jsonl")
+            missed = [e for e in events if e["event"] == ev.MISSED and e["agent"] == 2]
+            if missed:
                 break
             time.sleep(0.5)
-        assert sw.wait(timeout=240) == 0, sw.log_tail()
+        assert missed, sw.log_tail()
+        # The run goes on with agent 2 in it: five more episodes, then the swarm is stopped (its folder whole).
+        sw.wait_episodes(sw.episodes_done() + 5, timeout=240)
     finally:
         sw.close()
-    rows = read_run(sw.out).episodes
+    run = read_run(sw.out)
+    assert run.summary["status"] == STATUS_INTERRUPTED
+    rows = run.episodes
     misses = {int(r["agent"]): 0 for r in rows}
     for r in rows:
         misses[int(r["agent"])] += int(r["deadline_misses"])
     assert misses[2] >= 1, misses
-    events = [json.loads(line) for line in (sw.out / "events.jsonl").read_text().splitlines()]
-    assert any(e["event"] == "missed" and e["agent"] == 2 for e in events)
-    assert len({r["episode"] for r in rows}) == 200
+    done = sorted({int(r["episode"]) for r in rows})
+    assert done == list(range(len(done)))  # no episode lost or doubled around the miss
+    later = [int(r["episode"]) for r in rows if int(r["agent"]) == 2 and int(r["episode"]) > missed[0]["episode"]]
+    assert len(later) >= 4, (missed[0], later)  # it stayed put: it played the episodes after its miss
 
 
 def _agent(tmp: Path, *args: str) -> subprocess.CompletedProcess[str]:
