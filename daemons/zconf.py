@@ -5,6 +5,7 @@ from __future__ import annotations
 import errno
 import json
 import logging
+import secrets
 import socket
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -176,8 +177,37 @@ def open_session(opts: NetOptions) -> zenoh.Session:
         raise NetError(f"cannot open a Zenoh session on {where}: {reason}", field=field) from e
 
 
+EPHEMERAL_PORTS = Path("/proc/sys/net/ipv4/ip_local_port_range")
+LOWEST_PICKED_PORT = 10000
+
+
+def ephemeral_ports() -> tuple[int, int]:
+    """The kernel's range for ports it picks itself (a port-0 bind, an outgoing connection's own port)."""
+    try:
+        low, high = (int(v) for v in EPHEMERAL_PORTS.read_text().split())
+        return low, high
+    except (OSError, ValueError):
+        return 32768, 60999  # Linux's default
+
+
 def free_tcp_port(host: str = "127.0.0.1") -> int:
-    """A TCP port that is free on ``host`` now (for tests and ``swarm up``)."""
+    """A TCP port that is free on ``host`` now, below the kernel's ephemeral range (for tests and ``swarm up``).
+
+    Below it, because a port the kernel may pick can be taken the moment its listener dies: by any
+    process's port-0 listener, or an outgoing connection given it as its own port (a connection to
+    that very port then connects to itself). An environment restarted on its own port after a
+    crash found it in use so, once in the test suite. Random, so that processes picking at once
+    rarely pick alike; the bind proves it free. Where the range leaves no room, the kernel picks.
+    """
+    low, _ = ephemeral_ports()
+    for _ in range(64) if low - LOWEST_PICKED_PORT > 1000 else ():
+        port = LOWEST_PICKED_PORT + secrets.randbelow(low - LOWEST_PICKED_PORT)
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            try:
+                s.bind((host, port))
+            except OSError:
+                continue
+            return port
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind((host, 0))
         return int(s.getsockname()[1])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import logging
 import signal
+import socket
 import subprocess
 import time
 from collections.abc import Iterator
@@ -19,7 +20,7 @@ from brnes.daemons import protocol as p
 from brnes.daemons.counters import Counters
 from brnes.daemons.inbound import Inbound, StepActs
 from brnes.daemons.monitor import SwarmMonitor
-from brnes.daemons.zconf import NetOptions, open_session
+from brnes.daemons.zconf import LOWEST_PICKED_PORT, NetOptions, ephemeral_ports, free_tcp_port, open_session
 from brnes.records import events as ev
 from brnes.records.events import read_events
 from brnes.records.guest import read_guest_summary
@@ -330,3 +331,15 @@ def test_an_environment_of_another_protocol_version_is_named_as_such():
             with pytest.raises(NetError, match=f"speaks protocol version {v - 1}, this brnes speaks {v}: run the same"):
                 fetch_config(session, keys, timeout=15)
         del queryable
+
+
+def test_a_free_port_is_below_the_kernels_ephemeral_range_and_free():
+    """A port the kernel may pick itself can be taken while its listener is down (a restarted environment's)."""
+    low, high = ephemeral_ports()
+    assert 1024 < low < high
+    ports = {free_tcp_port() for _ in range(20)}
+    assert all(LOWEST_PICKED_PORT <= port < low for port in ports), sorted(ports)
+    assert len(ports) > 1  # random: processes picking at once rarely pick alike
+    for port in ports:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.bind(("127.0.0.1", port))  # free: nothing holds it
