@@ -28,7 +28,7 @@ import traceback
 from collections.abc import Callable
 from typing import Any
 
-from brnes.experiments.zygote import MOTHER_FLAG
+from brnes.experiments.zygote import MOTHER_FLAG, title_bytes
 
 ZENOH_THREADS = r"(app|acc|net|rx|tx)-\d+"
 """Zenoh's runtime threads, by name (tests/test_zenoh_runtime.py picks them out with it too)."""
@@ -111,11 +111,7 @@ def _become(request: dict[str, Any], closing: tuple[int, ...]) -> None:
     os._exit(1)
 
 
-def _reap(out: int) -> None:
-    _reap_to(lambda message: _send(out, message))
-
-
-def _reap_to(send: Callable[[dict[str, Any]], None]) -> None:
+def _reap(send: Callable[[dict[str, Any]], None]) -> None:
     """Reap every child that ended, telling ``send`` its exit code."""
     while True:
         try:
@@ -165,13 +161,17 @@ def serve(inp: int = 0, out: int = 1, *, warm: bool = True) -> None:
 
     ``warm``: import and warm up first (a fresh zygote); a fork of a warm mother has done so.
     """
+
+    def tell(message: dict[str, Any]) -> None:
+        _send(out, message)
+
     if warm:
-        _start("zygote", lambda message: _send(out, message))
-    _send(out, {"ready": True})
+        _start("zygote", tell)
+    tell({"ready": True})
     pending = b""
     while True:
         readable, _, _ = select.select([inp], [], [], REAP_S)
-        _reap(out)
+        _reap(tell)
         if not readable:
             continue
         chunk = os.read(inp, 1 << 16)
@@ -183,14 +183,14 @@ def serve(inp: int = 0, out: int = 1, *, warm: bool = True) -> None:
             request = json.loads(line)
             threads = _unsafe_threads()
             if threads:
-                _send(out, {"error": f"the zygote runs threads {', '.join(threads)}: a fork could deadlock"})
+                tell({"error": f"the zygote runs threads {', '.join(threads)}: a fork could deadlock"})
                 continue
             for stream in (sys.stdout, sys.stderr):
                 stream.flush()
             pid = os.fork()
             if pid == 0:
                 _become(request, (inp, out))
-            _send(out, {"pid": pid})
+            tell({"pid": pid})
 
 
 # -- the mother: one warm process per launcher, forking each swarm's zygote ---------------------
@@ -213,7 +213,7 @@ def set_title(words: list[str]) -> bool:
     do; false, with nothing written, where they do not fit (the mother is given ``TITLE_ROOM`` bytes).
     """
     area = arg_area()
-    data = b"\0".join(w.encode() for w in words) + b"\0"
+    data = title_bytes(words)
     if area is None or len(data) > area[1] - area[0]:
         return False
     import ctypes
@@ -267,7 +267,7 @@ def mother(channel_fd: int = 0) -> None:
     tell({"ready": True, "room": area[1] - area[0] if area else 0})
     while True:
         readable, _, _ = select.select([channel], [], [], REAP_S)
-        _reap_to(tell)
+        _reap(tell)
         if not readable:
             continue
         data, fds, _, _ = socket.recv_fds(channel, 1 << 16, 2)

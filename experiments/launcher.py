@@ -254,9 +254,12 @@ class LocalSwarm:
                 raise LaunchError(f"cannot write logs to {self.logs}: {e.strerror or e}", field="out") from e
             if self.warm:
                 names = ["--swarm", self.name, "--out", str(self.out)]  # the children's command line too
-                log = self.log("zygote")
                 self._zygote = Zygote(
-                    names, log, ready_timeout=ZYGOTE_READY_TIMEOUT_S, mother=self.mother, on_compile=self.on_compile
+                    names,
+                    self.log("zygote"),
+                    ready_timeout=ZYGOTE_READY_TIMEOUT_S,
+                    mother=self.mother,
+                    on_compile=self.on_compile,
                 )
             self.env = self.spawn("env", args, ns=self.env_ns)
             self._wait_up([(self._child(self.env), "the environment", None)])

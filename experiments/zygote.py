@@ -61,7 +61,12 @@ TITLE_ROOM = 4096
 """Bytes of padding on the mother's command line: room for a swarm zygote's own (its run folder's path included)."""
 
 
-def _alive(pid: int) -> bool:
+def title_bytes(words: Sequence[str]) -> bytes:
+    """A command line as ``/proc/PID/cmdline`` holds it: each word NUL-terminated."""
+    return b"".join(w.encode() + b"\0" for w in words)
+
+
+def alive(pid: int) -> bool:
     """Whether ``pid`` runs (a zombie does not: whoever reaps it, it is done)."""
     try:
         with open(f"/proc/{pid}/stat") as f:
@@ -128,6 +133,25 @@ class _Forker:
         self._registry = threading.Lock()
         self._asking = threading.Lock()
 
+    def _start_process(self, command: Sequence[str], stdin: Any, stdout: Any) -> subprocess.Popen[bytes]:
+        """Start ``command`` as this one's process: its own group, its output to the log, dying with this process."""
+        with self.log.open("ab") as f:
+            return subprocess.Popen(
+                command,
+                stdin=stdin,
+                stdout=stdout,
+                stderr=f,
+                process_group=0,
+                env={**os.environ, PARENT_ENV: str(os.getpid())},
+            )
+
+    def _wait_or_kill(self, timeout: float) -> None:
+        try:
+            self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
     def _message(self, message: dict[str, Any]) -> None:
         if "compiling" in message:
             if self.on_compile is not None:
@@ -152,7 +176,7 @@ class _Forker:
             if not left:
                 return
             for c in left:
-                if not _alive(c.pid):
+                if not alive(c.pid):
                     c._end(-signal.SIGTERM)
             time.sleep(0.1)
 
@@ -189,15 +213,9 @@ class Mother(_Forker):
     def __init__(self, log: Path, *, ready_timeout: float, on_compile: Callable[[], None] | None = None) -> None:
         super().__init__(log, "mother zygote", on_compile)
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-        with log.open("ab") as f, theirs:
-            self.proc = subprocess.Popen(
-                [sys.executable, "-m", "brnes.cli.zygote", MOTHER_FLAG, " " * TITLE_ROOM],
-                stdin=theirs.fileno(),
-                stdout=subprocess.DEVNULL,
-                stderr=f,
-                process_group=0,
-                env={**os.environ, PARENT_ENV: str(os.getpid())},
-            )
+        with theirs:
+            command = [sys.executable, "-m", "brnes.cli.zygote", MOTHER_FLAG, " " * TITLE_ROOM]
+            self.proc = self._start_process(command, theirs.fileno(), subprocess.DEVNULL)
         self._channel = ours
         threading.Thread(target=self._read, daemon=True, name="mother-reader").start()
         answer = self._answer(ready_timeout, "get ready")
@@ -232,17 +250,15 @@ class Mother(_Forker):
                 except OSError as e:
                     raise ZygoteError(f"the mother zygote is gone ({e}); see {self.log}") from None
                 answer = self._answer(60.0, "fork a zygote")
+            if "pid" not in answer:
+                raise ZygoteError(f"the mother zygote could not fork a zygote: {answer.get('error')}; see {self.log}")
         except BaseException:
             os.close(to_zygote)
             os.close(from_zygote)
             raise
         finally:
-            os.close(inp)
+            os.close(inp)  # the zygote's ends: the mother passed them on
             os.close(out)
-        if "pid" not in answer:
-            os.close(to_zygote)
-            os.close(from_zygote)
-            raise ZygoteError(f"the mother zygote could not fork a zygote: {answer.get('error')}; see {self.log}")
         return self._register(answer["pid"], title), to_zygote, from_zygote
 
     def close(self, timeout: float = 10.0) -> None:
@@ -250,12 +266,7 @@ class Mother(_Forker):
         with contextlib.suppress(OSError):
             self._channel.shutdown(socket.SHUT_RDWR)
         self._channel.close()
-        assert isinstance(self.proc, subprocess.Popen)
-        try:
-            self.proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
+        self._wait_or_kill(timeout)
 
 
 _MOTHERS: dict[tuple[object, ...], Mother] = {}
@@ -319,7 +330,7 @@ class Zygote(_Forker):
         title = [sys.executable, "-m", "brnes.cli.zygote", *names]
         forker = mother_for(log, ready_timeout=ready_timeout, on_compile=on_compile) if mother else None
         self._mother: Mother | None = None
-        if forker is not None and len(b"\0".join(w.encode() for w in title)) < forker.room:
+        if forker is not None and len(title_bytes(title)) <= forker.room:
             try:
                 self.proc, to_zygote, from_zygote = forker.fork_zygote(title, log)
             except BaseException:
@@ -331,15 +342,7 @@ class Zygote(_Forker):
         else:
             if forker is not None:
                 release(forker)
-            with log.open("ab") as f:
-                popen = subprocess.Popen(
-                    title,
-                    stdin=subprocess.PIPE,
-                    stdout=subprocess.PIPE,
-                    stderr=f,
-                    process_group=0,
-                    env={**os.environ, PARENT_ENV: str(os.getpid())},
-                )
+            popen = self._start_process(title, subprocess.PIPE, subprocess.PIPE)
             assert popen.stdin is not None and popen.stdout is not None
             self.proc, self._in, stream = popen, popen.stdin, popen.stdout
         threading.Thread(target=self._read, args=(stream,), daemon=True, name="zygote-reader").start()
@@ -372,11 +375,7 @@ class Zygote(_Forker):
         """Close its input (it exits), wait for it; SIGKILL if it does not end within ``timeout``."""
         with contextlib.suppress(OSError):
             self._in.close()
-        try:
-            self.proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
+        self._wait_or_kill(timeout)
         if self._mother is not None:
             release(self._mother)
             self._mother = None

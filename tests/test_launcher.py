@@ -18,7 +18,7 @@ from swarmkit import episode_rows, processes_with, sim_rows, why_rows_differ
 
 from brnes.daemons.zconf import free_tcp_port
 from brnes.experiments.launcher import LocalSwarm, NotUpError
-from brnes.experiments.zygote import Forked
+from brnes.experiments.zygote import Forked, alive
 from brnes.records.events import ALIVE, ENV_UP, read_events
 from brnes.records.runfolder import STATUS_INTERRUPTED, read_run
 
@@ -63,14 +63,6 @@ def _parent_and_group(pid: int) -> tuple[int, int]:
 def _cmdline(pid: int) -> str:
     with open(f"/proc/{pid}/cmdline", "rb") as f:
         return f.read().replace(b"\0", b" ").decode()
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
 
 
 def _zenoh_threads(pid: int) -> list[str]:
@@ -289,10 +281,10 @@ def test_swarms_one_after_another_fork_their_zygotes_from_one_warm_mother_that_d
         assert first[1] != second[1] and first[2] != second[2]  # a swarm, and a zygote, each
         mother = int(first[3])
         assert second[3] == first[3]  # forked from the same mother
-        assert _parent_and_group(mother)[0] == parent.pid and _alive(mother)
+        assert _parent_and_group(mother)[0] == parent.pid and alive(mother)
         running, name, other = parent.stdout.readline().split()
         assert running == "running" and len(processes_with(name)) >= 7  # its zygote, the environment, 5 agents
-        assert int(other) != mother and not _alive(mother)  # one warm mother at a time, where none is in use
+        assert int(other) != mother and not alive(mother)  # one warm mother at a time, where none is in use
         mother = int(other)
         for run in ("run0", "run1"):
             assert read_run(tmp_path / run).complete
@@ -303,9 +295,9 @@ def test_swarms_one_after_another_fork_their_zygotes_from_one_warm_mother_that_d
         if parent.poll() is None:
             parent.kill()
     deadline = time.monotonic() + 60  # a bound on a hang, not the claim: the claim is that they go
-    while (_alive(mother) or processes_with(name)) and time.monotonic() < deadline:
+    while (alive(mother) or processes_with(name)) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert not _alive(mother) and processes_with(name) == []
+    assert not alive(mother) and processes_with(name) == []
     assert read_run(tmp_path / "run2").summary["status"] == STATUS_INTERRUPTED  # each child's clean stop
 
 
