@@ -28,7 +28,7 @@ import traceback
 from collections.abc import Callable
 from typing import Any
 
-from brnes.experiments.zygote import MOTHER_FLAG, title_bytes
+from brnes.experiments.zygote import MOTHER_FLAG, ZYGOTE_COMMAND, title_bytes
 
 ZENOH_THREADS = r"(app|acc|net|rx|tx)-\d+"
 """Zenoh's runtime threads, by name (tests/test_zenoh_runtime.py picks them out with it too)."""
@@ -239,7 +239,8 @@ def _become_zygote(request: dict[str, Any], fds: list[int], channel: socket.sock
         die_with_parent()  # the mother dies with the launcher, this zygote with the mother, its children with it
         for handler in logging.root.handlers:  # the mother's, now writing to this zygote's log
             handler.setFormatter(logging.Formatter(LOG_FORMAT.format(role="zygote")))
-        logging.getLogger(__name__).info("forked from the mother (pid %d): %s", mother, " ".join(request["title"][3:]))
+        names = request["title"][len(ZYGOTE_COMMAND) :]
+        logging.getLogger(__name__).info("forked from the mother (pid %d): %s", mother, " ".join(names))
         serve(0, 1, warm=False)
         code = 0
     except BaseException:
@@ -263,7 +264,7 @@ def mother(channel_fd: int = 0) -> None:
 
     _start("mother", tell)
     area = arg_area()
-    set_title([sys.orig_argv[0], "-m", "brnes.cli.zygote", MOTHER_FLAG])  # without the padding it was given
+    set_title(sys.orig_argv[: sys.orig_argv.index(MOTHER_FLAG) + 1])  # without the padding it was given
     tell({"ready": True, "room": area[1] - area[0] if area else 0})
     while True:
         readable, _, _ = select.select([channel], [], [], REAP_S)

@@ -24,7 +24,6 @@ import json
 import re
 import signal
 import subprocess
-import sys
 import threading
 import time
 import uuid
@@ -39,13 +38,13 @@ from brnes.config import RunConfig
 from brnes.daemons.lifecycle import PARENT_ENV, signals_deferred
 from brnes.daemons.zconf import NetOptions, free_tcp_port, with_one_runtime
 from brnes.errors import BrnesError
-from brnes.experiments.zygote import Forked, Zygote
+from brnes.experiments.zygote import PYTHON, Forked, Zygote
 from brnes.records.events import ALIVE, ENV_UP, read_events
 from brnes.records.layout import RunLayout
 from brnes.records.runfolder import RunFolderError, clear_failed_start, read_run
 
-BRNES_COMMAND: tuple[str, ...] = (sys.executable, "-m", "brnes.cli.app")
-"""How to run ``brnes`` as a child: this interpreter, so a child runs the same install as its parent."""
+BRNES_COMMAND: tuple[str, ...] = (*PYTHON, "-m", "brnes.cli.app")
+"""How to run ``brnes`` as a child: the same install as its parent's (:data:`~brnes.experiments.zygote.PYTHON`)."""
 GRACE_S = 5.0
 """How long stopped children get to end after SIGINT before SIGKILL (the one grace period).
 

@@ -55,6 +55,15 @@ from typing import IO, Any
 from brnes.daemons.lifecycle import PARENT_ENV
 from brnes.errors import BrnesError
 
+PYTHON: tuple[str, ...] = (sys.executable, "-P")
+"""How a child runs Python: this interpreter, so it runs its parent's install; ``-P``, so it imports that install.
+
+Without ``-P``, ``python -m`` puts the working directory first on ``sys.path``: run from a folder
+holding a ``brnes/`` (a checkout, or the README test's copy of one), a child took the core from
+there and the rest from the install, and filled a numba cache of its own (10 to 26 s of compiling
+per swarm in the README test's copies)."""
+ZYGOTE_COMMAND: tuple[str, ...] = (*PYTHON, "-m", "brnes.cli.zygote")
+"""How the launcher starts a zygote or a mother (the command line a swarm's zygote shows, before its names)."""
 MOTHER_FLAG = "--mother"
 """Runs ``python -m brnes.cli.zygote`` as a mother (``brnes.cli.zygote.mother``) rather than a swarm's zygote."""
 TITLE_ROOM = 4096
@@ -214,7 +223,7 @@ class Mother(_Forker):
         super().__init__(log, "mother zygote", on_compile)
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         with theirs:
-            command = [sys.executable, "-m", "brnes.cli.zygote", MOTHER_FLAG, " " * TITLE_ROOM]
+            command = [*ZYGOTE_COMMAND, MOTHER_FLAG, " " * TITLE_ROOM]
             self.proc = self._start_process(command, theirs.fileno(), subprocess.DEVNULL)
         self._channel = ours
         threading.Thread(target=self._read, daemon=True, name="mother-reader").start()
@@ -327,7 +336,7 @@ class Zygote(_Forker):
         on_compile: Callable[[], None] | None = None,
     ) -> None:
         super().__init__(log, "zygote", on_compile)
-        title = [sys.executable, "-m", "brnes.cli.zygote", *names]
+        title = [*ZYGOTE_COMMAND, *names]
         forker = mother_for(log, ready_timeout=ready_timeout, on_compile=on_compile) if mother else None
         self._mother: Mother | None = None
         if forker is not None and len(title_bytes(title)) <= forker.room:

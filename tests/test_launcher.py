@@ -17,8 +17,8 @@ from conftest import run_config
 from swarmkit import episode_rows, processes_with, sim_rows, why_rows_differ
 
 from brnes.daemons.zconf import free_tcp_port
-from brnes.experiments.launcher import LocalSwarm, NotUpError
-from brnes.experiments.zygote import Forked, alive
+from brnes.experiments.launcher import WARM_START_ENV, LocalSwarm, NotUpError
+from brnes.experiments.zygote import ZYGOTE_COMMAND, Forked, alive
 from brnes.records.events import ALIVE, ENV_UP, read_events
 from brnes.records.runfolder import STATUS_INTERRUPTED, read_run
 
@@ -100,7 +100,7 @@ def test_a_warm_swarms_children_are_forks_of_its_zygote_each_in_a_group_of_its_o
             assert "app-0" in threads and all(t.startswith("app-") for t in threads), (label, threads)
     assert processes_with(sw.name) == []  # the zygote too: it names the swarm, and so do its forks
     assert zygote.proc.returncode == 0  # it ended when the launcher closed its input
-    assert _cmdline(mother).split() == [sys.executable, "-m", "brnes.cli.zygote", "--mother"]  # kept for the next
+    assert _cmdline(mother).split() == [*ZYGOTE_COMMAND, "--mother"]  # kept for the next
     assert all(p.returncode == 130 for p in sw.procs.values()), {k: p.returncode for k, p in sw.procs.items()}
 
 
@@ -219,7 +219,7 @@ def test_sigterm_to_the_parent_while_agents_start_leaves_no_child(tmp_path):
     script = textwrap.dedent(f"""
         import sys
         from pathlib import Path
-        from brnes.experiments.launcher import LocalSwarm, NotUpError
+        from brnes.experiments.launcher import WARM_START_ENV, LocalSwarm, NotUpError
         try:
             run_args = {[*SMALL_40, "--episodes", "100000"]!r}
             with LocalSwarm(Path({str(tmp_path / "run")!r}), run_args, swarm="term" + sys.argv[1]) as sw:
@@ -323,3 +323,30 @@ def test_a_warm_swarms_children_import_nothing_after_the_fork(tmp_path, monkeypa
     children = {label: modules for label, modules in imported.items() if label != "zygote"}
     assert sorted(children) == ["agent-0", "agent-1", "agent-2", "agent-3", "agent-4", "env", "rogue-5", "spy-6"]
     assert {label: modules for label, modules in children.items() if modules} == {}
+
+
+@pytest.mark.parametrize("warm", ["1", "0"], ids=["forked", "new-interpreters"])
+def test_a_swarm_started_beside_a_brnes_folder_runs_its_launchers_install(tmp_path, warm):
+    """Children import their launcher's ``brnes``, never a ``brnes/`` folder of the working directory.
+
+    Run from a checkout's copy (as the README test does), ``python -m`` put that folder first on a
+    child's path: its core came from the copy, the rest from the install, and its kernels compiled
+    into a cache of their own. A folder whose ``brnes`` fails to import shows which one a child took.
+    """
+    decoy = tmp_path / "brnes"
+    decoy.mkdir()
+    (decoy / "__init__.py").write_text('raise ImportError("the brnes/ of the working directory was imported")\n')
+    script = textwrap.dedent(f"""
+        from pathlib import Path
+        from brnes.experiments.launcher import LocalSwarm
+        with LocalSwarm(Path("run"), {[*SMALL_40, "--episodes", "1", "--seed", "3"]!r}) as sw:
+            sw.start_agents()
+            assert sw.wait(timeout=600) == 0
+    """)
+    env = {**os.environ, WARM_START_ENV: warm}
+    # -P for the launcher too, as the `brnes` console script has: its own imports must not take the decoy either.
+    done = subprocess.run([sys.executable, "-P", "-c", script], cwd=tmp_path, env=env, capture_output=True, text=True)
+    logs = "".join(p.read_text() for p in sorted((tmp_path / "run" / "logs").glob("*.log")))
+    assert done.returncode == 0, done.stderr[-3000:] + logs[-3000:]
+    assert "working directory was imported" not in logs
+    assert read_run(tmp_path / "run").complete
