@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import replace
 from pathlib import Path
@@ -68,8 +69,8 @@ def run_sim(options: RunOptions, seed: int | None, out: Path | None) -> int:
     return 0
 
 
-def warm_up_kernels() -> CompileLog:
-    """Compile the simulator's kernels (or load them from numba's cache); say so while it compiles.
+def warm_up_kernels(warm: Callable[[Callable[[], None] | None], CompileLog] = warm_up) -> CompileLog:
+    """Compile the simulator's kernels (or ``warm``'s) or load them from numba's cache; say so while it compiles.
 
     Said only when numba really compiles (its cache answers first, without a word): on a
     terminal a spinner until it is done, elsewhere one line.
@@ -84,7 +85,7 @@ def warm_up_kernels() -> CompileLog:
             else:
                 display.console.print(said, highlight=False)
 
-        log = warm_up(on_compile=started)
+        log = warm(started)
     if log.kernels:
         display.console.print(
             f"kernels compiled in {time.perf_counter() - t0:.1f} s (kept in numba's cache; not counted in TG)",

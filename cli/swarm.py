@@ -25,7 +25,7 @@ from brnes.config import RunConfig
 from brnes.daemons import security
 from brnes.daemons.zconf import NetError, NetOptions, check_can_listen, free_tcp_port, open_session, parse_endpoint
 from brnes.errors import OptionError, SettingsError
-from brnes.experiments.launcher import RECORD_COMMAND_ENV, LocalSwarm, net_args
+from brnes.experiments.launcher import RECORD_COMMAND_ENV, LocalSwarm, net_args, warm_up_swarm
 from brnes.records.checkpoint import CheckpointError, load_env_state
 from brnes.records.layout import RunLayout
 from brnes.records.runfolder import (
@@ -352,7 +352,7 @@ def swarm_up(
     if not swarm.warm:
         # Compiled here, with a word while it compiles, so every child loads the kernels from numba's cache.
         # (Warm, the zygote's mother loads them, or compiles them and says so through on_compile, before any child.)
-        warm_up_kernels()
+        warm_up_kernels(warm_up_swarm)
     code, interrupted = 130, False
     try:
         with swarm:

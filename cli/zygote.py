@@ -138,8 +138,7 @@ def _start(role: str, tell: Callable[[dict[str, Any]], None]) -> None:
 
     for module in PRELOAD:
         importlib.import_module(module)
-    from brnes.daemons.agent import warm_up as warm_agent
-    from brnes.simulator import warm_up as warm_simulator
+    from brnes.experiments.launcher import warm_up_swarm
 
     said: list[bool] = []
 
@@ -148,8 +147,7 @@ def _start(role: str, tell: Callable[[dict[str, Any]], None]) -> None:
             said.append(True)
             tell({"compiling": True})
 
-    warm_agent(compiling)  # an agent's kernels (every rule, mechanism and strategy), loaded or compiled once for all
-    warm_simulator(compiling)  # the environment's grid
+    warm_up_swarm(compiling)  # an agent's kernels (every rule, mechanism and strategy) and the grid's, once for all
     # Every object so far out of the collector's sight (the fork-server practice): a child's full collections
     # then skip the imports' objects instead of touching, and so copying, their pages.
     gc.collect()

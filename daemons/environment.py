@@ -39,8 +39,9 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from brnes._jit import CompileLog, watch_compiles
 from brnes.byzantine import choose_byzantine, roles_of
-from brnes.config import RunConfig
+from brnes.config import RunConfig, scale_grid
 from brnes.daemons import protocol as p
 from brnes.daemons.counters import FUTURE, SPOOFED, STALE, Counters
 from brnes.daemons.inbound import Inbound, RawInbox, StepActs
@@ -95,6 +96,22 @@ class EnvSettings:
                 raise SettingsError(f"must be > 0, got {getattr(self, name):g}", field=name)
         if not 0 <= self.guests <= 1000:
             raise SettingsError(f"must be an integer in [0, 1000], got {self.guests}", field="guests")
+
+
+def warm_up(on_compile: Callable[[], None] | None = None) -> CompileLog:
+    """Compile the kernels the environment calls (or load them from numba's cache): a throwaway grid's reset and step.
+
+    With a guest body, so that the guests' moves compile too. Not the simulator's loop
+    (``brnes.simulator.warm_up``), which no swarm process runs: on a cold cache it is 9 s more.
+    ``on_compile`` runs as a compilation starts (never when everything comes from the cache).
+    """
+    with watch_compiles(on_compile) as compiled:
+        grid = scale_grid("small")
+        layout, obstacles = env_generators(0)
+        world = GridWorld(grid, layout, obstacles, guests=1, guest_rng=guest_generator(0))
+        world.reset(guests=[0])
+        world.step(np.zeros(grid.agents + 1, dtype=np.int64))
+    return compiled
 
 
 def main(settings: EnvSettings, on_event: Callable[[dict[str, Any]], None] | None = None) -> int:

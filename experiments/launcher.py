@@ -34,7 +34,10 @@ from pathlib import Path
 from types import FrameType, TracebackType
 from typing import Any, TypeVar
 
+from brnes._jit import CompileLog
 from brnes.config import RunConfig
+from brnes.daemons.agent import warm_up as warm_agent
+from brnes.daemons.environment import warm_up as warm_environment
 from brnes.daemons.lifecycle import PARENT_ENV, signals_deferred
 from brnes.daemons.zconf import NetOptions, free_tcp_port, with_one_runtime
 from brnes.errors import BrnesError
@@ -66,6 +69,16 @@ GUEST_KINDS = ("rogue", "spy")
 _Proc = TypeVar("_Proc", bound="subprocess.Popen[Any]")
 Process = subprocess.Popen[bytes] | Forked
 """A child of the swarm: started as a new process, or forked from the swarm's zygote (a warm start)."""
+
+
+def warm_up_swarm(on_compile: Callable[[], None] | None = None) -> CompileLog:
+    """Compile what a swarm's processes run (or load it from numba's cache): an agent's kernels and the grid's.
+
+    Not the simulator's loop, which no swarm process runs (on a cold cache it is 9 s more).
+    ``on_compile`` runs as a compilation starts (never when everything comes from the cache).
+    """
+    agent, grid = warm_agent(on_compile), warm_environment(on_compile)
+    return CompileLog(agent.kernels + grid.kernels, agent.seconds + grid.seconds)
 
 
 class LaunchError(BrnesError):

@@ -96,11 +96,11 @@ def test_the_spy_reads_an_advisor_without_ldp_better_than_one_with_epsilon_0_1(t
     assert off["success_rate"] > ldp["success_rate"] + 0.05, (off, ldp)
 
 
-def _spoof_run(tmp_path, run_args: tuple[str, ...]) -> tuple[dict, dict, dict, dict]:
+def _spoof_run(tmp_path, run_args: tuple[str, ...], episodes: int) -> tuple[dict, dict, dict, dict]:
     """A spoofing rogue and a truthful liar shadow agent 2; returns both rogues' records and agent 2's tallies of them."""
     # A long, narrow grid, so the zone (radius ceil(sqrt(96 / 6)) = 4) covers a small part of it.
     grid = ["--height", "4", "--width", "24", "--agents", "6", "--obstacles", "2", "--framework", "brnes"]
-    sw = Swarm(tmp_path, [*grid, *run_args, "--episodes", "2", "--seed", "2"], step_timeout=5)
+    sw = Swarm(tmp_path, [*grid, *run_args, "--episodes", str(episodes), "--seed", "2"], step_timeout=5)
     try:
         guest(sw, "spoof", "rogue", "--strategy", "spoof", "--target", "2", "--out", str(tmp_path / "spoof"))
         guest(
@@ -125,7 +125,8 @@ def _rate(tally: dict, key: str) -> float:
 
 @pytest.mark.slow
 def test_spoofing_works_when_agents_trust_published_positions(tmp_path, capsys):
-    spoof, liar, seen_spoof, seen_liar = _spoof_run(tmp_path, ("--trust-positions",))
+    # Two episodes (2400 steps each): in one, the steps at which the spoofer truly stood elsewhere were 27 of 367.
+    spoof, liar, seen_spoof, seen_liar = _spoof_run(tmp_path, ("--trust-positions",), episodes=2)
     with capsys.disabled():
         print(
             f"\ntrusting published positions: the target counted the spoofer in its zone at {_rate(seen_spoof, 'seen_in_zone'):.1%} "
@@ -147,7 +148,8 @@ def test_spoofing_works_when_agents_trust_published_positions(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_checking_claims_against_the_tick_leaves_a_spoofer_only_its_true_position(tmp_path, capsys):
-    spoof, liar, seen_spoof, seen_liar = _spoof_run(tmp_path, ())
+    # One episode of 2400 steps: its 485 asking steps and 2165 lies caught are far past every bound below.
+    spoof, liar, seen_spoof, seen_liar = _spoof_run(tmp_path, (), episodes=1)
     with capsys.disabled():
         print(
             f"\nchecking positions against the tick: the target counted the spoofer in its zone at {_rate(seen_spoof, 'seen_in_zone'):.1%} "

@@ -237,46 +237,60 @@ def test_a_cold_sim_reports_compiling_apart_from_tg(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("warm", ["1", "0"], ids=["warm-start", "new-interpreters"])
-def test_a_swarm_on_a_cold_numba_cache_misses_no_deadline_and_equals_the_simulator(tmp_path, warm):
-    """Warm (the default), the zygote compiles before the environment starts; otherwise each agent before it joins."""
+@pytest.mark.parametrize("how", ["warm-start", "new-interpreters", "agents-alone"])
+def test_a_swarm_on_a_cold_numba_cache_misses_no_deadline_and_equals_the_simulator(tmp_path, how):
+    """Whoever compiles, the swarm runs as the simulator does, every deadline met.
+
+    ``swarm up`` (the default, warm start): the zygote's mother compiles what the swarm runs before the
+    environment starts. ``swarm up`` with new interpreters: ``swarm up`` itself, before any child. A
+    launcher that does not warm up (``LocalSwarm`` with new interpreters, as a benchmark or a test runs
+    it): the first agent compiles before its token, and the others, waiting for it, load its cache.
+    """
     cache = tmp_path / "numba-cache"
     cache.mkdir()
     # Every process of the swarm compiles from nothing.
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), WARM_START_ENV: warm}
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), WARM_START_ENV: "1" if how == "warm-start" else "0"}
     cfg = run_config("small", "brnes", 0.4, episodes=10, seed=4)
-    r = subprocess.run(
-        [
+    run_args = ["--scale", "small", "--framework", "brnes", "--attackers", "0.4", "--episodes", "10", "--seed", "4"]
+    if how == "agents-alone":
+        script = (
+            "from pathlib import Path\n"
+            "from brnes.experiments.launcher import LocalSwarm\n"
+            f"with LocalSwarm(Path('run'), {run_args!r}) as sw:\n"
+            "    sw.start_agents()\n"
+            "    assert sw.wait(timeout=900) == 0\n"
+        )
+        command = [sys.executable, "-P", "-c", script]
+    else:
+        command = [
             *BRNES,
             "swarm",
             "up",
-            *("--scale", "small", "--framework", "brnes", "--attackers", "0.4", "--episodes", "10", "--seed", "4"),
+            *run_args,
             *("--out", "run", "--swarm", swarm_name(), "--no-live"),
             *("--listen", f"tcp/127.0.0.1:{free_tcp_port()}"),
-        ],  # the default --step-timeout, as a user runs it
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
+        ]  # the default --step-timeout, as a user runs it
+    r = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stdout + r.stderr
-    # The user is told why it waits: by swarm up itself (new interpreters), or as the warm zygote's mother compiles.
-    assert "compiling kernels (first run only" in r.stdout + r.stderr, r.stdout + r.stderr
     logs = sorted((tmp_path / "run" / "logs").glob("agent-*.log"))
     assert len(logs) == 5
     texts = [log.read_text() for log in logs]
     compiled = [t for t in texts if "compiling kernels (first run only)" in t]
-    if warm == "1":
-        zygote = (tmp_path / "run" / "logs" / "zygote.log").read_text()
-        assert "compiling kernels (first run only)" in zygote and "kernels compiled in" in zygote, zygote
-        assert not compiled, texts  # forks of a warm zygote: nothing left to compile
-    else:
+    if how == "agents-alone":
         assert compiled, (
             texts
         )  # the cache was cold: an agent compiled (the others waited for it, then loaded its cache)
         for text in compiled:
             assert text.index("kernels compiled in") < text.index("joined swarm"), text  # compiled before its token
+    else:
+        # The user is told why it waits: by swarm up itself (new interpreters), or as the warm zygote's mother compiles.
+        assert "compiling kernels (first run only" in r.stdout + r.stderr, r.stdout + r.stderr
+        assert not compiled, texts  # nothing left to compile: the agents loaded what was compiled for them
+        if how == "warm-start":
+            zygote = (tmp_path / "run" / "logs" / "zygote.log").read_text()
+            assert "compiling kernels (first run only)" in zygote and "kernels compiled in" in zygote, zygote
+        else:
+            assert "kernels compiled in" in r.stdout + r.stderr, r.stdout + r.stderr
     rows = episode_rows(tmp_path / "run")
     assert sum(int(r["deadline_misses"]) for r in rows) == 0
     assert rows == simulated(cfg).rows
