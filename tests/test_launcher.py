@@ -325,7 +325,9 @@ def test_a_warm_swarms_children_import_nothing_after_the_fork(tmp_path, monkeypa
     assert {label: modules for label, modules in children.items() if modules} == {}
 
 
-@pytest.mark.parametrize("warm", ["1", "0"], ids=["forked", "new-interpreters"])
+@pytest.mark.parametrize(
+    "warm", [pytest.param("1", id="forked"), pytest.param("0", id="new-interpreters", marks=pytest.mark.slow)]
+)
 def test_a_swarm_started_beside_a_brnes_folder_runs_its_launchers_install(tmp_path, warm):
     """Children import their launcher's ``brnes``, never a ``brnes/`` folder of the working directory.
 
