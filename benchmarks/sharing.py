@@ -21,8 +21,9 @@ over all episodes with its 95 % interval and its verdict against the control (be
 tie by the intervals), the issue's targets measured, a privacy-utility figure and the best
 configuration's learning curve. ``--quick`` (a minute or two) runs ``sharing-quick`` for 30
 episodes and 3 seeds, and the large stage for 10 episodes and 2 seeds, into ``runs/sharing-quick``.
+``--episodes N`` sets both stages' episodes (a smoke run: the README test runs ``--quick --episodes 2``).
 
-    python benchmarks/sharing.py [--workers N] [--ray ADDRESS] [--out runs/sharing] [--quick]
+    python benchmarks/sharing.py [--workers N] [--ray ADDRESS] [--out runs/sharing] [--quick] [--episodes N]
 """
 
 from __future__ import annotations
@@ -178,6 +179,9 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=None, help="sweep folder (runs/sharing; runs/sharing-quick)")
     ap.add_argument("--quick", action="store_true", help="a minute or two: the quick grid, 30 episodes, 3 seeds")
     ap.add_argument(
+        "--episodes", type=int, default=None, help="episodes per run of both stages (1000 and 1000; 30 and 10 quick)"
+    )
+    ap.add_argument(
         "--reputations",
         action="store_true",
         help="only the reputation figures (docs/sharing.md, target 2): simulator runs, about a minute; "
@@ -196,8 +200,10 @@ def main() -> int:
     preset = "sharing-quick" if args.quick else "sharing"
     out: Path = args.out or Path("runs") / preset
     seeds, episodes = (2, 10) if args.quick else (5, 1000)
+    typed = {} if args.episodes is None else {"episodes": args.episodes}
+    episodes = args.episodes or episodes
     try:
-        code = sweep(None, preset, [], None, {}, out, args.workers, args.ray, 0)
+        code = sweep(None, preset, [], None, typed, out, args.workers, args.ray, 0)
         if code != 0:
             return code
         from brnes.records.sharing import best_configurations

@@ -190,7 +190,7 @@ def shrink(command: str, port: int, *, background: bool = False) -> str:
 def takes_episodes(script: str) -> bool:
     """Whether the benchmark ``script`` has an ``--episodes`` option (its own argument parser says so)."""
     path = ROOT / script
-    return path.exists() and 'add_argument("--episodes"' in path.read_text()
+    return path.exists() and re.search(r'add_argument\(\s*"--episodes"', path.read_text()) is not None
 
 
 def for_every_agent(command: str, agents: int) -> list[str]:
@@ -622,6 +622,8 @@ def test_the_shrink_rules_do_what_the_docstring_says():
     assert shrink("brnes bench paper --quick", 1) == f"brnes bench paper --quick --episodes {EPISODES} --seeds 1"
     assert shrink("python benchmarks/ledger.py", 1) == f"python benchmarks/ledger.py --quick --episodes {EPISODES}"
     assert shrink("python benchmarks/soak.py", 1) == "python benchmarks/soak.py --quick"  # it has no --episodes
+    # An option written over several lines counts too (the formatter wraps a long help text).
+    assert shrink("python benchmarks/sharing.py", 1) == f"python benchmarks/sharing.py --quick --episodes {EPISODES}"
     assert shrink("brnes watch --connect tcp/10.0.0.1:7447 --listen tcp/10.0.0.2:0", 99) == (
         "brnes watch --connect tcp/127.0.0.1:99 --listen tcp/127.0.0.1:0"
     )
