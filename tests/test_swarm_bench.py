@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -80,3 +81,23 @@ def test_the_startup_benchmark_runs_both_ways_and_finds_the_same_episodes() -> N
         figures = next(line for line in lines if line.startswith(label))[len(label) :].split()
         assert len(figures) == 4 and all(float(v) > 0 for v in figures), figures
     assert lines[-1].startswith("the same episodes, warm or cold (checked per scale), with or without the mother")
+
+
+@pytest.mark.slow
+def test_the_suite_cpu_benchmark_puts_a_swarms_processes_to_the_test_that_started_it(tmp_path):
+    test = "tests/test_launcher.py::test_a_warm_swarms_children_are_forks_of_its_zygote_each_in_a_group_of_its_own"
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "suite_cpu.py"), "--top", "3", "--", test],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "PYTEST_ADDOPTS": f"--basetemp={tmp_path / 'inner'} -p no:cacheprovider"},
+    )
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    kinds = r.stdout.split("CPU s by kind of process:")[1].split("\n\n")[0]
+    forked = [line for line in kinds.splitlines() if "swarm processes forked from a zygote" in line]
+    assert forked and float(forked[0].split()[0]) > 0, r.stdout
+    costliest = r.stdout.split("costliest tests, CPU s")[1].splitlines()
+    ours = [line.replace("[", " ").replace("]", " ").split() for line in costliest if test in line]
+    # The swarm's CPU (its zygote and six forks) is the test's, beyond what the pytest worker itself spent.
+    assert ours and float(ours[0][0]) > float(ours[0][1]) + 0.1, r.stdout
