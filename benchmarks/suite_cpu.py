@@ -104,25 +104,25 @@ class Sampler(threading.Thread):
             rec.cpu = cpu
 
 
+KINDS = (
+    (r"zygote --mother", "zygote mothers"),
+    (r"brnes\.cli\.zygote --swarm", "swarm processes forked from a zygote"),
+    (r"brnes\.cli\.app (\w+)|/bin/brnes (\w+)", "new interpreter: brnes {}"),
+    (r"multiprocessing", "spawned workers (sweeps)"),
+    (r"\bray\b", "Ray"),
+    (r"benchmarks/(\w+\.py)", "benchmark script {}"),
+    (r"chrom", "Chromium"),
+)
+"""How a process's command line tells its kind, first match wins (``{}``: the pattern's group: a command, a script)."""
+
+
 def kind(cmd: str, workers: set[int], pid: int) -> str:
     if pid in workers:
         return "pytest workers (their own CPU)"
-    if "zygote --mother" in cmd:
-        return "zygote mothers"
-    if "brnes.cli.zygote --swarm" in cmd:
-        return "swarm processes forked from a zygote"
-    m = re.search(r"brnes\.cli\.app (\w+)|/bin/brnes (\w+)", cmd)
-    if m:
-        return f"new interpreter: brnes {m.group(1) or m.group(2)}"
-    if "multiprocessing" in cmd:
-        return "spawned workers (sweeps)"
-    if "ray" in cmd:
-        return "Ray"
-    m = re.search(r"benchmarks/(\w+\.py)", cmd)
-    if m:
-        return f"benchmark script {m.group(1)}"
-    if "chrom" in cmd:
-        return "Chromium"
+    for pattern, label in KINDS:
+        m = re.search(pattern, cmd)
+        if m:
+            return label.format(next((g for g in m.groups() if g), ""))
     return "other: " + (cmd.split(" ")[0].rsplit("/", 1)[-1] or "kernel threads")
 
 
