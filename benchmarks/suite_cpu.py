@@ -37,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PLUGIN = "suite_cpu_plugin"
 SAMPLE_S = 0.2
 TICK = os.sysconf("SC_CLK_TCK")
-TMP_DIR = re.compile(r"/popen-gw\d+/([^/\s]+?)\d+(?:/|\s|$)|/pytest-\d+/(?!popen-gw)([^/\s]+?)\d+(?:/|\s|$)")
+TMP_DIR = re.compile(r"/popen-(gw\d+)/([^/\s]+?)\d+(?:/|\s|$)|/pytest-\d+/(?!popen-gw)()([^/\s]+?)\d+(?:/|\s|$)")
 """A test's temporary folder in a path: ``popen-gwK/<name>K/`` under xdist, else ``pytest-N/<name>K/``."""
 
 
@@ -126,10 +126,13 @@ def kind(cmd: str, workers: set[int], pid: int) -> str:
     return "other: " + (cmd.split(" ")[0].rsplit("/", 1)[-1] or "kernel threads")
 
 
-def test_folder(text: str) -> str:
-    """The name of the innermost test folder in ``text`` ("" if none): a test's own tests run inside its folder."""
-    found = [m.group(1) or m.group(2) for m in TMP_DIR.finditer(text)]
-    return found[-1] if found else ""
+def test_folder(text: str) -> tuple[str, str]:
+    """The xdist worker and name of the innermost test folder in ``text`` (``("", "")`` if none).
+
+    The innermost: a test that runs tests runs them inside its own folder.
+    """
+    found = [(m.group(1) or m.group(3) or "", m.group(2) or m.group(4)) for m in TMP_DIR.finditer(text)]
+    return found[-1] if found else ("", "")
 
 
 def distance(t: float, start: float, wall: float) -> float:
@@ -147,7 +150,9 @@ def main() -> int:
     ap.add_argument("pytest_args", nargs="*", help="after --: pytest's arguments (default: the whole suite)")
     args = ap.parse_args()
     records = Path(tempfile.mkdtemp(prefix="suite-cpu-"))
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "benchmarks"), os.environ.get("PYTHONPATH", "")])}
+    # Never an empty entry: Python reads one as the working directory (and a README block's copy holds a brnes/).
+    paths = [str(ROOT / "benchmarks"), *filter(None, os.environ.get("PYTHONPATH", "").split(os.pathsep))]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(paths)}
     env["SUITE_CPU_RECORDS"] = str(records)
     sampler = Sampler()
     sampler.start()
@@ -172,7 +177,10 @@ def main() -> int:
         kinds[kind(rec.cmd, workers, pid)] += cpu
         if pid in workers:
             continue
-        owners = by_name.get(test_folder(rec.cmd) or test_folder(rec.cwd + "/"), [])
+        worker, name = test_folder(rec.cmd)
+        if not name:
+            worker, name = test_folder(rec.cwd + "/")
+        owners = [t for t in by_name.get(name, []) if t.get("worker", "") == worker] or by_name.get(name, [])
         if owners:
             owner = min(owners, key=lambda t: distance(rec.seen, float(t["start"]), float(t["wall"])))
             per_test[str(owner["id"])] += cpu

@@ -22,5 +22,6 @@ def pytest_runtest_protocol(item: pytest.Item, nextitem: Any) -> Generator[None,
     yield
     record = {"id": item.nodeid, "start": start, "wall": time.time() - start, "self": time.process_time() - cpu}
     record["pid"] = os.getpid()
+    record["worker"] = os.environ.get("PYTEST_XDIST_WORKER", "")  # "gw0": the popen-gw0 of its temporary folders
     with (Path(os.environ["SUITE_CPU_RECORDS"]) / f"{os.getpid()}.jsonl").open("a") as f:
         f.write(json.dumps(record) + "\n")

@@ -345,7 +345,8 @@ def test_a_swarm_started_beside_a_brnes_folder_runs_its_launchers_install(tmp_pa
             sw.start_agents()
             assert sw.wait(timeout=600) == 0
     """)
-    env = {**os.environ, WARM_START_ENV: warm}
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # the working directory is the question
+    env[WARM_START_ENV] = warm
     # -P for the launcher too, as the `brnes` console script has: its own imports must not take the decoy either.
     done = subprocess.run([sys.executable, "-P", "-c", script], cwd=tmp_path, env=env, capture_output=True, text=True)
     logs = "".join(p.read_text() for p in sorted((tmp_path / "run" / "logs").glob("*.log")))
