@@ -144,33 +144,18 @@ def costliest(cpu: dict[str, float]) -> list[tuple[str, float]]:
     return sorted(cpu.items(), key=lambda item: -item[1])
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--top", type=int, default=30, help="how many of the costliest tests to list")
-    ap.add_argument("pytest_args", nargs="*", help="after --: pytest's arguments (default: the whole suite)")
-    args = ap.parse_args()
-    records = Path(tempfile.mkdtemp(prefix="suite-cpu-"))
-    # Never an empty entry: Python reads one as the working directory (and a README block's copy holds a brnes/).
-    paths = [str(ROOT / "benchmarks"), *filter(None, os.environ.get("PYTHONPATH", "").split(os.pathsep))]
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(paths)}
-    env["SUITE_CPU_RECORDS"] = str(records)
-    sampler = Sampler()
-    sampler.start()
-    t0 = time.monotonic()
-    code = subprocess.call([sys.executable, "-m", "pytest", "-p", PLUGIN, "-q", *args.pytest_args], cwd=ROOT, env=env)
-    wall = time.monotonic() - t0
-    sampler.stop.set()
-    sampler.join()
-    lines = [line for f in records.glob("*.jsonl") for line in f.read_text().splitlines()]
-    tests: list[dict[str, Any]] = [json.loads(line) for line in lines]
+def attribute(
+    procs: dict[tuple[int, int], Proc], tests: list[dict[str, Any]]
+) -> tuple[dict[str, float], dict[str, float], float]:
+    """CPU by kind of process, CPU by test (its worker's own and its processes'), and the CPU that named no test."""
     workers = {int(t["pid"]) for t in tests}
     by_name: dict[str, list[dict[str, Any]]] = collections.defaultdict(list)
     for t in tests:
-        by_name[re.sub(r"[\W]", "_", str(t["id"]).split("::")[-1])[:30]].append(t)
+        by_name[re.sub(r"[\W]", "_", str(t["id"]).split("::")[-1])[:30]].append(t)  # as pytest names tmp_path
     per_test: dict[str, float] = collections.defaultdict(float, {str(t["id"]): float(t["self"]) for t in tests})
     kinds: dict[str, float] = collections.defaultdict(float)
     unnamed = 0.0
-    for (pid, _), rec in sampler.procs.items():
+    for (pid, _), rec in procs.items():
         cpu = rec.cpu - rec.base
         if cpu <= 0:
             continue
@@ -186,6 +171,30 @@ def main() -> int:
             per_test[str(owner["id"])] += cpu
         else:
             unnamed += cpu
+    return kinds, per_test, unnamed
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--top", type=int, default=30, help="how many of the costliest tests to list")
+    ap.add_argument("pytest_args", nargs="*", help="after --: pytest's arguments (default: the whole suite)")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="suite-cpu-") as records:
+        # Never an empty entry: Python reads one as the working directory (and a README block's copy holds a brnes/).
+        paths = [str(ROOT / "benchmarks"), *filter(None, os.environ.get("PYTHONPATH", "").split(os.pathsep))]
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(paths), "SUITE_CPU_RECORDS": records}
+        sampler = Sampler()
+        sampler.start()
+        t0 = time.monotonic()
+        command = [sys.executable, "-m", "pytest", "-p", PLUGIN, "-q", *args.pytest_args]
+        code = subprocess.call(command, cwd=ROOT, env=env)
+        wall = time.monotonic() - t0
+        sampler.stop.set()
+        sampler.join()
+        lines = [line for f in Path(records).glob("*.jsonl") for line in f.read_text().splitlines()]
+    tests: list[dict[str, Any]] = [json.loads(line) for line in lines]
+    own = {str(t["id"]): float(t["self"]) for t in tests}
+    kinds, per_test, unnamed = attribute(sampler.procs, tests)
     total = sum(kinds.values())
     print(f"\n{len(tests)} tests, exit code {code}, {wall:.0f} s of wall; {total:.0f} CPU s on this machine meanwhile")
     print("\nCPU s by kind of process:")
@@ -197,7 +206,6 @@ def main() -> int:
     print(f"\nCPU s by test file ({unnamed:.0f} s named no test):")
     for name, cpu in costliest(by_file):
         print(f"{cpu:9.1f}  {name}")
-    own = {str(t["id"]): float(t["self"]) for t in tests}
     print(f"\nthe {args.top} costliest tests, CPU s (the pytest worker's own in brackets):")
     for name, cpu in costliest(per_test)[: args.top]:
         print(f"{cpu:9.1f} [{own.get(name, 0.0):6.1f}]  {name}")

@@ -101,9 +101,8 @@ class EnvSettings:
 def warm_up(on_compile: Callable[[], None] | None = None) -> CompileLog:
     """Compile the kernels the environment calls (or load them from numba's cache): a throwaway grid's reset and step.
 
-    With a guest body, so that the guests' moves compile too. Not the simulator's loop
-    (``brnes.simulator.warm_up``), which no swarm process runs: on a cold cache it is 9 s more.
-    ``on_compile`` runs as a compilation starts (never when everything comes from the cache).
+    With a guest body, so that the guests' moves compile too. ``on_compile`` runs as a compilation starts
+    (never when everything comes from the cache).
     """
     with watch_compiles(on_compile) as compiled:
         grid = scale_grid("small")
