@@ -19,6 +19,9 @@ How each figure is measured:
   tick to its last act, timed by its environment.
 - **per-episode overhead**: ms from one episode's ``end`` tick to the next episode's first step
   tick, as this process sees them (reports, checkpoints, the start round: ping mesh and ready).
+  **What bounds it** (a line per swarm, from the run of the shortest median gap): the gap split at
+  the ``start`` tick, and the CPU the environment and the agents spent from the end tick to the next
+  step-0 tick (``/proc`` read at both), divided by the cores: the least that gap can last here.
 - **CPU ms per env step**: utime + stime of ``/proc/<pid>/stat`` of the environment and of each
   agent, read at each step-0 tick and each end tick, summed over the stepping intervals and
   divided by the env steps (10 ms resolution, read over whole episodes); agent: the mean over
@@ -141,6 +144,8 @@ class TickWatch:
         """Episode -> (time of its step-0 tick, CPU seconds by process then)."""
         self.end: dict[int, tuple[float, int, dict[str, float | None]]] = {}
         """Episode -> (time of its end tick, its steps, CPU seconds by process then)."""
+        self.start: dict[int, float] = {}
+        """Episode -> time of its start tick (the ready round's), which splits the gap before its step 0."""
         self.tick_bytes = 0
         self.step_ticks = 0
         self.bad = 0
@@ -168,15 +173,18 @@ class TickWatch:
                     self.first[episode] = (t, self._cpu())
             elif phase == p.PHASE_END and episode not in self.end:
                 self.end[episode] = (t, step, self._cpu())
+            elif phase == p.PHASE_START and episode not in self.start:
+                self.start[episode] = t
 
     def figures(self) -> dict[str, Any]:
         """Stepping time, steps, overhead between episodes, CPU over the stepping, from what was seen."""
         with self._lock:
-            first, end = dict(self.first), dict(self.end)
+            first, end, start = dict(self.first), dict(self.end), dict(self.start)
         episodes = sorted(e for e in first if e in end and end[e][0] >= first[e][0])
         stepping = sum(end[e][0] - first[e][0] for e in episodes)
         steps = sum(end[e][1] for e in episodes)
         overheads = [1000 * (first[e + 1][0] - end[e][0]) for e in episodes if e + 1 in first]
+        gaps = [self._gap(end[e], start.get(e + 1), first[e + 1]) for e in episodes if e + 1 in first]
         cpu: dict[str, float] = {}
         for e in episodes:
             for name, after in end[e][2].items():
@@ -190,9 +198,26 @@ class TickWatch:
             "stepping_s": stepping,
             "span_s": span,
             "overhead_ms": overheads,
+            "gaps": gaps,
             "cpu_s": cpu,
             "tick_bytes": self.tick_bytes / self.step_ticks if self.step_ticks else 0.0,
             "run_id": self.run_id,
+        }
+
+    @staticmethod
+    def _gap(
+        end: tuple[float, int, dict[str, float | None]],
+        start: float | None,
+        first: tuple[float, dict[str, float | None]],
+    ) -> dict[str, float]:
+        """One gap between episodes: its wall ms, split at the start tick, and the CPU ms its processes spent in it."""
+        nan = float("nan")
+        cpu = [a - b for k, b in end[2].items() if b is not None and (a := first[1].get(k)) is not None]
+        return {
+            "wall_ms": 1000 * (first[0] - end[0]),
+            "reports_ms": 1000 * (start - end[0]) if start is not None else nan,  # reports, the record, the reset
+            "ready_ms": 1000 * (first[0] - start) if start is not None else nan,  # the start tick, readies, step 0
+            "cpu_ms": 1000 * sum(cpu),  # every process of the swarm, read at the two ticks (10 ms resolution each)
         }
 
 
@@ -540,6 +565,31 @@ def cpu_bounds(name: str, agents: int, swarm: dict[str, float], floor: dict[str,
     )
 
 
+def gap_bounds(name: str, runs: list[dict[str, Any]]) -> str | None:
+    """What bounds the gap between episodes, in the run of the shortest median gap: its two rounds (the end tick to
+    the start tick: reports, the record, the reset; then the readies to step 0), and the CPU every process of the
+    swarm spent in a gap against what this machine's cores give in that time."""
+    runs = [r for r in runs if r.get("gaps")]
+    if not runs:
+        return None
+    r = min(runs, key=lambda r: statistics.median(g["wall_ms"] for g in r["gaps"]))
+    gaps, cores = r["gaps"], os.cpu_count() or 1
+
+    def med(k: str) -> float:
+        vals = [g[k] for g in gaps if g[k] == g[k]]
+        return statistics.median(vals) if vals else float("nan")
+
+    wall, cpu = statistics.fmean(g["wall_ms"] for g in gaps), statistics.fmean(g["cpu_ms"] for g in gaps)
+    floor = cpu / cores
+    return (
+        f"{name}: gap between episodes, median of {len(gaps)}: {med('wall_ms'):.1f} ms; end tick to start tick "
+        f"(reports, record, reset) {_cell(med('reports_ms'), '{:.1f}')} ms, start tick to step 0 (readies) "
+        f"{_cell(med('ready_ms'), '{:.1f}')} ms; the swarm's processes spent {cpu:.1f} CPU ms a gap (mean): at least "
+        f"{floor:.1f} ms on {cores} cores with every core busy, against a mean gap of {wall:.1f} ms "
+        f"({floor / wall if wall else float('nan'):.0%} of it)"
+    )
+
+
 def message_lines(name: str, rates: dict[str, float | int]) -> str:
     return (
         f"{name} floor, per env step: 1 tick of {rates['tick_bytes']} B; {rates['positions_per_step']} positions of "
@@ -679,6 +729,8 @@ def main() -> int:
     for n in names:
         if results[n]["figures"] and results[n]["floor_figures"]:
             print(cpu_bounds(n, specs[n].agents, results[n]["best"], results[n]["floor_best"]))
+        if (line := gap_bounds(n, raw[n]["swarm"])) is not None:
+            print(line)
     print()
     for line in targets({n: r for n, r in results.items() if r["figures"]}):
         print(line)

@@ -17,6 +17,7 @@ numbers as reading row by row, so the chunk size never changes a result.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -86,10 +87,13 @@ class UniformStream:
         self._chunk = max(1, chunk)
         self._buf = np.empty((0, width))
         self._next = 0
+        self._drawn_from: Mapping[str, Any] = rng.bit_generator.state
+        """The generator's state before the buffer was drawn: the buffer is redrawn from it, never stored."""
 
     def block(self) -> tuple[np.ndarray, int]:
         """``(buffer, first unread row)``, refilled first if every row was read."""
         if self._next >= self._buf.shape[0]:
+            self._drawn_from = self._rng.bit_generator.state
             self._buf = self._rng.random((self._chunk, self._width))
             self._next = 0
         return self._buf, self._next
@@ -106,14 +110,26 @@ class UniformStream:
         return row
 
     def state(self) -> dict[str, Any]:
-        """Picklable state: generator state plus the unread rows, to resume exactly."""
-        return {"bit_generator": self._rng.bit_generator.state, "pending": self._buf[self._next :].copy()}
+        """Plain state to resume exactly: the generator's state before the buffer, its rows, and how many were read.
+
+        The unread rows themselves are not kept: a checkpoint holding them was mostly random floats
+        (208 KB an agent of the large scale, 1.8 MB for the environment's obstacle noise), written
+        by every process between two episodes. Drawing the same rows again from the same state costs
+        microseconds, once, on a resume.
+        """
+        return {"bit_generator": dict(self._drawn_from), "rows": int(self._buf.shape[0]), "read": int(self._next)}
 
     def restore(self, state: dict[str, Any]) -> None:
-        """Resume from :meth:`state`."""
-        self._rng.bit_generator.state = state["bit_generator"]
-        self._buf = np.asarray(state["pending"], dtype=float).reshape(-1, self._width)
-        self._next = 0
+        """Resume from :meth:`state`; ``ValueError`` (and this stream unchanged) if it does not fit."""
+        rows, read = int(state["rows"]), int(state["read"])
+        if not 0 <= read <= rows <= self._chunk:
+            raise ValueError(f"a stream of {rows} rows with {read} read, in blocks of {self._chunk}")
+        rng = Generator(type(self._rng.bit_generator)(0))
+        rng.bit_generator.state = state["bit_generator"]  # raises for another generator's state
+        drawn_from = rng.bit_generator.state
+        buf = rng.random((rows, self._width)) if rows else np.empty((0, self._width))
+        self._rng.bit_generator.state = rng.bit_generator.state
+        self._drawn_from, self._buf, self._next = drawn_from, buf, read
 
 
 class StackedStreams:

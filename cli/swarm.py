@@ -511,7 +511,7 @@ def _print_progress(swarm: LocalSwarm, config: RunConfig, poll: float = 0.5) -> 
 def _episodes_recorded(out: Path) -> int:
     """Episodes the environment has recorded whole (its resume state, written after each one's rows)."""
     try:
-        state, _ = load_env_state(out)
+        state = load_env_state(out)
     except CheckpointError:
         return 0
     return int(state.get("episodes_done", 0))

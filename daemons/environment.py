@@ -221,7 +221,7 @@ class EnvironmentDaemon:
         self.totals = RunTotals()
         self.epoch = 0
         self.first_episode = 0
-        self._state: tuple[dict[str, Any], np.ndarray] | None = None  # the resume state, read by check_record
+        self._state: dict[str, Any] | None = None  # the resume state, read by check_record
 
     # -- inbound ---------------------------------------------------------------------------
 
@@ -398,7 +398,6 @@ class EnvironmentDaemon:
 
     def _save_state(self, folder: RunFolder, episodes_done: int) -> None:
         """After each complete episode: enough to resume the run exactly from the next one."""
-        obstacles = self.world.obstacle_stream.state()
         save_env_state(
             self.s.out,
             {
@@ -407,19 +406,18 @@ class EnvironmentDaemon:
                 "episodes_done": episodes_done,
                 "csv_bytes": folder.csv_bytes,
                 "layout": self.world.layout_rng.bit_generator.state,
-                "obstacles": obstacles["bit_generator"],
+                "obstacles": self.world.obstacle_stream.state(),
                 "guests": self._guest_rng.bit_generator.state,
                 "totals": dataclasses.asdict(self.totals),
                 "config": self.cfg.to_dict(),
                 "swarm": self.keys.swarm,
                 "guest_slots": self.s.guests,
             },
-            obstacles["pending"],
         )
 
     def _reopen(self) -> RunFolder:
         """Take the run in ``out`` up again: same run id, the next epoch, from its last complete episode."""
-        state, pending = self._state if self._state is not None else load_env_state(self.s.out)
+        state = self._state if self._state is not None else load_env_state(self.s.out)
         if state["config"] != self.cfg.to_dict():
             what = f"{self.s.out} holds a run of another config (resume with its own config)"
             raise RunFolderError(what, field="resume")
@@ -431,7 +429,10 @@ class EnvironmentDaemon:
         self.epoch = int(state["epoch"]) + 1
         self.first_episode = int(state["episodes_done"])
         self.world.layout_rng.bit_generator.state = state["layout"]
-        self.world.obstacle_stream.restore({"bit_generator": state["obstacles"], "pending": pending})
+        try:
+            self.world.obstacle_stream.restore(state["obstacles"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise RunFolderError(f"{self.s.out}: its obstacle noise state does not fit ({e})", field="resume") from e
         self._guest_rng.bit_generator.state = state["guests"]
         self.totals = RunTotals(**state["totals"])
         log.info("resuming run %s at episode %d (restart %d)", self.run_id, self.first_episode, self.epoch)

@@ -1,7 +1,8 @@
 """Agent checkpoints on disk: written atomically at every episode end, read back with every field checked.
 
 A checkpoint is one ``.npz``: the arrays of :meth:`brnes.learner.Learner.checkpoint` plus a
-JSON ``meta`` entry (run id, agent, episode, budgets, generator states). It is written to a
+JSON ``meta`` entry (run id, agent, episode, budgets, generator states; the noise stream's unread
+uniforms are not stored but drawn again from its generator's state, see ``UniformStream.state``). It is written to a
 temporary file and renamed, so a crash mid-write leaves the previous checkpoint whole; a file
 that is truncated, corrupt, of another run or of another agent is refused with a message
 that says so, never taken for a fresh start.
@@ -24,16 +25,15 @@ import numpy as np
 from brnes.errors import BrnesError
 from brnes.records.runfolder import atomic_savez
 
-CHECKPOINT_VERSION = 3
-"""3: the advisee's reputations of its advisors (``trust_*``) joined the checkpoint (issue 17)."""
+CHECKPOINT_VERSION = 4
+"""3: the advisee's reputations of its advisors (``trust_*``) joined the checkpoint (issue 17). 4: the noise
+stream's unread uniforms (``pending``) left it, for the state to draw them again from (``meta["stream"]``)."""
 DEFAULT_MAX_ELEMENTS = 1 << 26
 """Elements any one array may declare when the caller does not know the run's sizes (512 MB of float64).
 
 Far above any grid this project runs (the large scale's tables are 3600 elements), far below
 what would exhaust memory: it turns a forged header into a clear error, whoever reads the file.
 """
-STREAM_MAX_ELEMENTS = 1 << 22
-"""Elements a random stream's unread rows may declare: at most 256 rows of one step's uniforms (4M is ~16000 each)."""
 _NUMERIC = "biuf"
 """The dtype kinds a checkpoint holds (bool, integers, floats), each at most 8 bytes an element."""
 _META_BYTES = 4 << 20
@@ -44,8 +44,8 @@ _GROUPS = {
     "trust": ("advisors", "reputation", "pending", "waiting", "own"),
 }
 """The checkpoint's groups of arrays (``Learner.checkpoint()["ledger"]``, ...), stored as ``ledger_requesters``, ..."""
-_ARRAYS = (*_TABLES, "pending", *(f"{group}_{key}" for group, keys in _GROUPS.items() for key in keys))
-"""Every array of the file: the tables, the noise stream's unread uniforms, then each group's."""
+_ARRAYS = (*_TABLES, *(f"{group}_{key}" for group, keys in _GROUPS.items() for key in keys))
+"""Every array of the file: the tables, then each group's."""
 
 
 class CheckpointError(BrnesError):
@@ -68,13 +68,12 @@ def save_checkpoint(path: Path, checkpoint: dict[str, Any], run_id: str) -> None
         "episode": checkpoint["episode"],
         "ask_budget": checkpoint["ask_budget"],
         "give_budget": checkpoint["give_budget"],
-        "bit_generator": stream["bit_generator"],
+        "stream": stream,
         "guest_noise": checkpoint["guest_noise"],
     }
-    # Uncompressed: every agent writes one per episode between two episodes, and the bulk (the pending noise
-    # uniforms) is random floats that zlib cannot shrink: compressing cost ~4 ms of CPU each for ~0 % smaller files.
+    # Uncompressed: every agent writes one per episode between two episodes, on the swarm's critical path, and
+    # compressing cost ~4 ms of CPU each for a few % smaller files.
     arrays = {name: checkpoint[name] for name in _TABLES}
-    arrays["pending"] = stream["pending"]
     for group, keys in _GROUPS.items():
         arrays.update({f"{group}_{key}": checkpoint[group][key] for key in keys})
     atomic_savez(path, compressed=False, meta=np.array(json.dumps(meta)), **arrays)
@@ -84,7 +83,7 @@ def _caps(max_elements: int | None, max_requesters: int | None) -> dict[str, int
     """The most elements each array of a checkpoint may declare, given the run's table and requester counts.
 
     The tables (``q``, ``visits``, ``version``) are at most the run's Q-table; the ledger holds
-    one such table per requester; the stream's unread rows have a bound of their own.
+    one such table per requester.
     Unknown sizes fall back to :data:`DEFAULT_MAX_ELEMENTS`.
     """
     table = DEFAULT_MAX_ELEMENTS if max_elements is None else max_elements
@@ -94,7 +93,6 @@ def _caps(max_elements: int | None, max_requesters: int | None) -> dict[str, int
         "q": table,
         "visits": table,
         "version": table,
-        "pending": STREAM_MAX_ELEMENTS,
         "ledger_requesters": requesters,
         "ledger_spent": requesters,
         "ledger_versions": per_requester,
@@ -210,7 +208,7 @@ def load_checkpoint(
             **{name: arrays[name] for name in _TABLES},
             "ask_budget": int(meta["ask_budget"]),
             "give_budget": int(meta["give_budget"]),
-            "stream": {"bit_generator": meta["bit_generator"], "pending": arrays["pending"]},
+            "stream": dict(meta["stream"]),
             "guest_noise": meta["guest_noise"],
             **{group: {key: arrays[f"{group}_{key}"] for key in keys} for group, keys in _GROUPS.items()},
         }
@@ -221,21 +219,20 @@ def load_checkpoint(
 ENV_STATE = "env-state.npz"
 
 
-def save_env_state(folder: Path, state: dict[str, Any], pending: np.ndarray) -> None:
+def save_env_state(folder: Path, state: dict[str, Any]) -> None:
     """The environment's state after a complete episode (run id, epoch, counts, generator states), atomically."""
     meta = np.array(json.dumps({"format": CHECKPOINT_VERSION, **state}))
-    atomic_savez(folder / ENV_STATE, compressed=False, pending=pending, meta=meta)  # after every episode: as above
+    atomic_savez(folder / ENV_STATE, compressed=False, meta=meta)  # after every episode: as above
 
 
-def load_env_state(folder: Path) -> tuple[dict[str, Any], np.ndarray]:
+def load_env_state(folder: Path) -> dict[str, Any]:
     """What :func:`save_env_state` wrote in ``folder``; a clear error when it is missing or damaged."""
     path = folder / ENV_STATE
     oversized = ""
     try:
-        oversized = _declared(path, {"pending": STREAM_MAX_ELEMENTS, "meta": 1})
+        oversized = _declared(path, {"meta": 1})
         if not oversized:
             with np.load(path, allow_pickle=False) as data:
-                pending = data["pending"]
                 meta = json.loads(str(data["meta"]))
     except FileNotFoundError:
         why = f"{folder} has no {ENV_STATE}: no episode of it was completed by a swarm environment"
@@ -246,4 +243,4 @@ def load_env_state(folder: Path) -> tuple[dict[str, Any], np.ndarray]:
         raise CheckpointError(f"{path} is not a state this environment wrote: {oversized}", field="resume")
     if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_VERSION:
         raise CheckpointError(f"{path} is not a BRNES environment state of format {CHECKPOINT_VERSION}", field="resume")
-    return meta, pending
+    return meta

@@ -106,9 +106,11 @@ def test_an_array_that_is_not_numbers_is_refused(tmp_path):
         load_checkpoint(path, run_id="run1", agent=1)
 
 
-def test_an_environment_state_declaring_a_huge_stream_is_refused(tmp_path):
-    save_env_state(tmp_path, {"run": "run1", "epoch": 0}, np.zeros((3, 4)))
-    assert load_env_state(tmp_path)[0]["run"] == "run1"
-    forge_header(tmp_path / "env-state.npz", "pending", HUGE)
-    with pytest.raises(CheckpointError, match=r"env-state.npz is not a state this environment wrote: its pending"):
+def test_an_environment_state_declaring_a_huge_entry_is_refused(tmp_path):
+    save_env_state(tmp_path, {"run": "run1", "epoch": 0})
+    assert load_env_state(tmp_path)["run"] == "run1"
+    forge_header(tmp_path / "env-state.npz", "meta", HUGE, "<U8")
+    with pytest.raises(
+        CheckpointError, match=r"env-state.npz is not a state this environment wrote: its meta declares"
+    ):
         load_env_state(tmp_path)

@@ -201,7 +201,7 @@ def test_a_failed_restore_leaves_the_learner_as_it_was():
     learner.observe(0, 3, False)
     c = learner.checkpoint()
     before = (learner.stream.state()["bit_generator"], learner.q.copy(), learner.ledger.state()["requesters"].copy())
-    c["stream"] = {"bit_generator": {"bit_generator": "MT19937", "state": {}}, "pending": c["stream"]["pending"]}
+    c["stream"] = {**c["stream"], "bit_generator": {"bit_generator": "MT19937", "state": {}}}
     with pytest.raises(ValueError, match="random streams"):
         learner.restore(c)
     assert learner.stream.state()["bit_generator"] == before[0] and np.array_equal(learner.q, before[1])

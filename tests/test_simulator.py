@@ -1,4 +1,5 @@
 import dataclasses
+import json
 import random
 
 import numpy as np
@@ -44,6 +45,28 @@ def test_stacked_streams_are_each_agents_own_stream():
         stacked.advance(1)
     alone = UniformStream(agent_generators(9, 1)[1], width=7, chunk=3)
     assert all(np.array_equal(rows[t][1], alone.row()) for t in range(10))
+
+
+def test_a_stream_resumes_from_its_state_at_every_row_of_a_block_and_across_blocks():
+    # The state holds no rows: they are drawn again from the generator's state before their block.
+    for read in range(0, 8):
+        stream = UniformStream(agent_generators(5, 2)[1], width=3, chunk=3)
+        for _ in range(read):
+            stream.row()
+        state = json.loads(json.dumps(stream.state()))  # as a checkpoint's meta carries it
+        again = UniformStream(agent_generators(5, 0)[1], width=3, chunk=3)
+        again.restore(state)
+        assert all(np.array_equal(again.row(), stream.row()) for _ in range(7)), read
+
+
+def test_a_stream_state_that_does_not_fit_is_refused_and_changes_nothing():
+    stream = UniformStream(agent_generators(5, 2)[1], width=3, chunk=3)
+    stream.row()
+    before = stream.state()
+    for bad in ({**before, "read": 4}, {**before, "rows": 9, "read": 0}, {**before, "bit_generator": {"x": 1}}):
+        with pytest.raises((ValueError, TypeError, KeyError)):
+            stream.restore(bad)
+        assert stream.state() == before
 
 
 def test_the_global_rngs_are_never_used():

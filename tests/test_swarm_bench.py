@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -48,6 +49,9 @@ def test_the_swarm_benchmark_prints_every_row_and_target(tmp_path: Path) -> None
             line.startswith(f"{name}: CPU per env step: environment ") and " allows " in line
             for line in text.splitlines()
         )
+        # and what bounds its gap between episodes: the two rounds, and the CPU spent in a gap against the cores
+        gap = next(line for line in text.splitlines() if line.startswith(f"{name}: gap between episodes, median of 1:"))
+        assert re.search(r" ms on \d+ cores with every core busy", gap) and "start tick to step 0 (readies)" in gap, gap
     for target in ("env steps/s:", "of its floor:", "medium per-episode overhead", "large per-episode overhead"):
         assert sum(target in line and ("met" in line) for line in text.splitlines()) >= 1, (target, text)
     results = json.loads((out / "results.json").read_text())
@@ -56,6 +60,9 @@ def test_the_swarm_benchmark_prints_every_row_and_target(tmp_path: Path) -> None
         assert r["runs"]["swarm"][0]["ended"] == "completed"
         assert r["runs"]["floor"][0]["ended"] == "completed"
         assert r["runs"]["swarm"][0]["episodes_seen"] == 2
+        (g,) = r["runs"]["swarm"][0]["gaps"]  # the one gap, split at the start tick into its two rounds
+        assert g["reports_ms"] > 0 and g["ready_ms"] > 0 and g["cpu_ms"] >= 0
+        assert abs(g["reports_ms"] + g["ready_ms"] - g["wall_ms"]) < 0.01
         # every floor agent answered and was answered: the floor exchanged what it claims
         floor = r["runs"]["floor"][0]
         assert len(floor["agents"]) == (10 if r is results["medium"] else 20)
