@@ -183,7 +183,6 @@ class TickWatch:
         episodes = sorted(e for e in first if e in end and end[e][0] >= first[e][0])
         stepping = sum(end[e][0] - first[e][0] for e in episodes)
         steps = sum(end[e][1] for e in episodes)
-        overheads = [1000 * (first[e + 1][0] - end[e][0]) for e in episodes if e + 1 in first]
         gaps = [self._gap(end[e], start.get(e + 1), first[e + 1]) for e in episodes if e + 1 in first]
         cpu: dict[str, float] = {}
         for e in episodes:
@@ -197,7 +196,7 @@ class TickWatch:
             "env_steps": steps,
             "stepping_s": stepping,
             "span_s": span,
-            "overhead_ms": overheads,
+            "overhead_ms": [g["wall_ms"] for g in gaps],
             "gaps": gaps,
             "cpu_s": cpu,
             "tick_bytes": self.tick_bytes / self.step_ticks if self.step_ticks else 0.0,

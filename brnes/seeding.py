@@ -127,7 +127,7 @@ class UniformStream:
         rng = Generator(type(self._rng.bit_generator)(0))
         rng.bit_generator.state = state["bit_generator"]  # raises for another generator's state
         drawn_from = rng.bit_generator.state
-        buf = rng.random((rows, self._width)) if rows else np.empty((0, self._width))
+        buf = rng.random((rows, self._width))
         self._rng.bit_generator.state = rng.bit_generator.state
         self._drawn_from, self._buf, self._next = drawn_from, buf, read
 

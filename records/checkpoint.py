@@ -2,10 +2,10 @@
 
 A checkpoint is one ``.npz``: the arrays of :meth:`brnes.learner.Learner.checkpoint` plus a
 JSON ``meta`` entry (run id, agent, episode, budgets, generator states; the noise stream's unread
-uniforms are not stored but drawn again from its generator's state, see ``UniformStream.state``). It is written to a
-temporary file and renamed, so a crash mid-write leaves the previous checkpoint whole; a file
-that is truncated, corrupt, of another run or of another agent is refused with a message
-that says so, never taken for a fresh start.
+uniforms are not stored but drawn again from its generator's state, see ``UniformStream.state``).
+It is written to a temporary file and renamed, so a crash mid-write leaves the previous checkpoint
+whole; a file that is truncated, corrupt, of another run or of another agent is refused with a
+message that says so, never taken for a fresh start.
 
 Each array's shape and type are read from its ``.npy`` header before the array itself: a file
 may declare a table of 2^40 elements in a few hundred bytes, and reading it would end in a
