@@ -9,11 +9,26 @@ file I/O lives here: ``brnes.records``, ``brnes.daemons``, ``brnes.experiments``
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from brnes.config import AttackConfig, GridConfig, LearningConfig, RunConfig, SharingConfig, scale_grid
 from brnes.errors import BrnesError, ConfigError
-from brnes.simulator import Simulator
+
+if TYPE_CHECKING:
+    from brnes.simulator import Simulator
 
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str) -> object:
+    # The simulator imports numba and its kernels (a second of CPU): only what runs them pays for it,
+    # not every process that imports a module of the package (`brnes --help`, `creds`, `watch`, `report`).
+    if name == "Simulator":
+        from brnes.simulator import Simulator
+
+        return Simulator
+    raise AttributeError(f"module 'brnes' has no attribute {name!r}")
+
 
 __all__ = [
     "AttackConfig",

@@ -31,6 +31,31 @@ GIVE_RULES: tuple[str, ...] = get_args(GiveRule)
 TRUST_BY: tuple[str, ...] = get_args(TrustBy)
 SCALES: tuple[str, ...] = get_args(Scale)
 
+N_ACTIONS = 4
+"""The moves of the grid (`brnes.grid.Action`): a Q-row's width."""
+
+
+@dataclass(frozen=True)
+class FrameworkRules:
+    """How a framework shares: whether at all, who is asked, noise, and how advice is used."""
+
+    shares: bool
+    """Whether agents ask for advice at all."""
+    zone: bool
+    """Ask only agents inside the neighbour zone (else every other agent)."""
+    private: bool
+    """Advisors perturb their answers with LDP."""
+    weighted: bool
+    """``Q = w Q + (1 - w) mean`` (else the row is replaced by the mean)."""
+
+
+FRAMEWORK_RULES: dict[str, FrameworkRules] = {
+    "brnes": FrameworkRules(shares=True, zone=True, private=True, weighted=True),
+    "adhoctd": FrameworkRules(shares=True, zone=False, private=False, weighted=False),
+    "darl": FrameworkRules(shares=True, zone=False, private=True, weighted=False),
+    "independent": FrameworkRules(shares=False, zone=False, private=False, weighted=False),
+}
+
 
 def _count(n: int, thing: str) -> str:
     return f"{n} {thing}{'' if n == 1 else 's'}"

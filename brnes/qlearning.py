@@ -6,9 +6,8 @@ import numpy as np
 from numpy.random import Generator
 
 from brnes._jit import kernel
+from brnes.config import N_ACTIONS as N_ACTIONS  # defined with the config: a module that needs only it compiles nothing
 from brnes.config import LearningConfig
-
-N_ACTIONS = 4
 
 
 def initial_q(cfg: LearningConfig, states: int, rng: Generator) -> np.ndarray:

@@ -7,13 +7,14 @@ and a swarm daemon calls them for itself, so both follow one implementation.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
 from brnes._jit import kernel
 from brnes.byzantine import answers_every_request, falsify_answer
+from brnes.config import FRAMEWORK_RULES as FRAMEWORK_RULES  # the frameworks are defined with the config
+from brnes.config import FrameworkRules as FrameworkRules
 from brnes.config import RunConfig
 from brnes.ldp import KIND_NONE, LdpParams, Mechanism, ldp_params, mechanism_named, perturb_value
 
@@ -29,28 +30,6 @@ ASK_PAPER, ASK_ADHOC, ASK_NOVICE = range(3)
 ASK_RULE_CODES = {"paper": ASK_PAPER, "adhoc": ASK_ADHOC, "novice": ASK_NOVICE}
 GIVE_PAPER, GIVE_ADHOC_VISIT, GIVE_ADHOC_TD = range(3)
 GIVE_RULE_CODES = {"paper": GIVE_PAPER, "adhoc-visit": GIVE_ADHOC_VISIT, "adhoc-td": GIVE_ADHOC_TD}
-
-
-@dataclass(frozen=True)
-class FrameworkRules:
-    """How a framework shares: whether at all, who is asked, noise, and how advice is used."""
-
-    shares: bool
-    """Whether agents ask for advice at all."""
-    zone: bool
-    """Ask only agents inside the neighbour zone (else every other agent)."""
-    private: bool
-    """Advisors perturb their answers with LDP."""
-    weighted: bool
-    """``Q = w Q + (1 - w) mean`` (else the row is replaced by the mean)."""
-
-
-FRAMEWORK_RULES: dict[str, FrameworkRules] = {
-    "brnes": FrameworkRules(shares=True, zone=True, private=True, weighted=True),
-    "adhoctd": FrameworkRules(shares=True, zone=False, private=False, weighted=False),
-    "darl": FrameworkRules(shares=True, zone=False, private=True, weighted=False),
-    "independent": FrameworkRules(shares=False, zone=False, private=False, weighted=False),
-}
 
 
 class RuleParams(NamedTuple):

@@ -393,7 +393,7 @@ def creds_cmd(
     ] = False,
 ) -> None:
     """Issue credentials for a participant of a secured swarm, e.g. an agent on another machine."""
-    from brnes.cli.swarm import issue_creds
+    from brnes.cli.creds import issue_creds
 
     if (agent_id is None) == (name is None):
         raise OptionError("--id or --name: give exactly one (e.g. --id 3, or --name watch)")

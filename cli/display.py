@@ -12,11 +12,9 @@ from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from brnes.config import RunConfig
+from brnes.config import FRAMEWORK_RULES, N_ACTIONS, RunConfig
 from brnes.metrics import EpisodeMetrics
-from brnes.qlearning import N_ACTIONS
 from brnes.records.runstats import EpisodeFigures, ProgressLines
-from brnes.sharing import FRAMEWORK_RULES
 
 console = Console(stderr=True)
 """Progress and messages go to stderr, so stdout stays clean for piping."""

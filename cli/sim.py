@@ -8,15 +8,18 @@ from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from brnes._jit import CompileLog
 from brnes.cli import display
 from brnes.cli.options import RunOptions
 from brnes.daemons.lifecycle import signals_deferred, stop_signals
 from brnes.metrics import EpisodeMetrics
 from brnes.records.runfolder import STATUS_COMPLETE, STATUS_FAILED, STATUS_INTERRUPTED, RunFolder
 from brnes.seeding import draw_seed
-from brnes.simulator import Simulator, warm_up
+
+if TYPE_CHECKING:  # the simulator imports numba (a second of CPU): only a command that runs kernels imports it
+    from brnes._jit import CompileLog
+    from brnes.simulator import Simulator
 
 
 def default_out(command: str, seed: int) -> Path:
@@ -26,6 +29,8 @@ def default_out(command: str, seed: int) -> Path:
 
 def run_sim(options: RunOptions, seed: int | None, out: Path | None) -> int:
     """Run ``brnes sim``; return the exit code."""
+    from brnes.simulator import Simulator
+
     if seed is None:
         seed = draw_seed()
         display.console.print(f"seed: [bold]{seed}[/] (pass --seed {seed} to repeat this run)", highlight=False)
@@ -69,12 +74,14 @@ def run_sim(options: RunOptions, seed: int | None, out: Path | None) -> int:
     return 0
 
 
-def warm_up_kernels(warm: Callable[[Callable[[], None] | None], CompileLog] = warm_up) -> CompileLog:
+def warm_up_kernels(warm: Callable[[Callable[[], None] | None], CompileLog] | None = None) -> CompileLog:
     """Compile the simulator's kernels (or ``warm``'s) or load them from numba's cache; say so while it compiles.
 
     Said only when numba really compiles (its cache answers first, without a word): on a
     terminal a spinner until it is done, elsewhere one line.
     """
+    if warm is None:
+        from brnes.simulator import warm_up as warm
     t0 = time.perf_counter()
     said = "compiling kernels (first run only) ..."
     with ExitStack() as stack:

@@ -215,6 +215,27 @@ def test_version_and_help(tmp_path):
         assert option in help_text
 
 
+NUMBA_CHECK = """
+import atexit, sys
+atexit.register(lambda: print("numba imported" if "numba" in sys.modules else "numba not imported", file=sys.stderr))
+sys.argv = ["brnes", *sys.argv[1:]]
+from brnes.cli.app import run  # the console script's entry point: it runs atexit's handlers before its exit
+run()
+"""
+
+
+@pytest.mark.parametrize("args", [["--help"], ["sim", "--help"], ["report", "run"], ["creds", "ca", "--new", "--id", "0"]])
+def test_a_command_that_runs_no_kernel_does_not_import_numba(tmp_path, args):
+    """numba and the kernels cost a second of CPU to import: help, a report and credentials do without them."""
+    if args[0] == "report":
+        assert brnes("sim", "--episodes", "1", "--seed", "1", "--out", "run", cwd=tmp_path).returncode == 0
+    done = subprocess.run(
+        [sys.executable, "-P", "-c", NUMBA_CHECK, *args], cwd=tmp_path, capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stderr.strip().endswith("numba not imported"), done.stderr[-2000:]
+
+
 def test_the_core_imports_no_network_terminal_or_cli_code():
     code = "import sys, brnes, brnes.simulator, brnes.pettingzoo_env;print(sorted(m for m in ('zenoh', 'typer', 'rich', 'msgpack') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()

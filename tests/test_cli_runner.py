@@ -18,6 +18,7 @@ import typer
 from typer.testing import CliRunner
 
 from brnes.cli import bench as cli_bench
+from brnes.cli import creds as cli_creds
 from brnes.cli import net as cli_net
 from brnes.cli import sim as cli_sim
 from brnes.cli import swarm as cli_swarm
@@ -195,7 +196,7 @@ def test_swarm_up_hands_its_options_to_swarm_up(record):
 
 
 def test_creds_bench_and_report_hand_their_options_on(record, tmp_path):
-    creds = record(cli_swarm, "issue_creds")
+    creds = record(cli_creds, "issue_creds")
     invoke("creds", str(tmp_path), *"--id 4 --out c --new".split())
     assert creds.args == (tmp_path, 4, None, Path("c"), True)
     bench = record(cli_bench, "bench_paper")
