@@ -224,7 +224,9 @@ run()
 """
 
 
-@pytest.mark.parametrize("args", [["--help"], ["sim", "--help"], ["report", "run"], ["creds", "ca", "--new", "--id", "0"]])
+@pytest.mark.parametrize(
+    "args", [["--help"], ["sim", "--help"], ["report", "run"], ["creds", "ca", "--new", "--id", "0"]]
+)
 def test_a_command_that_runs_no_kernel_does_not_import_numba(tmp_path, args):
     """numba and the kernels cost a second of CPU to import: help, a report and credentials do without them."""
     if args[0] == "report":
