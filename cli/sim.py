@@ -29,8 +29,6 @@ def default_out(command: str, seed: int) -> Path:
 
 def run_sim(options: RunOptions, seed: int | None, out: Path | None) -> int:
     """Run ``brnes sim``; return the exit code."""
-    from brnes.simulator import Simulator
-
     if seed is None:
         seed = draw_seed()
         display.console.print(f"seed: [bold]{seed}[/] (pass --seed {seed} to repeat this run)", highlight=False)
@@ -39,6 +37,8 @@ def run_sim(options: RunOptions, seed: int | None, out: Path | None) -> int:
         compiled = warm_up_kernels()  # before the folder and the clock: TG counts learning only
         if stop.seen:  # a Ctrl-C while numba compiled can be swallowed in there: nothing ran, nothing to keep
             raise KeyboardInterrupt
+        from brnes.simulator import Simulator  # after the options are checked: a mistake is said without numba
+
         folder = RunFolder.create(out or default_out("sim", seed), config, command=sys.argv)
         sim = Simulator(config)
         history: list[EpisodeMetrics] = []

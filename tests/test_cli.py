@@ -225,16 +225,23 @@ run()
 
 
 @pytest.mark.parametrize(
-    "args", [["--help"], ["sim", "--help"], ["report", "run"], ["creds", "ca", "--new", "--id", "0"]]
+    ("args", "code"),
+    [
+        (["--help"], 0),
+        (["sim", "--help"], 0),
+        (["sim", "--attackers", "1.5"], 1),  # a mistake is said before anything compiles
+        (["report", "run"], 0),
+        (["creds", "ca", "--new", "--id", "0"], 0),
+    ],
 )
-def test_a_command_that_runs_no_kernel_does_not_import_numba(tmp_path, args):
-    """numba and the kernels cost a second of CPU to import: help, a report and credentials do without them."""
+def test_a_command_that_runs_no_kernel_does_not_import_numba(tmp_path, args, code):
+    """numba and the kernels cost a second of CPU to import: help, mistakes, reports and credentials do without them."""
     if args[0] == "report":
         assert brnes("sim", "--episodes", "1", "--seed", "1", "--out", "run", cwd=tmp_path).returncode == 0
     done = subprocess.run(
         [sys.executable, "-P", "-c", NUMBA_CHECK, *args], cwd=tmp_path, capture_output=True, text=True, timeout=120
     )
-    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.returncode == code, done.stderr[-2000:]
     assert done.stderr.strip().endswith("numba not imported"), done.stderr[-2000:]
 
 
