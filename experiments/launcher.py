@@ -32,12 +32,9 @@ from dataclasses import dataclass
 from os import environ, getpid
 from pathlib import Path
 from types import FrameType, TracebackType
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
-from brnes._jit import CompileLog
 from brnes.config import RunConfig
-from brnes.daemons.agent import warm_up as warm_agent
-from brnes.daemons.environment import warm_up as warm_environment
 from brnes.daemons.lifecycle import PARENT_ENV, signals_deferred
 from brnes.daemons.zconf import NetOptions, free_tcp_port, with_one_runtime
 from brnes.errors import BrnesError
@@ -45,6 +42,9 @@ from brnes.experiments.zygote import PYTHON, Forked, Zygote
 from brnes.records.events import ALIVE, ENV_UP, read_events
 from brnes.records.layout import RunLayout
 from brnes.records.runfolder import RunFolderError, clear_failed_start, read_run
+
+if TYPE_CHECKING:  # numba and the kernels (a second of CPU): imported by what warms them up, not by every launcher
+    from brnes._jit import CompileLog
 
 BRNES_COMMAND: tuple[str, ...] = (*PYTHON, "-m", "brnes.cli.app")
 """How to run ``brnes`` as a child: the same install as its parent's (:data:`~brnes.experiments.zygote.PYTHON`)."""
@@ -77,6 +77,10 @@ def warm_up_swarm(on_compile: Callable[[], None] | None = None) -> CompileLog:
     Not the simulator's loop, which no swarm process runs (on a cold cache it is 9 s more).
     ``on_compile`` runs as a compilation starts (never when everything comes from the cache).
     """
+    from brnes._jit import CompileLog
+    from brnes.daemons.agent import warm_up as warm_agent
+    from brnes.daemons.environment import warm_up as warm_environment
+
     agent, grid = warm_agent(on_compile), warm_environment(on_compile)
     return CompileLog(agent.kernels + grid.kernels, agent.seconds + grid.seconds)
 

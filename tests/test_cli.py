@@ -230,6 +230,8 @@ run()
         (["--help"], 0),
         (["sim", "--help"], 0),
         (["sim", "--attackers", "1.5"], 1),  # a mistake is said before anything compiles
+        (["swarm", "up", "--attackers", "1.5", "--no-live"], 1),
+        (["env", "--attackers", "1.5"], 1),
         (["report", "run"], 0),
         (["creds", "ca", "--new", "--id", "0"], 0),
     ],
