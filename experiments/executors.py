@@ -79,8 +79,12 @@ def cell_task(name: str, config: dict[str, Any], ran_on: str = "") -> Outcome:
         return Outcome(name, None, f"{type(e).__name__}: {e}")
 
 
+WARM_KERNELS = "brnes.experiments.warm_kernels"
+"""What the workers' fork server imports: the simulator, its kernels loaded, so every worker forks with them."""
+
+
 class LocalExecutor:
-    """``workers`` spawned processes on this machine (:func:`brnes.experiments.jobs.run_jobs`)."""
+    """``workers`` processes on this machine (:func:`~brnes.experiments.jobs.run_jobs`), forked with the kernels."""
 
     def __init__(self, workers: int | None = None) -> None:
         self.slots = workers or os.cpu_count() or 1
@@ -88,5 +92,6 @@ class LocalExecutor:
 
     def run(self, jobs: list[tuple[str, dict[str, Any]]]) -> Generator[Outcome, None, None]:
         """Every job on the pool, longest first as given; the pool is terminated when this ends, however it ends."""
-        with closing(run_jobs(cell_task, jobs, workers=self.slots, initializer=warm_up)) as results:
+        jobs_run = run_jobs(cell_task, jobs, workers=self.slots, initializer=warm_up, preload=[WARM_KERNELS])
+        with closing(jobs_run) as results:
             yield from results

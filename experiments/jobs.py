@@ -7,6 +7,11 @@ kept). The first Ctrl-C or SIGTERM stops it within a second or so: the pool is t
 which says what is kept and how to go on. Workers ignore SIGINT, so a terminal's Ctrl-C, which
 reaches the whole process group, is handled once, by the parent; a worker whose parent died
 without stopping it (``kill -9``) exits on its own within a second.
+
+Workers fork from a fork server (``multiprocessing``'s ``forkserver``): a clean process, started
+once per launching process, that imported the ``preload`` modules, so each worker starts with
+them (a sweep's: the simulator with its kernels loaded) instead of importing them itself. A
+spawned worker spent about 1.4 s of CPU on that before its first job.
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Callable, Generator, Iterable
+from collections.abc import Callable, Generator, Iterable, Sequence
 from typing import Any, TypeVar
 
 from brnes.daemons.lifecycle import signals_deferred, stop_signals
@@ -48,19 +53,20 @@ class _WatchedPool(multiprocessing.pool.Pool):
         super().__init__(*args, **kwargs)
 
     def Process(self, ctx: Any, *args: Any, **kwds: Any) -> Any:  # type: ignore[override]
-        proc = _SigintHeldProcess(*args, **kwds)  # run_jobs's pools spawn, always
+        proc = _SigintHeldProcess(*args, **kwds)  # run_jobs's pools fork from the fork server, always
         self.started.append(proc)
         return proc
 
 
-class _SigintHeldProcess(multiprocessing.context.SpawnProcess):
-    """A spawned worker that begins with SIGINT blocked, until :func:`_worker_start` has it ignored.
+class _SigintHeldProcess(multiprocessing.context.ForkServerProcess):
+    """A worker that begins with SIGINT blocked, until :func:`_worker_start` has it ignored.
 
-    A terminal's Ctrl-C reaches the whole process group, workers still importing included,
+    A terminal's Ctrl-C reaches the whole process group, workers still starting included,
     before they can ignore it: one then printed a ``KeyboardInterrupt`` traceback on top of the
     parent's clean stop. A blocked signal stays blocked through fork and exec, and one pending
-    is dropped once ignored. Blocking applies to the calling thread only, so this is safe from
-    the pool's own thread that replaces workers.
+    is dropped once ignored. The fork server is started by the first worker's start, so it too
+    holds SIGINT blocked, and every worker it forks inherits that. Blocking applies to the calling
+    thread only, so this is safe from the pool's own thread that replaces workers.
     """
 
     def start(self) -> None:
@@ -90,14 +96,16 @@ def _watch_parent(parent: int) -> None:
     while True:
         time.sleep(ORPHAN_CHECK_S)
         if os.getppid() != parent:
-            os._exit(1)  # the parent is gone: nobody wants this work any more
+            os._exit(1)  # the fork server is gone, so is its launcher: nobody wants this work any more
 
 
-def _worker_start(parent: int, initializer: Callable[[], object] | None) -> None:
+def _worker_start(initializer: Callable[[], object] | None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C, once, for everyone
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # held since the start (_SigintHeldProcess)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # how the parent stops a worker
-    threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="parent-watch").start()
+    # The worker's parent is the fork server, which exits as soon as its launcher does (its pipe from the
+    # launcher ends): so a worker whose parent changed lost its launcher.
+    threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True, name="parent-watch").start()
     if initializer is not None:
         initializer()
 
@@ -113,12 +121,15 @@ def run_jobs(
     *,
     workers: int | None = None,
     initializer: Callable[[], object] | None = None,
+    preload: Sequence[str] = (),
 ) -> Generator[R, None, None]:
     """Yield ``fn(*args)`` for every ``args`` of ``jobs``, in the order they finish, from ``workers`` processes.
 
     ``fn`` and ``initializer`` (run once in each worker, e.g. to compile kernels) must be
-    importable module-level functions: workers are spawned, never forked (a parent may hold
-    numba's or Zenoh's threads). Jobs start in the order given. SIGTERM and SIGINT raise
+    importable module-level functions: workers fork from the fork server, never from the caller
+    (which may hold numba's or Zenoh's threads). ``preload``: modules the fork server imports
+    once, before its first fork (only the first call of a process that starts it sets them).
+    Jobs start in the order given. SIGTERM and SIGINT raise
     ``KeyboardInterrupt`` in the caller while this runs; on it, or on a worker's error, or when
     the caller stops iterating, every worker is terminated before this returns or raises (a
     caller that may stop between two results wraps it in ``contextlib.closing``). A worker that
@@ -127,7 +138,8 @@ def run_jobs(
     todo = [(fn, tuple(args)) for args in jobs]
     if not todo:
         return
-    ctx = multiprocessing.get_context("spawn")
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(list(preload))  # taken by the fork server when it starts, with the first worker
     pool: _WatchedPool | None = None
     with stop_signals() as stop:
         try:
@@ -135,7 +147,7 @@ def run_jobs(
                 pool = _WatchedPool(
                     processes=min(len(todo), workers or os.cpu_count() or 1),
                     initializer=_worker_start,
-                    initargs=(os.getpid(), initializer),
+                    initargs=(initializer,),
                     context=ctx,
                 )
             results = pool.imap_unordered(_call, todo, chunksize=1)
