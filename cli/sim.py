@@ -81,7 +81,9 @@ def warm_up_kernels(warm: Callable[[Callable[[], None] | None], CompileLog] | No
     terminal a spinner until it is done, elsewhere one line.
     """
     if warm is None:
-        from brnes.simulator import warm_up as warm
+        from brnes.simulator import warm_up
+
+        warm = warm_up
     t0 = time.perf_counter()
     said = "compiling kernels (first run only) ..."
     with ExitStack() as stack:
