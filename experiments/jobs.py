@@ -139,7 +139,9 @@ def run_jobs(
     if not todo:
         return
     ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(list(preload))  # taken by the fork server when it starts, with the first worker
+    # Taken by the fork server when it starts, with the first worker. "__main__": the caller's main script (the
+    # `brnes` command's), which a worker imports before its first job (as a spawned one did), imported once there.
+    ctx.set_forkserver_preload(["__main__", *preload])
     pool: _WatchedPool | None = None
     with stop_signals() as stop:
         try:
