@@ -129,6 +129,9 @@ def run_jobs(
     importable module-level functions: workers fork from the fork server, never from the caller
     (which may hold numba's or Zenoh's threads). ``preload``: modules the fork server imports
     once, before its first fork (only the first call of a process that starts it sets them).
+    Workers get the caller's working directory and ``sys.path`` at each call, but the environment
+    variables of the fork server's start: a process that changes ``os.environ`` between calls (a
+    cache folder, say) does not change its workers'.
     Jobs start in the order given. SIGTERM and SIGINT raise
     ``KeyboardInterrupt`` in the caller while this runs; on it, or on a worker's error, or when
     the caller stops iterating, every worker is terminated before this returns or raises (a

@@ -147,10 +147,12 @@ class Swarm:
 
 
 def guest(sw: Swarm, label: str, *args: str) -> subprocess.Popen[bytes]:
-    """Start ``brnes rogue|spy|watch ...`` against ``sw``, logging to its log folder; it is stopped with the swarm."""
-    log = (sw.logs / f"{label}.log").open("ab")
-    cmd = [*BRNES, *args, "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0"]
-    return sw.adopt(label, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT))
+    """Start ``brnes rogue|spy|watch ...`` against ``sw``, logging to its log folder; it is stopped with the swarm.
+
+    Forked from the swarm's zygote like its agents (the command is the same ``brnes`` command a user
+    types): a new interpreter would spend a second of CPU importing before it joins.
+    """
+    return sw._spawn(label, [*args, "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0"])
 
 
 def run_with_insider(

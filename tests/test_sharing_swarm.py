@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import json
-import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import simulated
-from swarmkit import BRNES, Swarm, episode_rows, why_rows_differ
+from swarmkit import Swarm, episode_rows, guest, why_rows_differ
 
 from brnes.runoptions import RunOptions
 
@@ -36,13 +35,6 @@ ADHOC_ALL_OPTIONS = {
     "ask_budget": 10_000_000,
     "trust_scale": 2.5,
 }
-
-
-def guest(sw: Swarm, label: str, *args: str) -> subprocess.Popen[bytes]:
-    """Start ``brnes rogue ...`` against ``sw``, logging to its log folder (closed with the swarm)."""
-    log = (sw.logs / f"{label}.log").open("ab")
-    cmd = [*BRNES, *args, "--swarm", sw.name, "--connect", sw.endpoint, "--listen", "tcp/127.0.0.1:0"]
-    return sw.adopt(label, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT))
 
 
 def events(run: Path) -> list[dict[str, object]]:
