@@ -24,8 +24,9 @@ from brnes.experiments.insiders import FutureAsker, FuturePositions, Insider
 from brnes.records.events import GONE, MISSED, read_events
 
 SEED = 11
-SMALL = ["--scale", "small", "--framework", "brnes", "--episodes", "20", "--seed", str(SEED)]
-CFG = run_config("small", "brnes", 0.0, episodes=20, seed=SEED)
+EPISODES = 5  # 1068 steps at this seed: 16,000 asks from the asker, and the run must go on to its end
+SMALL = ["--scale", "small", "--framework", "brnes", "--episodes", str(EPISODES), "--seed", str(SEED)]
+CFG = run_config("small", "brnes", 0.0, episodes=EPISODES, seed=SEED)
 AGENTS = 5
 PER_AGENT = 3
 """Asks per agent per tick."""

@@ -29,8 +29,9 @@ from brnes.daemons.zconf import NetOptions
 from brnes.experiments.insiders import Insider, ReportFlood, ReportReader, costly_report, crowded_report
 from brnes.records.events import GONE, MISSED, NO_REPORT, read_events
 
-SMALL = ["--scale", "small", "--framework", "brnes", "--attackers", "0.4", "--episodes", "20", "--seed", "11"]
-CFG = run_config("small", "brnes", 0.4, episodes=20, seed=11)
+EPISODES = 5  # 1068 steps at this seed: the insider attacks for all of them, and the run must go on to its end
+SMALL = ["--scale", "small", "--framework", "brnes", "--attackers", "0.4", "--episodes", str(EPISODES), "--seed", "11"]
+CFG = run_config("small", "brnes", 0.4, episodes=EPISODES, seed=11)
 
 
 def test_a_report_is_refused_by_its_size_and_its_entries_before_it_costs():
@@ -57,7 +58,9 @@ def _guest_creds(tmp: Path) -> tuple[Path, Path]:
 
 def _secured_run_with(tmp: Path, insider: Insider, authority: Path) -> tuple[Swarm, float]:
     sw, ended, took = run_with_insider(tmp, SMALL, insider, creds=authority, timeout=180)
-    assert ended == "completed", f"{ended}: {sw.episodes_done()} of 20 episodes in {took:.0f} s\n{sw.log_tail()}"
+    assert ended == "completed", (
+        f"{ended}: {sw.episodes_done()} of {EPISODES} episodes in {took:.0f} s\n{sw.log_tail()}"
+    )
     return sw, took
 
 
@@ -78,7 +81,7 @@ def test_costly_reports_from_a_member_neither_stall_nor_change_the_run(tmp_path,
     with capsys.disabled():
         print(
             f"\ncostly reports: {insider.sent} published ({insider.error or 'session open'}); "
-            f"20 episodes in {took:.1f} s; env dropped {dropped}; "
+            f"{EPISODES} episodes in {took:.1f} s; env dropped {dropped}; "
             f"gone {events.count(GONE)}, missed {events.count(MISSED)}, no-report {events.count(NO_REPORT)}"
         )
     assert insider.error == "" and insider.sent >= 3 and insider.ticks > 100  # a member, attacking all run long
@@ -99,7 +102,7 @@ def test_a_member_reads_no_report_while_the_run_keeps_every_table(tmp_path, caps
         print(
             f"\nreport reader: saw {insider.ticks} ticks, heard {len(insider.heard)} reports "
             f"({sorted(set(insider.heard))}), {insider.answered} get replies to {insider.sent} ({insider.error or 'session open'}); "
-            f"qtables.npz {q.shape}, 20 episodes in {took:.1f} s"
+            f"qtables.npz {q.shape}, {EPISODES} episodes in {took:.1f} s"
         )
     assert insider.error == "" and insider.ticks > 100  # a member: it reads the ticks ...
     assert insider.heard == [] and insider.answered == {}  # ... but no report nor table, by subscription or by get

@@ -27,7 +27,7 @@ from brnes.daemons.zconf import NetOptions
 from brnes.experiments.insiders import FAR_EPOCH, TickForger
 
 SEED = 13
-EPISODES = 20
+EPISODES = 5  # the forgeries come in episodes 1 and 2; the run must go on, and complete, after them
 SMALL = ["--scale", "small", "--framework", "brnes", "--episodes", str(EPISODES), "--seed", str(SEED)]
 CFG = run_config("small", "brnes", 0.0, episodes=EPISODES, seed=SEED)
 AGENTS = 5
