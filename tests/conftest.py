@@ -16,6 +16,17 @@ import pytest
 from brnes.config import AttackConfig, RunConfig, SharingConfig, scale_grid
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The ``slow`` tests first, then the rest, each in file order (a stable sort: every worker collects the same order).
+
+    xdist's workers take tests from the front of the list and steal from each other's backs, so
+    the suite ends with whatever ran last. In file order that was the Ray, namespace and browser
+    tests (up to two minutes each, one worker alone while the other had nothing left). Slow
+    first, the last minutes are the many short tests, which both workers share to the end.
+    """
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
 def run_config(
     scale: str = "small", framework: str = "brnes", attackers: float = 0.0, strategy: str = "paper", **kw: object
 ) -> RunConfig:
