@@ -18,6 +18,9 @@ records:
 - then it publishes its ``act`` (``agent/<id>/act``); the environment waits for every acting
   agent's act, then sends the next tick.
 
+``--pos-to none`` is a what-if too: no position messages, the claim carried by the act (which grows
+by the position's bytes), to measure what folding the position into the act would allow.
+
 ``--asks-as puts`` is a what-if, not the protocol: the same asks and answers as publications (an
 ask put on a key of the target's, the answer put back on a key of the asker's, each received by a
 subscriber callback), to measure what a protocol without round-trip queries would allow.
@@ -136,7 +139,7 @@ def run_env(a: argparse.Namespace) -> dict[str, Any]:
             sample.payload.to_bytes()
             positions["n"] += 1
 
-        pos_sub = session.declare_subscriber(keys.position(), on_pos)
+        pos_sub = session.declare_subscriber(keys.position(), on_pos) if a.pos_to != "none" else None
 
         def tick(phase: str, step: int, acting: list[int]) -> None:
             tick_pub.put(padded(a.tick_bytes, t="tick", phase=phase, step=step, acting=acting))
@@ -254,7 +257,8 @@ def run_agent(a: argparse.Namespace) -> dict[str, Any]:
                 c0 = cpu_s()
             step = t["step"]
             steps += 1
-            pos_pub.put(padded(a.pos_bytes, t="pos", id=me, step=step))
+            if a.pos_to != "none":
+                pos_pub.put(padded(a.pos_bytes, t="pos", id=me, step=step))
             if me not in t["acting"]:
                 continue
             owed += a.ask_rate
@@ -317,7 +321,12 @@ def main() -> int:
     ap.add_argument("--id", type=int, default=0, help="agent: its id")
     ap.add_argument("--ask-rate", type=float, default=0.0, help="agent: gets per step it acts (mean)")
     ap.add_argument("--pos-bytes", type=int, default=60)
-    ap.add_argument("--pos-to", choices=("env", "all"), default="env", help="who receives the positions")
+    ap.add_argument(
+        "--pos-to",
+        choices=("env", "all", "none"),
+        default="env",
+        help="who receives the positions (none: a what-if, the claim carried by the act, which grows by its bytes)",
+    )
     ap.add_argument("--ask-bytes", type=int, default=70)
     ap.add_argument("--advice-bytes", type=int, default=90)
     ap.add_argument("--act-bytes", type=int, default=60)
