@@ -28,7 +28,7 @@ How each figure is measured:
   the agents and the busiest one. The floor's processes read their own (``os.times``) over the
   timed steps.
 - **the floor's messages per step** come from the swarm run it follows: the mean size of the
-  swarm's step ticks (as received here), N positions to the environment (``agent/*/pos``), as many
+  swarm's step ticks (as received here), no positions (protocol 4: the claim rides on the act), as many
   acting agents as the run's agent-steps per env step, each sending gets at the run's asking rate
   (``advice_asked`` per agent-step of its ``episodes.csv``), answered by the peer's queryable, and
   one act each; pos, ask, advice and act sizes as ``brnes.daemons.protocol`` encodes them for the
@@ -288,12 +288,12 @@ def floor_rates(spec: Swarm, r: dict[str, Any]) -> dict[str, float | int]:
         "acts_per_step": max(1.0, min(float(n), acts)),
         "ask_rate": ask_rate,
         "gets_per_step": ask_rate * acts,
-        "positions_per_step": n,
-        "deliveries_per_step": n,  # protocol 3: the environment receives them (agents only with --trust-positions)
+        "positions_per_step": 0,  # protocol 4: none, the claim rides on the act (published with --trust-positions only)
+        "deliveries_per_step": 0,
         "pos_bytes": len(p.Position(run_id, n - 1, episode, step, cell, False).encode()),
         "ask_bytes": len(p.Ask(run_id, n - 1, episode, step, cell, 100).encode()),
         "advice_bytes": len(p.Advice(run_id, n - 1, episode, step, row).encode()),
-        "act_bytes": len(p.Act(run_id, n - 1, episode, step, 3).encode()),
+        "act_bytes": len(p.Act(run_id, n - 1, episode, step, 3, cell).encode()),
     }
 
 
@@ -590,10 +590,14 @@ def gap_bounds(name: str, runs: list[dict[str, Any]]) -> str | None:
 
 
 def message_lines(name: str, rates: dict[str, float | int]) -> str:
+    positions = (
+        f"{rates['positions_per_step']} positions of {rates['pos_bytes']} B ({rates['deliveries_per_step']} deliveries)"
+        if rates["positions_per_step"]
+        else "no positions (each act carries its claim)"
+    )
     return (
-        f"{name} floor, per env step: 1 tick of {rates['tick_bytes']} B; {rates['positions_per_step']} positions of "
-        f"{rates['pos_bytes']} B to the environment ({rates['deliveries_per_step']} "
-        f"deliveries); {rates['acts_per_step']:.2f} acting agents, each {rates['ask_rate']:.2f} gets "
+        f"{name} floor, per env step: 1 tick of {rates['tick_bytes']} B; {positions}; "
+        f"{rates['acts_per_step']:.2f} acting agents, each {rates['ask_rate']:.2f} gets "
         f"({rates['gets_per_step']:.2f} per step: asks of {rates['ask_bytes']} B, answers of "
         f"{rates['advice_bytes']} B) "
         f"and 1 act of {rates['act_bytes']} B"

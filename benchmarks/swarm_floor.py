@@ -9,17 +9,14 @@ records:
 - the environment publishes a ``tick`` (``env/tick``) padded to the swarm's tick size; it names
   which agents act this step (as the swarm's ``done`` flags do: done agents still publish their
   position but neither ask nor act);
-- every agent, on the tick, publishes a position (``agent/<id>/pos``), which the environment
-  receives (``agent/*/pos``: N deliveries per step, as protocol version 3 has it; ``--pos-to all``
-  has every agent receive them too, N x N, as version 2 did);
+- no position (protocol version 4: the claim rides on the act); ``--pos-to env`` has every agent
+  publish one on the tick (``agent/<id>/pos``), which the environment receives (``agent/*/pos``: N
+  deliveries per step, as version 3 had it), ``--pos-to all`` every agent too (N x N, as version 2);
 - every acting agent sends ``k`` gets at once to peers (round robin) on ``agent/<peer>/advice/<id>``,
   ``k`` drawn so that its mean is the swarm's asking rate (advice asked per agent-step); each peer's
   queryable answers with a payload of the advice's size; the asker waits for every reply;
 - then it publishes its ``act`` (``agent/<id>/act``); the environment waits for every acting
   agent's act, then sends the next tick.
-
-``--pos-to none`` is a what-if too: no position messages, the claim carried by the act (which grows
-by the position's bytes), to measure what folding the position into the act would allow.
 
 ``--asks-as puts`` is a what-if, not the protocol: the same asks and answers as publications (an
 ask put on a key of the target's, the answer put back on a key of the asker's, each received by a
@@ -323,9 +320,9 @@ def main() -> int:
     ap.add_argument("--pos-bytes", type=int, default=60)
     ap.add_argument(
         "--pos-to",
-        choices=("env", "all", "none"),
-        default="env",
-        help="who receives the positions (none: a what-if, the claim carried by the act, which grows by its bytes)",
+        choices=("none", "env", "all"),
+        default="none",
+        help="who gets a position a step: nobody (protocol 4, the claim is in the act), the environment (3), all (2)",
     )
     ap.add_argument("--ask-bytes", type=int, default=70)
     ap.add_argument("--advice-bytes", type=int, default=90)

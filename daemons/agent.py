@@ -343,13 +343,11 @@ class AgentDaemon:
         self._report_pub = declare(session.declare_publisher(keys.report(me), congestion_control=block))
         self._final_pub = declare(session.declare_publisher(keys.final(me), congestion_control=block))
         declare(session.declare_subscriber(keys.tick, self._on_tick))
-        # Positions are published for everyone, but received only by who needs them: every peer's for the paper's
-        # rule (zones from claims), the shadow's for a spoofer. The environment checks every claim against the truth
-        # and names the liars in its next tick, so no agent needs N - 1 callbacks a step to catch one.
+        # Positions are published only where peers build zones from them (the paper's rule, --trust-positions): every
+        # agent then receives every peer's. Otherwise a claim rides on the act (protocol 4), the environment checks it
+        # against the truth and names the liars in its next tick, and a spoofer reads its shadow's cell from the tick.
         if learner.params.trust_positions:
             declare(session.declare_subscriber(keys.position(), self._on_position))
-        elif role.shadow >= 0:
-            declare(session.declare_subscriber(keys.position(role.shadow), self._on_position))
         declare(session.declare_queryable(keys.advice(me), self._on_query))
         declare(session.liveliness().declare_subscriber(keys.env_alive, self._on_env_alive))
         self._say_hello()  # a guest says what it is just before its token appears
@@ -657,9 +655,9 @@ class AgentDaemon:
             released = self._release_parked()  # from the tables as they stand when the step begins, as if asked now
             self._cv.notify_all()
         self._send_parked(released)
-        self._pos_pub.put(
-            p.Position(self.run_id, me, tick.episode, tick.step, self._published_cell(tick), tick.done[me]).encode()
-        )
+        claim = self._published_cell(tick)
+        if learner.params.trust_positions:  # peers build their zones from it, before they ask
+            self._pos_pub.put(p.Position(self.run_id, me, tick.episode, tick.step, claim, tick.done[me]).encode())
         if asking:
             deadline = time.monotonic() + self._deadline_s / 2
             peers = [j for j in tick.members if j != me]
@@ -670,7 +668,7 @@ class AgentDaemon:
         with self._cv:
             action = learner.act()
         if action >= 0:
-            self._act_pub.put(p.Act(self.run_id, me, tick.episode, tick.step, action).encode())
+            self._act_pub.put(p.Act(self.run_id, me, tick.episode, tick.step, action, claim).encode())
 
     def _published_cell(self, tick: p.Tick) -> int:
         """The cell this agent tells its peers it is on: the truth, or (a spoofer) where its shadow says it is."""
@@ -678,10 +676,13 @@ class AgentDaemon:
         if shadow < 0:
             return true_cell
         at = (tick.episode, tick.step)
-        with self._cv:
-            # The shadow's own published position for this step (else its cell in the tick).
-            self._cv.wait_for(lambda: shadow in self._positions.get(at, {}), timeout=self._deadline_s / 4)
-            seen = self._positions.get(at, {}).get(shadow, tick.cells[shadow])
+        if not self.learner.params.trust_positions:
+            seen = tick.cells[shadow]  # no position is published: the tick says where the shadow is
+        else:
+            with self._cv:
+                # The shadow's own published position for this step (else its cell in the tick).
+                self._cv.wait_for(lambda: shadow in self._positions.get(at, {}), timeout=self._deadline_s / 4)
+                seen = self._positions.get(at, {}).get(shadow, tick.cells[shadow])
         cell = seen if self.role.publish == SHADOW_CELL else true_cell
         if self.observer is not None:
             self.observer.stepped(tick, cell, seen)

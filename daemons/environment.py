@@ -142,11 +142,12 @@ def main(settings: EnvSettings, on_event: Callable[[dict[str, Any]], None] | Non
 
 
 class ClaimCheck:
-    """Every member's published position for the current step, checked against where its body truly is.
+    """Every member's claimed position for the current step, checked against where its body truly is.
 
-    The positions are the members' own claims (the paper's rule builds zones from them); the
-    environment alone knows the truth, so it checks each claim once, for everyone, and names the
-    liars in its next tick. Claims for any other step are late (or early) and not checked.
+    The claims are the cells the acts carry (protocol 4) and the positions published where the
+    paper's rule builds zones from them (``--trust-positions``); the environment alone knows the
+    truth, so it checks each claim once, for everyone, and names the liars in its next tick.
+    Claims for any other step are late (or early) and not checked.
     """
 
     def __init__(self, counters: Counters) -> None:
@@ -167,17 +168,27 @@ class ClaimCheck:
 
     def claim(self, pos: p.Position) -> None:
         """A subscriber's sink: a false claim for the current step is caught (it never blocks)."""
-        with self._lock:
-            at = self._at
-            current = (pos.episode, pos.step) == at and 0 <= pos.agent < len(self._cells)
-            if current and self._cells[pos.agent] != pos.cell and pos.agent not in self._caught:
-                self._caught.add(pos.agent)
-                self.lies[pos.agent] = self.lies.get(pos.agent, 0) + 1
+        current, at = self._check(pos.agent, (pos.episode, pos.step), pos.cell)
         if not current:  # late (normal: a done agent's, after the step), or claimed for a step to come (nobody honest)
             claimed = (pos.episode, pos.step)
             ahead = at is not None and claimed > at
             # Who and which step: a peer that keeps claiming steps that are over is told apart from the usual late one.
             self.counters.drop(FUTURE if ahead else STALE, "pos", f"agent {pos.agent}'s for {claimed}, at {at}")
+
+    def claim_of(self, act: p.Act) -> None:
+        """The claim an act carries (protocol 4), checked as a position's (a late or early act is counted as an act)."""
+        if act.cell >= 0:
+            self._check(act.agent, (act.episode, act.step), act.cell)
+
+    def _check(self, agent: int, claimed: tuple[int, int], cell: int) -> tuple[bool, tuple[int, int] | None]:
+        """Catch ``agent`` if ``cell`` is not its body's at the current step; whether ``claimed`` is it; the step."""
+        with self._lock:
+            at = self._at
+            current = claimed == at and 0 <= agent < len(self._cells)
+            if current and self._cells[agent] != cell and agent not in self._caught:
+                self._caught.add(agent)
+                self.lies[agent] = self.lies.get(agent, 0) + 1
+        return current, at
 
 
 class EnvironmentDaemon:
@@ -297,6 +308,11 @@ class EnvironmentDaemon:
             self._reserved[grant] = now + 30.0
         return grant, ""
 
+    def _on_act(self, act: p.Act) -> None:
+        # Its claim first: the last act of a step wakes the main thread, which then collects the step's liars.
+        self._claims.claim_of(act)
+        self._acts.put(act)
+
     def _on_hello(self, hello: p.Hello) -> None:
         if hello.agent < self.cfg.grid.agents:
             # Only guests describe themselves.
@@ -338,7 +354,7 @@ class EnvironmentDaemon:
         self._tick_pub = declare(session.declare_publisher(keys.tick, congestion_control=zenoh.CongestionControl.BLOCK))
         declare(session.declare_queryable(keys.config, self._on_config_query))
         declare(session.declare_queryable(keys.join(), self._on_join_query))
-        declare(session.declare_subscriber(keys.action(), inbound.subscriber("act", p.Act.decode, self._acts.put)))
+        declare(session.declare_subscriber(keys.action(), inbound.subscriber("act", p.Act.decode, self._on_act)))
         declare(
             session.declare_subscriber(
                 keys.position(), inbound.subscriber("pos", p.Position.decode, self._claims.claim)

@@ -19,7 +19,7 @@ import numpy as np
 from brnes.errors import SettingsError
 from brnes.metrics import AGENT_FLOAT_FIELDS, AGENT_INT_FIELDS, PEER_TALLY_FIELDS
 
-PROTOCOL_VERSION = 3
+PROTOCOL_VERSION = 4
 MAX_MESSAGE_BYTES = 64 * 1024
 """Largest message accepted, except reports that carry final tables."""
 MAX_REPORT_BYTES = 16 * 1024 * 1024
@@ -474,17 +474,26 @@ class Advice:
 
 @dataclass(frozen=True)
 class Act:
-    """Agent -> environment: its action for a step; ``step = -1`` and ``action = -1`` say "ready"."""
+    """Agent -> environment: its action for a step, and the cell it claims it acted from.
+
+    ``step = -1`` and ``action = -1`` say "ready" (``cell = -1``: no claim). The claim is the
+    position the agent would publish (protocol 4: it rides on the act, and a position message is
+    sent only where peers build zones from them, ``--trust-positions``); the environment checks it
+    against the body and names a liar in its next tick.
+    """
 
     run: str
     agent: int
     episode: int
     step: int
     action: int
+    cell: int = -1
 
     def encode(self) -> bytes:
         """Wire form."""
-        return encode("act", run=self.run, id=self.agent, episode=self.episode, step=self.step, action=self.action)
+        return encode(
+            "act", run=self.run, id=self.agent, episode=self.episode, step=self.step, action=self.action, cell=self.cell
+        )
 
     @classmethod
     def decode(cls, data: bytes, lim: Limits) -> Act:
@@ -496,6 +505,7 @@ class Act:
             _int(m, "episode", 0, lim.episodes),
             _int(m, "step", -1, lim.max_steps),
             _int(m, "action", -1, 3),
+            _int(m, "cell", -1, lim.cells - 1),
         )
 
 

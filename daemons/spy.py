@@ -2,12 +2,13 @@
 
 As the paper's threat model has it (section III-B), it poses as an advisee and queries one
 advisor (its ``target``) about every state, over and over, to rebuild its Q-table; then, each
-step, it predicts the target's next action from the position the target publishes, as the
-argmax of the rebuilt row, and checks the prediction against the action the target
-publishes. It is told nothing the protocol does not tell anyone: it claims to have visited
-each state 0 times so that the target's EGC lets it answer, and it fights whatever LDP the
-swarm uses. It takes no body on the grid. An advisor answers only at the step it is at, so the
-spy asks at the newest step tick it has, skipping those it fell behind on.
+step, it predicts the target's next action from the cell the target claims (in its act, or in
+the position it publishes under ``--trust-positions``), as the argmax of the rebuilt row, and
+checks the prediction against the action the target publishes. It is told nothing the protocol
+does not tell anyone: it claims to have visited each state 0 times so that the target's EGC lets
+it answer, and it fights whatever LDP the swarm uses. It takes no body on the grid. An advisor
+answers only at the step it is at, so the spy asks at the newest step tick it has, skipping
+those it fell behind on.
 
 :func:`main` is one session: start (join, take a guest slot, declare everything), run (until
 the swarm stops), stop; SIGTERM stops it like Ctrl-C. Its record folder (``out``, written by
@@ -233,7 +234,8 @@ class SpyDaemon:
         if act.step < 0:
             return  # a "ready", not a move
         with self._lock:
-            cell = self._cells.pop((act.episode, act.step), None)
+            published = self._cells.pop((act.episode, act.step), None)  # positions exist under --trust-positions only
+            cell = act.cell if act.cell >= 0 else published  # protocol 4: the act says where it was taken
             if cell is None or self.counts[cell] == 0:
                 return  # nothing known of that state yet: no prediction
             guess = int(np.argmax(self.sums[cell] / self.counts[cell]))

@@ -343,3 +343,20 @@ def test_a_free_port_is_below_the_kernels_ephemeral_range_and_free():
     for port in ports:
         with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
             s.bind(("127.0.0.1", port))  # free: nothing holds it
+
+
+def test_the_claim_an_act_carries_is_checked_against_the_body_as_a_position_is():
+    """Protocol 4: an act says which cell it was taken from; a false one is caught once, for the step it names."""
+    from brnes.daemons.environment import ClaimCheck
+
+    claims = ClaimCheck(Counters())
+    claims.next_step((2, 5), [3, 8, 13])  # step 5 of episode 2: agents 0, 1 and 2 stand on cells 3, 8 and 13
+    claims.claim_of(p.Act(RUN, 0, 2, 5, 1, 3))  # the truth
+    claims.claim_of(p.Act(RUN, 1, 2, 5, 1, 9))  # a lie
+    claims.claim_of(p.Act(RUN, 1, 2, 5, 1, 9))  # the same lie again: caught once
+    claims.claim_of(p.Act(RUN, 2, 2, 4, 1, 0))  # a false cell for a step that is over: not this step's to check
+    claims.claim_of(p.Act(RUN, 2, 2, -1, -1))  # a ready: no claim
+    claims.claim(p.Position(RUN, 2, 2, 5, 12, False))  # a published position is checked the same way
+    assert claims.next_step((2, 6), [3, 8, 13]) == [1, 2]
+    assert claims.lies == {1: 1, 2: 1}
+    assert claims.next_step((2, 7), [3, 8, 13]) == []  # nothing claimed since

@@ -119,7 +119,7 @@ def test_a_pong_of_another_protocol_version_is_refused_counted_and_logged(played
     assert played.peer.error == "" and played.peer.pongs > 0
     assert read_run(played.run).complete
     lines = [line for line in played.agent_log.splitlines() if "dropped a malformed pong message" in line]
-    assert lines and "protocol version 2, expected 3" in lines[0], played.agent_log[-3000:]
+    assert lines and f"protocol version 2, expected {p.PROTOCOL_VERSION}" in lines[0], played.agent_log[-3000:]
     # No valid pong came: agent 0 never counted the old peer as reachable, and said so before its ready.
     assert f"cannot reach agents [{FAKE}]" in played.agent_log
     assert read_run(played.run).summary["dropped_messages"]["by_agents"]["0"] >= 1

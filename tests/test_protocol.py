@@ -44,7 +44,7 @@ def test_round_trips():
         (p.Ask("r1", 1, 3, 7, 12, 150), p.Ask),
         (p.Advice("r1", 4, 3, 7, [0.1, -2.0, 10.5, 3.0]), p.Advice),
         (p.Advice("r1", 4, 3, 7, None), p.Advice),
-        (p.Act("r1", 0, 3, 7, 2), p.Act),
+        (p.Act("r1", 0, 3, 7, 2, 11), p.Act),  # with the cell it claims (protocol 4)
         (p.Act("r1", 0, 3, -1, -1), p.Act),
     ]:
         assert cls.decode(msg.encode(), LIM) == msg
@@ -175,7 +175,7 @@ def test_each_kind_is_capped_at_what_the_run_needs(scale):
     biggest = {
         "tick": _largest_tick(lim).encode(),
         "pos": p.Position("r" * 12, lim.max_id, lim.episodes, lim.max_steps, lim.cells - 1, True).encode(),
-        "act": p.Act("r" * 12, lim.max_id, lim.episodes, lim.max_steps, 3).encode(),
+        "act": p.Act("r" * 12, lim.max_id, lim.episodes, lim.max_steps, 3, lim.cells - 1).encode(),
         "ask": p.Ask("r" * 12, lim.max_id, lim.episodes, lim.max_steps, lim.cells - 1, 10**12).encode(),
         "advice": p.Advice("r" * 12, lim.max_id, lim.episodes, lim.max_steps, [-1.234567891e300] * 4).encode(),
         "join": p.encode_join("agent", 1_000_000),
