@@ -108,7 +108,7 @@ KINDS = (
     (r"zygote --mother", "zygote mothers"),
     (r"brnes\.cli\.zygote --swarm", "swarm processes forked from a zygote"),
     (r"brnes\.cli\.app (\w+)|/bin/brnes (\w+)", "new interpreter: brnes {}"),
-    (r"multiprocessing", "spawned workers (sweeps)"),
+    (r"multiprocessing", "sweep workers and their fork server (multiprocessing)"),
     (r"\bray\b", "Ray"),
     (r"benchmarks/(\w+\.py)", "benchmark script {}"),
     (r"chrom", "Chromium"),

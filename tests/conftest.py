@@ -15,16 +15,26 @@ import pytest
 
 from brnes.config import AttackConfig, RunConfig, SharingConfig, scale_grid
 
+LONGEST_FIRST = ("test_sweep_ray.py", "test_readme.py", "test_adversaries.py", "test_long_jobs.py", "test_multihost.py")
+"""The files of the longest tests (one to two minutes each, measured with ``benchmarks/suite_cpu.py``)."""
+
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """The ``slow`` tests first, then the rest, each in file order (a stable sort: every worker collects the same order).
+    """The longest tests first, then the other ``slow`` ones, then the rest (a stable sort: every worker's order).
 
     xdist's workers take tests from the front of the list and steal from each other's backs, so
     the suite ends with whatever ran last. In file order that was the Ray, namespace and browser
-    tests (up to two minutes each, one worker alone while the other had nothing left). Slow
-    first, the last minutes are the many short tests, which both workers share to the end.
+    tests (up to two minutes each, one worker alone while the other had nothing left); with the
+    slow tests merely first, a README block running ``bench paper`` twice. Longest first, the last
+    minutes are the many short tests, which both workers share to the end.
     """
-    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+    def rank(item: pytest.Item) -> int:
+        if item.get_closest_marker("slow") is None:
+            return 2
+        return 0 if item.path.name in LONGEST_FIRST else 1
+
+    items.sort(key=rank)
 
 
 def run_config(
