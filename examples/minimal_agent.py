@@ -23,7 +23,7 @@ import msgpack
 import numpy as np
 import zenoh
 
-VERSION = 3
+VERSION = 4
 PHASES = ("start", "step", "end", "stop")  # a tick's order within an episode: start, steps, end (then stop)
 KEYS = ("pos", "act", "report", "final")  # its publications, each on agent/<id>/<key>
 
@@ -65,6 +65,7 @@ class MinimalAgent:
         run = config["config"]
         grid, self.learning, sharing = run["grid"], run["learning"], run["sharing"]
         self.bodies = grid["agents"] + config["guests"]  # every per-body list of a tick has this many entries
+        self.publishes_pos = bool(sharing.get("trust_positions"))  # peers build zones from positions only then
         cells = grid["height"] * grid["width"]
         # Bounds the main loop: a start, at most the step cap of steps and an end per episode, then a stop (twice
         # that, for restarts of the environment and duplicates).
@@ -134,7 +135,7 @@ class MinimalAgent:
             with self.lock:
                 self.given = 0
             self.figures = dict(steps=0, reward=0.0, dq_sum=0.0, dq_changed=0)
-            self.pub["act"].put(pack("act", run=run, id=me, episode=self.episode, step=-1, action=-1))  # ready
+            self.pub["act"].put(pack("act", run=run, id=me, episode=self.episode, step=-1, action=-1, cell=-1))  # ready
             return True
         if tick["episode"] != self.episode or len(tick["cells"]) != self.bodies:
             return True  # an episode it did not start (it joined mid-episode)
@@ -146,7 +147,8 @@ class MinimalAgent:
             self.report(tick["final"])
             return True
         step = tick["step"]
-        self.pub["pos"].put(pack("pos", run=run, id=me, episode=self.episode, step=step, cell=cell, done=done))
+        if self.publishes_pos:
+            self.pub["pos"].put(pack("pos", run=run, id=me, episode=self.episode, step=step, cell=cell, done=done))
         if done:
             return True  # at the goal: it still answers asks, but acts no more
         with self.lock:
@@ -154,7 +156,7 @@ class MinimalAgent:
             row = self.q[cell].copy()
         explore = self.learning["explore"] * (1 - self.learning["explore_decay"]) ** self.episode
         action = int(self.rng.integers(4)) if self.rng.random() < explore else int(np.argmax(row))  # ties: lowest
-        self.pub["act"].put(pack("act", run=run, id=me, episode=self.episode, step=step, action=action))
+        self.pub["act"].put(pack("act", run=run, id=me, episode=self.episode, step=step, action=action, cell=cell))
         self.prev = (cell, action, row)
         return True
 

@@ -169,9 +169,10 @@ def test_a_secured_swarm_across_hosts_equals_the_simulator_and_keeps_strangers_a
         s = seen[label]
         assert s["client_open"] == "refused", (label, s)
         assert s["peers"] == s["routers"] == 0 and s["heard"] == {} and s["config_answers"] == 0, (label, s)
-    # The operator's view heard the real swarm (ticks, agent 0's positions) while the probes acted...
+    # The operator's view heard the real swarm (ticks, agent 0's acts: protocol 4 publishes no positions here)
+    # while the probes acted...
     watch = seen["watch"]
-    assert _heard(watch, "real", "env/tick") > 0 and _heard(watch, "real", "agent/0/pos") > 0, watch
+    assert _heard(watch, "real", "env/tick") > 0 and _heard(watch, "real", "agent/0/act") > 0, watch
     # ... and the forger is a linked member whose own key carries its marker, but nothing it put
     # under another id (or as the environment) reached anyone.
     forger = seen["forger"]

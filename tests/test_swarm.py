@@ -131,7 +131,8 @@ def test_swarm_up_tells_all_that_sim_tells_of_the_same_run_and_what_only_a_swarm
     assert [ln.split(" env INFO ", 1)[1] for ln in env_log.splitlines() if " env INFO brnes 5x5: episode" in ln] == (
         progress
     )
-    # Nothing was wrong with any message of a clean run; late positions are counted apart, not as drops.
+    # Nothing was wrong with any message of a clean run; late ones (requests an advisor had moved past) are counted
+    # apart, not as drops. (Protocol 3's late positions, the usual ones, are gone: protocol 4 sends none here.)
     summary = read_run(swarm_up_run.folder).summary
     rejected, late = summary["dropped_messages"]["by_agents"], summary["stale_messages"]["by_agents"]
     # On failure, which reason and which message: the counts by reason and the drops each daemon logged.
@@ -143,7 +144,6 @@ def test_swarm_up_tells_all_that_sim_tells_of_the_same_run_and_what_only_a_swarm
     ]
     assert rejected == {str(k): 0 for k in range(5)}, (summary["dropped_messages"], logged)
     assert len(late) == 5
-    assert summary["stale_messages"]["environment"] + sum(late.values()) > 0  # late positions: at the environment
     assert swarm["messages rejected / late"] == f"0 / {sum(late.values()) + summary['stale_messages']['environment']:,}"
     with capsys.disabled():
         print(f"\nclean swarm run: rejected by agent {rejected}, late (stale) by agent {late}")
