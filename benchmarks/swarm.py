@@ -288,8 +288,6 @@ def floor_rates(spec: Swarm, r: dict[str, Any]) -> dict[str, float | int]:
         "acts_per_step": max(1.0, min(float(n), acts)),
         "ask_rate": ask_rate,
         "gets_per_step": ask_rate * acts,
-        "positions_per_step": 0,  # protocol 4: none, the claim rides on the act (published with --trust-positions only)
-        "deliveries_per_step": 0,
         "pos_bytes": len(p.Position(run_id, n - 1, episode, step, cell, False).encode()),
         "ask_bytes": len(p.Ask(run_id, n - 1, episode, step, cell, 100).encode()),
         "advice_bytes": len(p.Advice(run_id, n - 1, episode, step, row).encode()),
@@ -590,13 +588,8 @@ def gap_bounds(name: str, runs: list[dict[str, Any]]) -> str | None:
 
 
 def message_lines(name: str, rates: dict[str, float | int]) -> str:
-    positions = (
-        f"{rates['positions_per_step']} positions of {rates['pos_bytes']} B ({rates['deliveries_per_step']} deliveries)"
-        if rates["positions_per_step"]
-        else "no positions (each act carries its claim)"
-    )
     return (
-        f"{name} floor, per env step: 1 tick of {rates['tick_bytes']} B; {positions}; "
+        f"{name} floor, per env step: 1 tick of {rates['tick_bytes']} B; no positions (each act carries its claim); "
         f"{rates['acts_per_step']:.2f} acting agents, each {rates['ask_rate']:.2f} gets "
         f"({rates['gets_per_step']:.2f} per step: asks of {rates['ask_bytes']} B, answers of "
         f"{rates['advice_bytes']} B) "

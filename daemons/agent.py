@@ -338,7 +338,6 @@ class AgentDaemon:
         self._hello_pub = (
             declare(session.declare_publisher(keys.hello(me), congestion_control=block)) if self._hello else None
         )
-        self._pos_pub = declare(session.declare_publisher(keys.position(me), congestion_control=block))
         self._act_pub = declare(session.declare_publisher(keys.action(me), congestion_control=block))
         self._report_pub = declare(session.declare_publisher(keys.report(me), congestion_control=block))
         self._final_pub = declare(session.declare_publisher(keys.final(me), congestion_control=block))
@@ -346,7 +345,9 @@ class AgentDaemon:
         # Positions are published only where peers build zones from them (the paper's rule, --trust-positions): every
         # agent then receives every peer's. Otherwise a claim rides on the act (protocol 4), the environment checks it
         # against the truth and names the liars in its next tick, and a spoofer reads its shadow's cell from the tick.
+        self._pos_pub: zenoh.Publisher | None = None
         if learner.params.trust_positions:
+            self._pos_pub = declare(session.declare_publisher(keys.position(me), congestion_control=block))
             declare(session.declare_subscriber(keys.position(), self._on_position))
         declare(session.declare_queryable(keys.advice(me), self._on_query))
         declare(session.liveliness().declare_subscriber(keys.env_alive, self._on_env_alive))
@@ -656,7 +657,7 @@ class AgentDaemon:
             self._cv.notify_all()
         self._send_parked(released)
         claim = self._published_cell(tick)
-        if learner.params.trust_positions:  # peers build their zones from it, before they ask
+        if self._pos_pub is not None:  # peers build their zones from it, before they ask
             self._pos_pub.put(p.Position(self.run_id, me, tick.episode, tick.step, claim, tick.done[me]).encode())
         if asking:
             deadline = time.monotonic() + self._deadline_s / 2
@@ -676,7 +677,7 @@ class AgentDaemon:
         if shadow < 0:
             return true_cell
         at = (tick.episode, tick.step)
-        if not self.learner.params.trust_positions:
+        if self._pos_pub is None:
             seen = tick.cells[shadow]  # no position is published: the tick says where the shadow is
         else:
             with self._cv:
