@@ -50,25 +50,32 @@ def rogue_effect(tmp: Path, framework: str, seed: int, episodes: int) -> tuple[f
     return float(np.mean([with_rogue[e] for e in played])), float(np.mean([baseline[e] for e in played])), played
 
 
+LIAR_EPISODES = 20
+"""Episodes of the liar rogue's swarm: the first ones, the longest, where the lies hurt most."""
+
+
 @pytest.mark.slow
 def test_a_liar_rogue_process_hurts_the_honest_agents_of_a_swarm(tmp_path, capsys):
     # From the first episode, so the figure does not depend on when the rogue happened to join. In BRNES
-    # (few, zone-limited requests) the run is the same whatever the load: +24.3 steps at this seed, every
-    # time. (AdhocTD, which asks everyone, moved between +0.4 and +5.0 with missed deadlines: at this small
+    # (few, zone-limited requests) the run is the same whatever the load: +77.6 steps over 20 episodes at this
+    # seed, every time (+24.3 over 80, four times the CPU: the lie hurts most while the tables are young). (AdhocTD, which asks everyone, moved between +0.4 and +5.0 with missed deadlines: at this small
     # scale the liar hurts BRNES with the paper's GRR more, as the simulator agrees over seeds; the README
     # says so, and docs/defences.md has the medium scale, where AdhocTD is hurt far more. Its swarm ran here
     # only for a printed figure, so it no longer runs.)
-    attacked, clean, played = rogue_effect(tmp_path / "brnes", "brnes", seed=4, episodes=80)
+    attacked, clean, played = rogue_effect(tmp_path / "brnes", "brnes", seed=4, episodes=LIAR_EPISODES)
     with capsys.disabled():
         print(f"\nbrnes: honest SG {attacked:.1f} with the liar vs {clean:.1f} without, {attacked - clean:+.1f}")
-    assert len(played) >= 75  # it played (nearly) every episode
+    assert len(played) >= LIAR_EPISODES - 2  # it played (nearly) every episode
     assert attacked - clean > 10.0, (attacked, clean)
 
 
+SPY_EPISODES = 10
+"""Episodes of each spied swarm: the advisor's give budget (10,000 answers) is spent within them (49.0 % against 24.3 %)."""
+
+
 def spy_success(tmp: Path, framework: str, epsilon: str) -> dict[str, float]:
-    sw = Swarm(
-        tmp, [*SMALL, "--framework", framework, "--epsilon", epsilon, "--episodes", "40", "--seed", "4"], step_timeout=5
-    )
+    args = [*SMALL, "--framework", framework, "--epsilon", epsilon, "--episodes", str(SPY_EPISODES), "--seed", "4"]
+    sw = Swarm(tmp, args, step_timeout=5)
     try:
         spy = guest(sw, "spy", "spy", "--target", "0", "--out", str(tmp / "spy"))
         sw.wait_event(60, event="guest", kind="spy")
@@ -79,7 +86,7 @@ def spy_success(tmp: Path, framework: str, epsilon: str) -> dict[str, float]:
     finally:
         sw.close()
     summary = json.loads((tmp / "spy" / "summary.json").read_text())
-    assert (tmp / "spy" / "spy.csv").read_text().count("\n") == 41  # a row per episode
+    assert (tmp / "spy" / "spy.csv").read_text().count("\n") == SPY_EPISODES + 1  # a row per episode
     return summary
 
 
