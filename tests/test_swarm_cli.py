@@ -195,9 +195,9 @@ def test_an_agent_that_dies_at_start_is_named_with_its_cause_and_the_same_comman
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "agents").write_text("a file where the agents' checkpoints go")  # every agent fails on it
     port = free_tcp_port()
-    # A tiny step deadline: actions miss it, and the run's summary must say so. Two episodes: a stalled body plays
-    # to the step cap, so each is long (8 episodes cost 59 CPU s here, benchmarks/suite_cpu.py).
-    up = ["swarm", "up", "--listen", f"tcp/127.0.0.1:{port}", "--step-timeout", "0.001", "--episodes", "2"]
+    # A tiny step deadline: every action misses it, so the run that follows is short and its summary must say so.
+    # Eight episodes, so that it still runs when the guest, a new interpreter, connects (two were over before it).
+    up = ["swarm", "up", "--listen", f"tcp/127.0.0.1:{port}", "--step-timeout", "0.001", "--episodes", "8"]
     up += ["--seed", "1", "--out", "run"]
     r = brnes(*up, "--no-live", cwd=tmp_path, timeout=300)
     assert r.returncode == 1, r.stderr
@@ -236,7 +236,7 @@ def test_an_agent_that_dies_at_start_is_named_with_its_cause_and_the_same_comman
     err = "\n".join(said) + "\n" + err
     assert retry.returncode == 0 and rogue.returncode == 0, err + rogue.stderr
     run = read_run(tmp_path / "run")
-    assert run.complete and run.summary["episodes"] == 2
+    assert run.complete and run.summary["episodes"] == 8
     assert run.meta["command"] == [BRNES_BIN, *up, "--no-live"]  # what the user typed, not the internal env command
     assert f"swarm default listening on tcp/127.0.0.1:{port};" in err  # --listen is what it shows
     assert paste[-2:] == ["--connect", f"tcp/127.0.0.1:{port}"] and "port 7447 is busy" not in err
