@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import csv
 import datetime as _dt
+import functools
 import json
 import os
 import platform
@@ -84,7 +85,15 @@ def atomic_savez(path: Path, *, compressed: bool = True, **arrays: np.ndarray) -
 
 
 def package_versions() -> dict[str, str]:
-    """Versions of Python and of the packages a result depends on."""
+    """Versions of Python and of the packages a result depends on (a fresh copy of the process's one reading)."""
+    return dict(_package_versions())
+
+
+@functools.cache
+def _package_versions() -> dict[str, str]:
+    # Read once per process: each lookup scans sys.path and parses a METADATA file (7 ms a run folder, which a
+    # sweep worker creating hundreds of small runs paid every time), and an installed version does not change
+    # under a running process.
     out = {"python": platform.python_version(), "platform": platform.platform()}
     for name in ("brnes", "numpy", "numba", "eclipse-zenoh", "msgpack", "typer", "rich"):
         try:

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from swarmkit import BRNES, Swarm, processes_with
 
+from brnes.daemons.zconf import free_tcp_port
 from brnes.records.checkpoint import load_checkpoint
 from brnes.records.events import read_events
 from brnes.records.runfolder import read_run
@@ -130,12 +131,17 @@ UP_EPISODES = 40
 """Episodes of the swarm the signal test stops after 10 and resumes: enough that the signal lands mid-run."""
 
 
-def swarm_up(out: Path, *extra: str) -> subprocess.Popen[str]:
+def swarm_up(out: Path, *extra: str, listen: str | None = None) -> subprocess.Popen[str]:
+    # A port of its own: two tests that each found the default port (7447) free could race for it, and the
+    # loser's environment fails to bind (seen when the suite ran on three workers).
+    listen = listen or f"tcp/127.0.0.1:{free_tcp_port()}"
     return subprocess.Popen(
         [
             *BRNES,
             "swarm",
             "up",
+            "--listen",
+            listen,
             *SMALL,
             "--episodes",
             str(UP_EPISODES),
@@ -165,7 +171,8 @@ def wait_rows(out: Path, n: int, timeout: float) -> None:
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=lambda sig: signal.Signals(sig).name)
 def test_swarm_up_stops_every_child_on_a_signal_and_can_resume(tmp_path, sig, capsys):
     out = tmp_path / "run"
-    up = swarm_up(out)
+    listen = f"tcp/127.0.0.1:{free_tcp_port()}"
+    up = swarm_up(out, listen=listen)
     wait_rows(out, 5 * 10, timeout=120)
     up.send_signal(sig)
     t0 = time.monotonic()
@@ -190,7 +197,9 @@ def test_swarm_up_stops_every_child_on_a_signal_and_can_resume(tmp_path, sig, ca
     assert len(said) == 1, err[-2000:]
     head, _, command = said[0].partition("; to go on: ")
     assert head == f"interrupted: after {len(done)} episodes, saved in {out}", said[0]
-    assert command == f"brnes swarm up --resume --out {out} --swarm up{out.parent.name[-8:]} --no-live", said[0]
+    assert command == (
+        f"brnes swarm up --resume --out {out} --swarm up{out.parent.name[-8:]} --listen {listen} --no-live"
+    ), said[0]
 
     again = subprocess.run(
         [*BRNES, "swarm", "up", "--out", str(out), "--no-live"], capture_output=True, text=True, timeout=60

@@ -159,6 +159,8 @@ def test_swarm_up_secure_runs_the_simulators_run(tmp_path):
             str(out),
             "--swarm",
             "sec" + str(free_tcp_port()),
+            "--listen",  # a port of its own: another test's swarm may take the default one between check and bind
+            f"tcp/127.0.0.1:{free_tcp_port()}",
         ],
         capture_output=True,
         text=True,
