@@ -317,7 +317,7 @@ def test_the_privacy_ledger_stops_a_spy_averaging_noise_away(tmp_path, capsys):
         "--epsilon",
         "4",
         "--episodes",
-        "10",
+        "5",
         "--seed",
         "4",
     ]

@@ -90,10 +90,10 @@ def test_a_live_liar_rogues_reputation_falls_in_the_run_record(tmp_path, capsys,
     """A `brnes rogue --strategy liar` joins first; every honest agent's reputation of it falls below the threshold.
 
     With the default TD scale the honest peers stay trusted on average. The stricter ``--trust-scale 2.5`` of the
-    novice-all configuration drops some honest peers too (docs/sharing.md: mean 0.66 at the end of this run), so
+    novice-all configuration drops some honest peers too (docs/sharing.md: mean 0.76 after these 15 episodes), so
     there the honest peers' mean reputation is only checked to stay far above the liar's.
     """
-    episodes = 30
+    episodes = 15  # the liar is below the threshold from the first episode on (30 took twice the CPU)
     sw = Swarm(tmp_path, ["--scale", "small", *rules, "--episodes", str(episodes), "--seed", "4"], step_timeout=10)
     try:
         guest(sw, "rogue", "rogue", "--strategy", "liar")
