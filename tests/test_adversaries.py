@@ -58,7 +58,8 @@ LIAR_EPISODES = 20
 def test_a_liar_rogue_process_hurts_the_honest_agents_of_a_swarm(tmp_path, capsys):
     # From the first episode, so the figure does not depend on when the rogue happened to join. In BRNES
     # (few, zone-limited requests) the run is the same whatever the load: +77.6 steps over 20 episodes at this
-    # seed, every time (+24.3 over 80, four times the CPU: the lie hurts most while the tables are young). (AdhocTD, which asks everyone, moved between +0.4 and +5.0 with missed deadlines: at this small
+    # seed, every time (+24.3 over 80, four times the CPU: the lie hurts most while the tables are young).
+    # (AdhocTD, which asks everyone, moved between +0.4 and +5.0 with missed deadlines: at this small
     # scale the liar hurts BRNES with the paper's GRR more, as the simulator agrees over seeds; the README
     # says so, and docs/defences.md has the medium scale, where AdhocTD is hurt far more. Its swarm ran here
     # only for a printed figure, so it no longer runs.)
@@ -70,7 +71,10 @@ def test_a_liar_rogue_process_hurts_the_honest_agents_of_a_swarm(tmp_path, capsy
 
 
 SPY_EPISODES = 10
-"""Episodes of each spied swarm: the advisor's give budget (10,000 answers) is spent within them (49.0 % against 24.3 %)."""
+"""Episodes of each spied swarm: the advisor's give budget (10,000 answers) is spent within them.
+
+(One run: 49.0 % of actions predicted without LDP, 24.3 % at epsilon 0.1.)
+"""
 
 
 def spy_success(tmp: Path, framework: str, epsilon: str) -> dict[str, float]:
