@@ -16,6 +16,7 @@ spawned worker spent about 1.4 s of CPU on that before its first job.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import multiprocessing.context
 import multiprocessing.pool
@@ -23,7 +24,7 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Callable, Generator, Iterable, Sequence
+from collections.abc import Callable, Generator, Iterable, Iterator, Sequence
 from typing import Any, TypeVar
 
 from brnes.daemons.lifecycle import signals_deferred, stop_signals
@@ -110,6 +111,32 @@ def _worker_start(initializer: Callable[[], object] | None) -> None:
         initializer()
 
 
+@contextlib.contextmanager
+def _fork_server_env() -> Iterator[None]:
+    """``PYTHONSAFEPATH=1`` in this process's environment meanwhile: what a fork server started now inherits.
+
+    The fork server runs ``python -c``, which puts the working directory first on ``sys.path``, and
+    Python 3.11 imports the preload (this command's main script, and through it ``brnes``) before it
+    applies the caller's ``sys.path``. Run from a folder holding a ``brnes/`` (a checkout, or the
+    README test's copy of one), the workers took the core from there and the parent from its
+    install: two copies of the code in one sweep, and a numba cache of their own to fill (10 to 20 s
+    of compiling per sweep in the README test's copies). Safe path, the fork server imports what its
+    parent imports, as a swarm's children do (``python -P``, :data:`brnes.experiments.zygote.PYTHON`).
+    """
+    saved = os.environ.get(SAFE_PATH_ENV)
+    os.environ[SAFE_PATH_ENV] = "1"
+    try:
+        yield
+    finally:
+        if saved is None:
+            os.environ.pop(SAFE_PATH_ENV, None)
+        else:
+            os.environ[SAFE_PATH_ENV] = saved
+
+
+SAFE_PATH_ENV = "PYTHONSAFEPATH"
+
+
 def _call(job: tuple[Callable[..., R], tuple[Any, ...]]) -> R:
     fn, args = job
     return fn(*args)
@@ -148,7 +175,9 @@ def run_jobs(
     pool: _WatchedPool | None = None
     with stop_signals() as stop:
         try:
-            with signals_deferred():  # a signal in the pool's __init__ would leave the workers it started running
+            # A signal in the pool's __init__ would leave the workers it started running. The fork server starts
+            # with the pool's first worker, in a safe-path environment (see _fork_server_env).
+            with signals_deferred(), _fork_server_env():
                 pool = _WatchedPool(
                     processes=min(len(todo), workers or os.cpu_count() or 1),
                     initializer=_worker_start,

@@ -10,7 +10,10 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -143,3 +146,21 @@ def test_a_ctrl_c_lost_inside_a_finalizer_still_stops_the_jobs() -> None:
     )
     assert "KeyboardInterrupt" in proc.stderr  # the exception was raised in the finalizer, and dropped there
     assert (proc.returncode, proc.stdout) == (130, "stopped\n"), proc.stderr[-2000:]
+
+
+def test_a_sweep_run_beside_another_copy_of_brnes_works_on_its_own_install(tmp_path) -> None:
+    """Workers import what their parent imports, not a ``brnes/`` in the working directory.
+
+    The fork server runs ``python -c``, which puts the working directory first on ``sys.path``; from
+    a checkout or a copy of one, its workers took the core from there (and compiled every kernel
+    into that copy's cache). Here the folder's ``brnes/`` leaves a mark when it is imported.
+    """
+    decoy, mark = tmp_path / "brnes", tmp_path / "decoy-imported"
+    decoy.mkdir()
+    (decoy / "__init__.py").write_text(f"open({str(mark)!r}, 'a').close()\nraise ImportError('a decoy')\n")
+    brnes = Path(sys.executable).with_name("brnes")
+    args = [str(brnes), "sweep", "--grid", "epsilon=0.1,1", "--scale", "small", "--episodes", "2", "--out", "sw"]
+    done = subprocess.run(args, cwd=tmp_path, capture_output=True, text=True, timeout=300, check=False)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "ran 2 runs" in done.stdout + done.stderr
+    assert not mark.exists()
