@@ -25,7 +25,7 @@ from brnes.config import RunConfig
 from brnes.daemons import security
 from brnes.daemons.zconf import NetError, NetOptions, check_can_listen, free_tcp_port, open_session, parse_endpoint
 from brnes.errors import OptionError, SettingsError
-from brnes.experiments.launcher import RECORD_COMMAND_ENV, LocalSwarm, net_args, warm_up_swarm
+from brnes.experiments.launcher import RECORD_COMMAND_ENV, LocalSwarm, NotUpError, net_args, warm_up_swarm
 from brnes.records.checkpoint import CheckpointError, load_env_state
 from brnes.records.layout import RunLayout
 from brnes.records.runfolder import (
@@ -335,26 +335,32 @@ def swarm_up(
     for note in plan.notes:
         display.console.print(note, highlight=False, soft_wrap=True)
     agent_net = net_args(net, listen=False)
-    swarm = LocalSwarm(
-        out,
-        ["--resume"] if resume else [*options.to_args(), "--seed", str(seed)],
-        swarm=net.swarm,
-        endpoint=plan.endpoint,
-        env_listen=plan.listen,
-        step_timeout=step_timeout,
-        env_args=net_args(dataclasses.replace(net, listen=()), listen=True),
-        creds=net.creds,
-        command=sys.argv,
-        # Clients of a secured swarm listen nowhere; otherwise agents listen too, so peers reach each other directly.
-        agent_args=[] if secure else [*([] if LOOPBACK_ANY in agent_net else ["--listen", LOOPBACK_ANY]), *agent_net],
-        on_compile=lambda: display.console.print(COMPILING, highlight=False),
-    )
+    # Clients of a secured swarm listen nowhere; otherwise agents listen too, so peers reach each other directly.
+    agent_args = [] if secure else [*([] if LOOPBACK_ANY in agent_net else ["--listen", LOOPBACK_ANY]), *agent_net]
+
+    def make_swarm(plan: EndpointPlan) -> LocalSwarm:
+        return LocalSwarm(
+            out,
+            ["--resume"] if resume else [*options.to_args(), "--seed", str(seed)],
+            swarm=net.swarm,
+            endpoint=plan.endpoint,
+            env_listen=plan.listen,
+            step_timeout=step_timeout,
+            env_args=net_args(dataclasses.replace(net, listen=()), listen=True),
+            creds=net.creds,
+            command=sys.argv,
+            agent_args=agent_args,
+            on_compile=lambda: display.console.print(COMPILING, highlight=False),
+        )
+
+    swarm = make_swarm(plan)
     if not swarm.warm:
         # Compiled here, with a word while it compiles, so every child loads the kernels from numba's cache.
         # (Warm, the zygote's mother loads them, or compiles them and says so through on_compile, before any child.)
         warm_up_kernels(warm_up_swarm)
     code, interrupted = 130, False
     try:
+        swarm, plan = start_on_a_free_port(swarm, plan, make_swarm)
         with swarm:
             try:
                 _print_how_to_join(swarm, config.grid.agents, plan)
@@ -393,6 +399,45 @@ class EndpointPlan:
     """Where every process of the swarm (and the pasted commands) connect: the first listen endpoint, on loopback."""
     notes: list[str]
     """Lines for the user before the swarm starts (the default port was busy, another was taken)."""
+    port: int | None = None
+    """The port ``swarm up`` chose itself (no ``--listen``), which it may change; None: the user's endpoints."""
+
+
+PORT_TRIES = 3
+"""How many ports ``swarm up`` tries when the one it chose is taken by someone else before its environment binds it."""
+
+
+def start_on_a_free_port(
+    swarm: LocalSwarm, plan: EndpointPlan, make_swarm: Callable[[EndpointPlan], LocalSwarm]
+) -> tuple[LocalSwarm, EndpointPlan]:
+    """``swarm`` started; if its environment could not bind the port ``swarm up`` chose, on another (said so).
+
+    The port is checked free when the swarm is planned, but the environment binds it a second or two
+    later (after the mother and a secured swarm's credentials): another program, or a second swarm
+    started in the same second, may take it in between. Then the port is busy now, and a new one is
+    tried. A port the user gave (``--listen``) is never changed: its error goes up as it is.
+    """
+    for attempt in range(1, PORT_TRIES + 1):
+        try:
+            swarm.start()
+            return swarm, plan
+        except NotUpError:
+            if plan.port is None or attempt == PORT_TRIES or port_is_free(plan.port):
+                raise
+        port = free_tcp_port()
+        display.console.print(
+            f"port {plan.port} was taken while the swarm started: it listens on port {port} instead",
+            highlight=False,
+            soft_wrap=True,
+        )
+        plan = _on_port(plan, port)
+        swarm = make_swarm(plan)
+    raise AssertionError("unreachable")  # the last attempt returned or raised
+
+
+def _on_port(plan: EndpointPlan, port: int) -> EndpointPlan:
+    endpoint = _with_port(plan.endpoint, port)
+    return EndpointPlan([endpoint], endpoint, plan.notes, port)
 
 
 def _plan_endpoints(net: NetOptions, secure: bool) -> EndpointPlan:
@@ -412,7 +457,7 @@ def _plan_endpoints(net: NetOptions, secure: bool) -> EndpointPlan:
                 f"instead (choose one with --listen {proto}/127.0.0.1:PORT)"
             )
         endpoint = f"{proto}/127.0.0.1:{port}"
-        return EndpointPlan([endpoint], endpoint, notes)
+        return EndpointPlan([endpoint], endpoint, notes, port)
     listen = []
     for typed in net.listen:
         e = typed.replace("tcp/", "tls/", 1) if secure else typed

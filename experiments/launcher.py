@@ -243,7 +243,8 @@ class LocalSwarm:
     # -- start ------------------------------------------------------------------------------
 
     def __enter__(self) -> LocalSwarm:
-        self.start()
+        if self.env is None:  # (a swarm started already, e.g. on a second port, is only stopped at the exit)
+            self.start()
         return self
 
     def __exit__(self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None) -> None:

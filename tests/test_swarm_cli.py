@@ -274,3 +274,32 @@ def test_brnes_env_stopped_before_its_first_episode_says_so_as_news_and_the_same
     assert read_run(tmp_path / "run").summary["status"] == "interrupted"
     r = brnes(*args[:-2], "--join-timeout", "1", "--out", "run", cwd=tmp_path)
     assert r.returncode == 1 and "already holds a run" not in r.stderr and "only 0 of 5" in r.stderr, r.stderr
+
+
+def test_a_port_taken_after_swarm_up_chose_it_is_replaced_by_a_free_one(tmp_path, capsys):
+    """The race of two swarms started in the same second: the port checked free is taken before the environment binds it.
+
+    The environment's bind fails on the port ``swarm up`` chose; the port is busy now, so another is
+    tried, said so, and the swarm comes up there. A port the user gave is kept, and its error goes up.
+    """
+    from brnes.cli.swarm import EndpointPlan, start_on_a_free_port
+    from brnes.experiments.launcher import LocalSwarm, NotUpError
+
+    def make(plan: EndpointPlan) -> LocalSwarm:
+        run_args = ["--scale", "small", "--agents", "2", *QUICK]
+        return LocalSwarm(tmp_path / "run", run_args, endpoint=plan.endpoint, env_listen=plan.listen)
+
+    with busy_port() as taken:
+        endpoint = f"tcp/127.0.0.1:{taken}"
+        with pytest.raises(NotUpError, match="Address already in use"):  # the user's own port: kept, and the error
+            start_on_a_free_port(
+                make(EndpointPlan([endpoint], endpoint, [])), EndpointPlan([endpoint], endpoint, []), make
+            )
+        chosen = EndpointPlan([endpoint], endpoint, [], taken)
+        swarm, plan = start_on_a_free_port(make(chosen), chosen, make)
+        with swarm:
+            assert plan.port is not None and plan.port != taken and plan.endpoint == f"tcp/127.0.0.1:{plan.port}"
+            assert [e["event"] for e in read_events(swarm.layout.events)] == [ENV_UP]
+            assert swarm.env is not None and swarm.env.poll() is None  # up, on the new port
+    said = "".join(capsys.readouterr())
+    assert f"port {taken} was taken while the swarm started: it listens on port {plan.port} instead" in said
