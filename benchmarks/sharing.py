@@ -21,9 +21,10 @@ over all episodes with its 95 % interval and its verdict against the control (be
 tie by the intervals), the issue's targets measured, a privacy-utility figure and the best
 configuration's learning curve. ``--quick`` (a minute or two) runs ``sharing-quick`` for 30
 episodes and 3 seeds, and the large stage for 10 episodes and 2 seeds, into ``runs/sharing-quick``.
-``--episodes N`` sets both stages' episodes (a smoke run: the README test runs ``--quick --episodes 2``).
+``--episodes N`` and ``--seeds N`` set both stages' episodes and seeds (a smoke run: the README test runs
+``--quick --episodes 2 --seeds 1``).
 
-    python benchmarks/sharing.py [--workers N] [--ray ADDRESS] [--out runs/sharing] [--quick] [--episodes N]
+    python benchmarks/sharing.py [--workers N] [--ray ADDRESS] [--out runs/sharing] [--quick] [--episodes N] [--seeds N]
 """
 
 from __future__ import annotations
@@ -181,6 +182,7 @@ def main() -> int:
     ap.add_argument(
         "--episodes", type=int, default=None, help="episodes per run of both stages (1000 and 1000; 30 and 10 quick)"
     )
+    ap.add_argument("--seeds", type=int, default=None, help="seeds per cell of both stages (5 and 5; 3 and 2 quick)")
     ap.add_argument(
         "--reputations",
         action="store_true",
@@ -201,9 +203,9 @@ def main() -> int:
     out: Path = args.out or Path("runs") / preset
     seeds, episodes = (2, 10) if args.quick else (5, 1000)
     typed = {} if args.episodes is None else {"episodes": args.episodes}
-    episodes = args.episodes or episodes
+    episodes, seeds = args.episodes or episodes, args.seeds or seeds
     try:
-        code = sweep(None, preset, [], None, typed, out, args.workers, args.ray, 0)
+        code = sweep(None, preset, [], args.seeds, typed, out, args.workers, args.ray, 0)
         if code != 0:
             return code
         from brnes.records.sharing import best_configurations

@@ -8,6 +8,8 @@ still runs a fast test of every module.
 from __future__ import annotations
 
 import functools
+import os
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,25 +18,49 @@ import pytest
 from brnes.config import AttackConfig, RunConfig, SharingConfig, scale_grid
 
 LONGEST_FIRST = ("test_sweep_ray.py", "test_readme.py", "test_adversaries.py", "test_long_jobs.py", "test_multihost.py")
-"""The files of the longest tests (one to two minutes each, measured with ``benchmarks/suite_cpu.py``)."""
+"""The files of the longest tests (one to two minutes each, measured with ``benchmarks/suite_cpu.py``), in this order."""
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """The longest tests first, then the other ``slow`` ones, then the rest (a stable sort: every worker's order).
+    """Each xdist worker's share in one run of the list, its longest tests first (the same order on every worker).
 
-    xdist's workers take tests from the front of the list and steal from each other's backs, so
-    the suite ends with whatever ran last. In file order that was the Ray, namespace and browser
-    tests (up to two minutes each, one worker alone while the other had nothing left); with the
-    slow tests merely first, a README block running ``bench paper`` twice. Longest first, the last
-    minutes are the many short tests, which both workers share to the end.
+    xdist's ``worksteal`` hands the collected list out in contiguous shares (two workers: the first
+    half and the second), then an idle worker steals from the back of another's share. With the
+    longest tests merely first in the list, they were all in the first worker's share: the Ray test,
+    last of them, began nine minutes in, while the other worker had run short tests from the start
+    (12:17 for the whole suite). So the longest tests are dealt out in turn, one to each share, then
+    the other slow ones, then the rest fill the shares to the sizes xdist will cut: every worker
+    starts on long tests, and what is stolen at the end are short ones.
     """
 
-    def rank(item: pytest.Item) -> int:
+    def rank(item: pytest.Item) -> tuple[int, int]:
         if item.get_closest_marker("slow") is None:
-            return 2
-        return 0 if item.path.name in LONGEST_FIRST else 1
+            return (2, 0)
+        if item.path.name in LONGEST_FIRST:
+            return (0, LONGEST_FIRST.index(item.path.name))
+        return (1, 0)
 
-    items.sort(key=rank)
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    items[:] = [item for share in _shares(sorted(items, key=rank), rank, workers) for item in share]
+
+
+def _shares(
+    ranked: list[pytest.Item], rank: Callable[[pytest.Item], tuple[int, int]], workers: int
+) -> list[list[pytest.Item]]:
+    """``ranked`` (sorted by ``rank``) dealt into ``workers`` shares of the sizes xdist's first split gives them."""
+    sizes, left = [], len(ranked)
+    for k in range(workers):  # as WorkStealingScheduling.check_schedule splits the list among idle workers
+        sizes.append(left // (workers - k))
+        left -= sizes[-1]
+    shares: list[list[pytest.Item]] = [[] for _ in sizes]
+    turn = 0
+    for item in ranked:
+        while len(shares[turn % workers]) >= sizes[turn % workers]:
+            turn += 1
+        shares[turn % workers].append(item)
+        if rank(item)[0] < 2:  # the slow tests in turn; the rest fill each share in order
+            turn += 1
+    return [sorted(share, key=rank) for share in shares]
 
 
 def run_config(

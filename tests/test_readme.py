@@ -10,8 +10,8 @@ by these mechanical rules, and by nothing else:
   without ``--episodes`` get ``--episodes EPISODES`` (``--scale`` is kept);
 - ``brnes bench paper [--quick]`` gets ``--episodes EPISODES --seeds 1`` (its inference swarms
   play no more episodes than that);
-- ``python benchmarks/X.py`` gets ``--quick``, and ``--episodes EPISODES`` where the script has
-  that option;
+- ``python benchmarks/X.py`` gets ``--quick``, and ``--episodes EPISODES`` and ``--seeds 1`` where
+  the script has those options;
 - addresses: ``10.0.0.1:7447``, ``0.0.0.0:7447`` and ``127.0.0.1:7447`` become
   ``127.0.0.1:<a free port of the block>``, ``10.0.0.N:0`` becomes ``127.0.0.1:0``;
 - an ``--id 0`` line in a block with a ``brnes env`` stands for every agent (its comment says
@@ -182,15 +182,17 @@ def shrink(command: str, port: int, *, background: bool = False) -> str:
     bench = re.match(r"^(\.venv/bin/)?python3? (benchmarks/\w+\.py)\b", command)
     if bench and "--quick" not in command:
         command += " --quick"
-    if bench and "--episodes" not in words(command) and takes_episodes(bench.group(2)):
+    if bench and "--episodes" not in words(command) and takes(bench.group(2), "--episodes"):
         command += f" --episodes {EPISODES}"
+    if bench and "--seeds" not in words(command) and takes(bench.group(2), "--seeds"):
+        command += " --seeds 1"
     return command
 
 
-def takes_episodes(script: str) -> bool:
-    """Whether the benchmark ``script`` has an ``--episodes`` option (its own argument parser says so)."""
+def takes(script: str, flag: str) -> bool:
+    """Whether the benchmark ``script`` has the option ``flag`` (its own argument parser says so)."""
     path = ROOT / script
-    return path.exists() and re.search(r'add_argument\(\s*"--episodes"', path.read_text()) is not None
+    return path.exists() and re.search(rf'add_argument\(\s*"{flag}"', path.read_text()) is not None
 
 
 def for_every_agent(command: str, agents: int) -> list[str]:
@@ -623,7 +625,12 @@ def test_the_shrink_rules_do_what_the_docstring_says():
     assert shrink("python benchmarks/ledger.py", 1) == f"python benchmarks/ledger.py --quick --episodes {EPISODES}"
     assert shrink("python benchmarks/soak.py", 1) == "python benchmarks/soak.py --quick"  # it has no --episodes
     # An option written over several lines counts too (the formatter wraps a long help text).
-    assert shrink("python benchmarks/sharing.py", 1) == f"python benchmarks/sharing.py --quick --episodes {EPISODES}"
+    sharing = f"python benchmarks/sharing.py --quick --episodes {EPISODES} --seeds 1"
+    assert shrink("python benchmarks/sharing.py", 1) == sharing
+    defences = f"python benchmarks/defences.py --quick --episodes {EPISODES} --seeds 1"
+    assert shrink("python benchmarks/defences.py", 1) == defences
+    typed = f"python benchmarks/defences.py --seeds 2 --quick --episodes {EPISODES}"  # seeds given: kept
+    assert shrink("python benchmarks/defences.py --seeds 2", 1) == typed
     assert shrink("brnes watch --connect tcp/10.0.0.1:7447 --listen tcp/10.0.0.2:0", 99) == (
         "brnes watch --connect tcp/127.0.0.1:99 --listen tcp/127.0.0.1:0"
     )
