@@ -106,6 +106,7 @@ def test_a_member_reads_no_report_while_the_run_keeps_every_table(tmp_path, caps
         )
     assert insider.error == "" and insider.ticks > 100  # a member: it reads the ticks ...
     assert insider.heard == [] and insider.answered == {}  # ... but no report nor table, by subscription or by get
-    assert insider.sent > 10
+    # It asked for both, from its start (each get waits out its 0.5 s: how many it sent is how long the run took).
+    assert insider.sent >= 2
     assert episode_rows(sw.out) == simulated(CFG).rows
     assert np.array_equal(q, simulated(CFG).q)  # every table reached the environment
