@@ -12,7 +12,8 @@ Prints the wall time, the CPU of every process on the machine during the run by 
 swarm children, mothers, new ``brnes`` interpreters by command, sweep workers, Ray, the pytest
 workers: run it on an otherwise idle machine, since it cannot tell another job's processes from
 the suite's), by test file, and the tests that cost most. It is how the README test's mothers were found
-compiling every kernel anew in each copy (docs/performance.md). A whole suite takes 17-23 min here.
+compiling every kernel anew in each copy (docs/performance.md), and later its sweeps' workers. A whole
+suite takes 11-12 min here (13-23 on slower days).
 
     python benchmarks/suite_cpu.py [--top 30] [-- PYTEST ARGS, e.g. tests/test_launcher.py -m "not slow"]
 """
