@@ -437,7 +437,7 @@ def start_on_a_free_port(
 
 def _on_port(plan: EndpointPlan, port: int) -> EndpointPlan:
     endpoint = _with_port(plan.endpoint, port)
-    return EndpointPlan([endpoint], endpoint, plan.notes, port)
+    return dataclasses.replace(plan, listen=[endpoint], endpoint=endpoint, port=port)
 
 
 def _plan_endpoints(net: NetOptions, secure: bool) -> EndpointPlan:

@@ -41,13 +41,15 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
         return (1, 0)
 
     workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
-    items[:] = [item for share in _shares(sorted(items, key=rank), rank, workers) for item in share]
+    ranked = sorted(items, key=rank)
+    items[:] = [item for share in _shares(ranked, lambda item: rank(item)[0] < 2, workers) for item in share]
 
 
-def _shares(
-    ranked: list[pytest.Item], rank: Callable[[pytest.Item], tuple[int, int]], workers: int
-) -> list[list[pytest.Item]]:
-    """``ranked`` (sorted by ``rank``) dealt into ``workers`` shares of the sizes xdist's first split gives them."""
+def _shares(ranked: list[pytest.Item], slow: Callable[[pytest.Item], bool], workers: int) -> list[list[pytest.Item]]:
+    """``ranked`` dealt into ``workers`` shares of the sizes xdist's first split gives them, each in ``ranked``'s order.
+
+    The ``slow`` ones go to the shares in turn; the rest fill each share in order.
+    """
     sizes, left = [], len(ranked)
     for k in range(workers):  # as WorkStealingScheduling.check_schedule splits the list among idle workers
         sizes.append(left // (workers - k))
@@ -55,12 +57,12 @@ def _shares(
     shares: list[list[pytest.Item]] = [[] for _ in sizes]
     turn = 0
     for item in ranked:
-        while len(shares[turn % workers]) >= sizes[turn % workers]:
-            turn += 1
-        shares[turn % workers].append(item)
-        if rank(item)[0] < 2:  # the slow tests in turn; the rest fill each share in order
-            turn += 1
-    return [sorted(share, key=rank) for share in shares]
+        while len(shares[turn]) >= sizes[turn]:  # (the sizes add up to the list: some share always has room)
+            turn = (turn + 1) % workers
+        shares[turn].append(item)
+        if slow(item):
+            turn = (turn + 1) % workers
+    return shares
 
 
 def run_config(

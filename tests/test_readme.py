@@ -192,7 +192,7 @@ def shrink(command: str, port: int, *, background: bool = False) -> str:
 def takes(script: str, flag: str) -> bool:
     """Whether the benchmark ``script`` has the option ``flag`` (its own argument parser says so)."""
     path = ROOT / script
-    return path.exists() and re.search(rf'add_argument\(\s*"{flag}"', path.read_text()) is not None
+    return path.exists() and re.search(rf'add_argument\(\s*"{re.escape(flag)}"', path.read_text()) is not None
 
 
 def for_every_agent(command: str, agents: int) -> list[str]:
